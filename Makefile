@@ -1,0 +1,26 @@
+# The two commands a user needs: `make demo` and `make test`.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/dcaswarm plan missions/demo_3.yaml -o out/demo_3
+
+test: $(STAMP)
+	$(BIN)/ruff check planner sim mavlink_bridge dcaswarm tests benchmarks
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check planner sim mavlink_bridge dcaswarm tests benchmarks
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

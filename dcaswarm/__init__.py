@@ -1,0 +1,1 @@
+"""dcaswarm command line and the plan→validate→deliver pipeline."""

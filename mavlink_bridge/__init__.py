@@ -1,0 +1,1 @@
+"""dcaswarm mavlink_bridge package (see README)."""

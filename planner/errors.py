@@ -1,0 +1,77 @@
+"""Errors raised by the planning layer.
+
+Every error the planner raises on purpose derives from :class:`PlannerError`, so callers (the CLI)
+can turn them into one clear line and exit code 2 without catching unrelated bugs.
+"""
+
+from __future__ import annotations
+
+
+class PlannerError(Exception):
+    """Base class of every deliberate planner error."""
+
+
+class ScenarioError(PlannerError):
+    """A scenario document is malformed or physically impossible.
+
+    Attributes:
+        field: dotted/indexed path of the offending field, e.g. ``vehicles[3].goal_m``; empty when
+            the problem is with the document as a whole.
+        reason: what is wrong with it, without the path.
+        source: file the document came from, if any.
+    """
+
+    def __init__(self, field: str, reason: str, source: str | None = None) -> None:
+        self.field = field
+        self.reason = reason
+        self.source = source
+        super().__init__(self._line())
+
+    def _line(self) -> str:
+        parts = [p for p in (self.source, self.field) if p]
+        parts.append(self.reason)
+        return ": ".join(parts)
+
+    def with_source(self, source: str) -> ScenarioError:
+        """The same error, naming the file it came from."""
+        return ScenarioError(self.field, self.reason, source)
+
+
+class OptionError(PlannerError):
+    """An unknown or invalid planner option (method, solver setting)."""
+
+    def __init__(self, option: str, reason: str) -> None:
+        self.option = option
+        self.reason = reason
+        super().__init__(f"{option}: {reason}")
+
+
+class PlanFileError(PlannerError):
+    """A ``plan.json`` file is missing, unreadable or not a dcaswarm plan.
+
+    Attributes:
+        path: the file.
+        reason: what is wrong with it.
+    """
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path = path
+        self.reason = reason
+        super().__init__(f"{path}: {reason}")
+
+
+class SolverError(PlannerError):
+    """A convex or mixed-integer solve failed in a way that produced no usable iterate.
+
+    Attributes:
+        solver: solver name (``CLARABEL``, ``SCIP``).
+        status: the solver's own status string.
+        iteration: DCA iteration (1-based) in which it happened, or None.
+    """
+
+    def __init__(self, solver: str, status: str, iteration: int | None = None) -> None:
+        self.solver = solver
+        self.status = status
+        self.iteration = iteration
+        where = f" in iteration {iteration}" if iteration is not None else ""
+        super().__init__(f"{solver} returned {status}{where}")

@@ -1,0 +1,291 @@
+"""The result of planning and its file form, ``plan.json`` (format ``dcaswarm-plan/1``).
+
+``plan.json`` is a contract read by later stages and by users; fields are only ever added.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.dynamics import ObjectiveTerms, closest_approach, objective_terms
+from planner.errors import PlanFileError, ScenarioError
+from planner.scenario import Scenario, scenario_from_dict
+
+PLAN_FORMAT = "dcaswarm-plan/1"
+
+#: Separation shortfall [m] still counted as meeting ``separation_m`` (solver accuracy).
+SEPARATION_TOL_M = 1e-6
+
+
+class Method(str, Enum):
+    """Which algorithm produced a plan."""
+
+    #: Penalty DC algorithm (paper Section V), a sequence of SOCPs.
+    DCA = "dca"
+    #: Mixed-integer SOCP with the polyhedral collision approximation (paper Section IV).
+    MICP = "micp"
+
+
+class PlanStatus(str, Enum):
+    """How planning ended."""
+
+    #: DCA met the paper's stopping rule with zero slack: a collision-free local optimum.
+    CONVERGED = "converged"
+    #: MICP proved its (approximated) problem optimal within the MIP gap tolerance.
+    OPTIMAL = "optimal"
+    #: DCA ran out of iterations before the stopping rule held (see ``feasible``).
+    MAX_ITERATIONS = "max_iterations"
+    #: The time limit ended the solve; MICP may still hold an incumbent (see ``feasible``).
+    TIME_LIMIT = "time_limit"
+    #: No collision-free plan: DCA ended with positive slack, or the convex part is infeasible.
+    INFEASIBLE = "infeasible"
+    #: The solver failed (crashed, numerical trouble) without a usable solution.
+    SOLVER_ERROR = "solver_error"
+
+
+@dataclass(frozen=True)
+class VehicleTrajectory:
+    """One vehicle's planned states at the K plan points (k = 1..K)."""
+
+    id: str
+    """Vehicle id from the scenario."""
+    position_m: np.ndarray
+    """(K, 3) positions, ENU [m]."""
+    velocity_m_s: np.ndarray
+    """(K, 3) velocities, ENU [m/s]."""
+    force_n: np.ndarray
+    """(K, 3) forces held over step k → k+1, ENU [N]; the last is 0."""
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """What one DCA iteration did."""
+
+    iteration: int
+    """1-based iteration number m + 1."""
+    tau: float
+    """Penalty weight τ_m used in this subproblem."""
+    objective: float
+    """f0 of the subproblem's solution (paper objective, without the penalty)."""
+    penalty: float
+    """τ_m Σ s, the penalty term."""
+    max_slack: float
+    """Largest slack s_ijk [m]."""
+    delta: float | None
+    """δ_m: change of f0 + penalty from the previous iteration; None in the first."""
+    cuts: int
+    """Linearised collision constraints in the subproblem."""
+    solve_time_s: float
+    """Solver time for the subproblem [s]."""
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A plan: trajectories plus how they were found.
+
+    Attributes mirror ``plan.json``; arrays use ``(N, K, 3)`` with vehicles in scenario order.
+    """
+
+    scenario: Scenario
+    method: Method
+    status: PlanStatus
+    trajectories: tuple[VehicleTrajectory, ...]
+    """Per-vehicle trajectories; empty when the solver found none."""
+    iterations: int
+    """DCA iterations, or branch-and-bound nodes for MICP."""
+    wall_time_s: float
+    history: tuple[IterationRecord, ...] = ()
+    solver_info: dict[str, Any] = field(default_factory=dict)
+    """Method-specific facts (MICP gap and bound, failure reasons, ...)."""
+
+    # -- derived ----------------------------------------------------------------------------
+    @property
+    def has_trajectories(self) -> bool:
+        """True when there is a trajectory for every vehicle."""
+        return len(self.trajectories) == self.scenario.n_vehicles
+
+    def _stack(self, name: str) -> np.ndarray:
+        if not self.has_trajectories:
+            raise ValueError(f"plan has no trajectories (status {self.status.value})")
+        return np.stack([getattr(t, name) for t in self.trajectories])
+
+    @property
+    def positions_m(self) -> np.ndarray:
+        """(N, K, 3) positions, ENU [m]."""
+        return self._stack("position_m")
+
+    @property
+    def velocities_m_s(self) -> np.ndarray:
+        """(N, K, 3) velocities, ENU [m/s]."""
+        return self._stack("velocity_m_s")
+
+    @property
+    def forces_n(self) -> np.ndarray:
+        """(N, K, 3) forces, ENU [N]."""
+        return self._stack("force_n")
+
+    @property
+    def objective(self) -> ObjectiveTerms | None:
+        """Paper objective recomputed from the trajectories, or None without trajectories."""
+        if not self.has_trajectories:
+            return None
+        return objective_terms(self.scenario, self.positions_m, self.forces_n)
+
+    @property
+    def min_separation_m(self) -> float | None:
+        """Smallest pairwise distance over the K plan points [m]; None without trajectories."""
+        if not self.has_trajectories:
+            return None
+        return closest_approach(self.positions_m).distance_m
+
+    @property
+    def feasible(self) -> bool:
+        """Every pair at least ``separation_m`` apart (within 1e-6 m) at every plan point."""
+        sep = self.min_separation_m
+        return sep is not None and sep >= self.scenario.separation_m - SEPARATION_TOL_M
+
+    # -- file form --------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The ``plan.json`` document."""
+        obj = self.objective
+        sep = self.min_separation_m
+        return {
+            "format": PLAN_FORMAT,
+            "scenario": self.scenario.normalised(),
+            "method": self.method.value,
+            "status": self.status.value,
+            "feasible": self.feasible,
+            "discretization": self.scenario.discretization.value,
+            "dt_s": self.scenario.horizon.dt_s,
+            "objective": None
+            if obj is None
+            else {"total": obj.total, "force": obj.force, "goal": obj.goal},
+            "iterations": self.iterations,
+            "wall_time_s": self.wall_time_s,
+            "min_separation_m": None if sep is None or math.isinf(sep) else sep,
+            "vehicles": [
+                {
+                    "id": t.id,
+                    "position_m": t.position_m.tolist(),
+                    "velocity_m_s": t.velocity_m_s.tolist(),
+                    "force_n": t.force_n.tolist(),
+                }
+                for t in self.trajectories
+            ],
+            "history": [
+                {
+                    "iteration": h.iteration,
+                    "tau": h.tau,
+                    "objective": h.objective,
+                    "penalty": h.penalty,
+                    "max_slack": h.max_slack,
+                    "delta": h.delta,
+                    "cuts": h.cuts,
+                    "solve_time_s": h.solve_time_s,
+                }
+                for h in self.history
+            ],
+            "solver_info": self.solver_info,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``plan.json`` atomically (temp file + rename); a folder gets ``plan.json`` inside.
+
+        Returns:
+            The file written.
+        """
+        path = Path(path)
+        if path.suffix != ".json":
+            path = path / "plan.json"
+        write_json_atomic(path, self.to_dict())
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> PlanResult:
+        """Read a ``plan.json`` (or a folder holding one).
+
+        Raises:
+            PlanFileError: missing, unreadable, wrong format or inconsistent with its scenario.
+        """
+        path = Path(path)
+        if path.is_dir():
+            path = path / "plan.json"
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise PlanFileError(str(path), "no such file") from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise PlanFileError(str(path), f"not readable JSON ({err.__class__.__name__})") from None
+        return cls.from_dict(doc, source=str(path))
+
+    @classmethod
+    def from_dict(cls, doc: Any, source: str = "plan.json") -> PlanResult:
+        """Rebuild a result from its ``plan.json`` document."""
+        if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
+            raise PlanFileError(source, f"not a {PLAN_FORMAT} document (format field)")
+        try:
+            scenario = scenario_from_dict(doc["scenario"])
+        except ScenarioError as err:
+            raise PlanFileError(source, f"scenario.{err.field}: {err.reason}") from None
+        except KeyError:
+            raise PlanFileError(source, "scenario: missing") from None
+        try:
+            k = scenario.horizon.steps
+            trajectories = []
+            for i, vdoc in enumerate(doc["vehicles"]):
+                arrays = {}
+                for name in ("position_m", "velocity_m_s", "force_n"):
+                    arr = np.asarray(vdoc[name], dtype=float)
+                    if arr.shape != (k, 3) or not np.all(np.isfinite(arr)):
+                        raise PlanFileError(source, f"vehicles[{i}].{name}: expected {k}×3 numbers")
+                    arrays[name] = arr
+                trajectories.append(VehicleTrajectory(id=str(vdoc["id"]), **arrays))
+            if trajectories and [t.id for t in trajectories] != scenario.ids:
+                raise PlanFileError(source, "vehicles: ids differ from scenario.vehicles")
+            history = tuple(
+                IterationRecord(**{f: h[f] for f in IterationRecord.__dataclass_fields__})
+                for h in doc.get("history", [])
+            )
+            return cls(
+                scenario=scenario,
+                method=Method(doc["method"]),
+                status=PlanStatus(doc["status"]),
+                trajectories=tuple(trajectories),
+                iterations=int(doc["iterations"]),
+                wall_time_s=float(doc["wall_time_s"]),
+                history=history,
+                solver_info=dict(doc.get("solver_info", {})),
+            )
+        except PlanFileError:
+            raise
+        except (KeyError, TypeError, ValueError) as err:
+            raise PlanFileError(source, f"malformed field ({err})") from None
+
+
+def write_json_atomic(path: Path, doc: Any) -> None:
+    """Write ``doc`` as JSON to ``path`` via a temp file in the same folder and a rename."""
+    write_text_atomic(path, json.dumps(doc, indent=1, allow_nan=False) + "\n")
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` so readers see the old file or the whole new one, never half."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,367 @@
+"""Scenario model: the swarm planning problem as users write it (YAML or JSON, one schema).
+
+Frame: ENU (x east, y north, z up). Units: metres, seconds, newtons, kilograms.
+Every document is validated completely before any solve; the first problem found is raised as a
+:class:`~planner.errors.ScenarioError` naming the field path, e.g. ``vehicles[3].goal_m``.
+"""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
+
+from planner.errors import ScenarioError
+
+#: Relative tolerance used when checking user geometry against limits (not a solver tolerance).
+_GEOMETRY_RTOL = 1e-9
+
+
+def _three_numbers(value: Any) -> Any:
+    if isinstance(value, (list, tuple)) and len(value) != 3:
+        raise ValueError(f"must be a list of 3 numbers, got {len(value)}")
+    if not isinstance(value, (list, tuple)):
+        raise ValueError("must be a list of 3 numbers")
+    return value
+
+
+Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+PositiveReal = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0)]
+Vec3 = Annotated[tuple[Real, Real, Real], BeforeValidator(_three_numbers)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Discretization(str, Enum):
+    """How the continuous double integrator is discretised between plan points."""
+
+    #: Exact for a force held constant over each step (zero-order hold); the default.
+    ZOH = "zoh"
+    #: Forward Euler, the paper's eq. (5): position advances with the step's start velocity only.
+    EULER = "euler"
+
+
+class CutPolicy(str, Enum):
+    """Which linearisations of the collision constraints a DCA subproblem keeps."""
+
+    #: Only the linearisation at the latest iterate (classic convex-concave procedure); default.
+    LATEST = "latest"
+    #: Every linearisation visited so far (the paper's growing set O).
+    ACCUMULATE = "accumulate"
+
+
+class Horizon(_Model):
+    """Time grid of the plan: K points k = 1..K spaced ``dt_s`` apart."""
+
+    steps: Annotated[int, Field(strict=True, ge=2)]
+    """K, the number of plan points (≥ 2)."""
+    dt_s: PositiveReal
+    """ΔT, the step length [s]."""
+
+    @property
+    def duration_s(self) -> float:
+        """(K − 1)·ΔT, the time from the first to the last plan point [s]."""
+        return (self.steps - 1) * self.dt_s
+
+
+class Bounds(_Model):
+    """Axis-aligned geofence box, ENU metres."""
+
+    min: Vec3
+    """Lower corner (x east, y north, z up) [m]."""
+    max: Vec3
+    """Upper corner [m]."""
+
+
+class Weights(_Model):
+    """Objective weights of the paper's eq. (6)."""
+
+    force: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0)] = 1.0
+    """ρ^f, cost per newton of force magnitude per step [1/N]."""
+    goal_per_step: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0)] = 0.1
+    """a in ρ^k = a·k, cost per metre of distance to goal at step k [1/m]."""
+
+
+class VehicleLimits(_Model):
+    """Physical parameters shared by all vehicles unless overridden per vehicle."""
+
+    mass_kg: PositiveReal = 1.0
+    """Point mass m [kg]."""
+    max_speed_m_s: PositiveReal = 4.0
+    """Speed limit ‖v‖₂ [m/s]."""
+    max_force_n: PositiveReal = 2.0
+    """Force limit ‖f‖₂ [N]."""
+
+
+class Home(_Model):
+    """Geodetic origin of the ENU frame."""
+
+    lat_deg: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-90.0, le=90.0)]
+    """WGS-84 latitude [deg]."""
+    lon_deg: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-180.0, le=180.0)]
+    """WGS-84 longitude [deg]."""
+    alt_m: Real
+    """Altitude above mean sea level [m]."""
+
+
+class VehicleSpec(_Model):
+    """One UAV: identity, boundary states and optional limit overrides."""
+
+    id: Annotated[str, Field(strict=True, min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
+    """Unique vehicle name (letters, digits, ``_ . -``); used in file names."""
+    start_m: Vec3
+    """Position at k = 1, ENU [m]."""
+    goal_m: Vec3
+    """Position at k = K, ENU [m]."""
+    start_velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
+    """Velocity at k = 1, ENU [m/s]."""
+    goal_velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
+    """Velocity at k = K, ENU [m/s]."""
+    mass_kg: PositiveReal | None = None
+    """Override of ``vehicle_defaults.mass_kg`` [kg]."""
+    max_speed_m_s: PositiveReal | None = None
+    """Override of ``vehicle_defaults.max_speed_m_s`` [m/s]."""
+    max_force_n: PositiveReal | None = None
+    """Override of ``vehicle_defaults.max_force_n`` [N]."""
+
+
+class PlannerOptions(_Model):
+    """Penalty DCA settings (paper Section V)."""
+
+    tau0: PositiveReal = 1.0
+    """τ₀, initial penalty weight on the slack sum."""
+    mu: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1.0)] = 1.5
+    """μ ≥ 1, penalty growth factor: τ_{m+1} = min(μ τ_m, τ_max)."""
+    tau_max: PositiveReal = 1.0e4
+    """τ̄, penalty cap."""
+    epsilon: PositiveReal = 1.0e-3
+    """ε, stop when τ = τ̄ and |δ_m| ≤ ε (objective change between iterations)."""
+    max_iterations: Annotated[int, Field(strict=True, ge=1)] = 200
+    """Iteration cap; ending there gives status ``max_iterations``."""
+    cuts: CutPolicy = CutPolicy.LATEST
+    """Which linearisations each subproblem keeps."""
+
+
+class Scenario(_Model):
+    """A complete planning problem. See the README for the file format."""
+
+    name: Annotated[str, Field(strict=True, min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
+    """Scenario name; default output folder is ``out/<name>/``."""
+    separation_m: PositiveReal
+    """d, the minimum distance between any two UAVs [m]."""
+    horizon: Horizon
+    """Time grid."""
+    discretization: Discretization = Discretization.ZOH
+    """Dynamics discretisation."""
+    bounds_m: Bounds
+    """Geofence box, ENU [m]."""
+    weights: Weights = Weights()
+    """Objective weights."""
+    vehicle_defaults: VehicleLimits = VehicleLimits()
+    """Limits for vehicles that do not override them."""
+    home: Home | None = None
+    """Geodetic position of the ENU origin (optional; needed for mission files)."""
+    vehicles: Annotated[list[VehicleSpec], Field(min_length=1)]
+    """The swarm, at least one vehicle."""
+    planner: PlannerOptions = PlannerOptions()
+    """DCA settings."""
+
+    # -- resolved per-vehicle arrays (index i follows ``vehicles``) ------------------------------
+    @property
+    def n_vehicles(self) -> int:
+        """N."""
+        return len(self.vehicles)
+
+    def _per_vehicle(self, name: str) -> np.ndarray:
+        default = getattr(self.vehicle_defaults, name)
+        return np.array([getattr(v, name) or default for v in self.vehicles], dtype=float)
+
+    @property
+    def mass_kg(self) -> np.ndarray:
+        """(N,) masses [kg]."""
+        return self._per_vehicle("mass_kg")
+
+    @property
+    def max_speed_m_s(self) -> np.ndarray:
+        """(N,) speed limits [m/s]."""
+        return self._per_vehicle("max_speed_m_s")
+
+    @property
+    def max_force_n(self) -> np.ndarray:
+        """(N,) force limits [N]."""
+        return self._per_vehicle("max_force_n")
+
+    @property
+    def starts_m(self) -> np.ndarray:
+        """(N, 3) start positions, ENU [m]."""
+        return np.array([v.start_m for v in self.vehicles], dtype=float)
+
+    @property
+    def goals_m(self) -> np.ndarray:
+        """(N, 3) goal positions, ENU [m]."""
+        return np.array([v.goal_m for v in self.vehicles], dtype=float)
+
+    @property
+    def start_velocities_m_s(self) -> np.ndarray:
+        """(N, 3) start velocities, ENU [m/s]."""
+        return np.array([v.start_velocity_m_s for v in self.vehicles], dtype=float)
+
+    @property
+    def goal_velocities_m_s(self) -> np.ndarray:
+        """(N, 3) goal velocities, ENU [m/s]."""
+        return np.array([v.goal_velocity_m_s for v in self.vehicles], dtype=float)
+
+    @property
+    def ids(self) -> list[str]:
+        """Vehicle ids in order."""
+        return [v.id for v in self.vehicles]
+
+    def normalised(self) -> dict[str, Any]:
+        """The scenario as a plain JSON-able dict with every default filled in.
+
+        Per-vehicle limits are resolved, so the dict is self-contained.
+        """
+        doc = self.model_dump(mode="json")
+        for i, vdoc in enumerate(doc["vehicles"]):
+            vdoc["mass_kg"] = float(self.mass_kg[i])
+            vdoc["max_speed_m_s"] = float(self.max_speed_m_s[i])
+            vdoc["max_force_n"] = float(self.max_force_n[i])
+        return doc
+
+
+# --------------------------------------------------------------------------------------------
+# Loading and validation
+# --------------------------------------------------------------------------------------------
+
+
+def _format_loc(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("function-before", "function-after") or "[" in str(part):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _from_pydantic(err: ValidationError) -> ScenarioError:
+    first = err.errors()[0]
+    loc = tuple(first["loc"])
+    kind = first["type"]
+    if kind == "extra_forbidden":
+        return ScenarioError(_format_loc(loc), "unknown key")
+    if kind == "missing":
+        return ScenarioError(_format_loc(loc), "required field missing")
+    msg = first["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, ") :]
+    return ScenarioError(_format_loc(loc), msg[0].lower() + msg[1:])
+
+
+def _check_physics(sc: Scenario) -> None:
+    """Semantic checks a schema cannot express. Raises ScenarioError on the first failure."""
+    lo = np.array(sc.bounds_m.min)
+    hi = np.array(sc.bounds_m.max)
+    for axis in range(3):
+        if not lo[axis] < hi[axis]:
+            raise ScenarioError(f"bounds_m.max[{axis}]", "must be greater than bounds_m.min")
+    ids: dict[str, int] = {}
+    d = sc.separation_m
+    vmax = sc.max_speed_m_s
+    reach = vmax * sc.horizon.duration_s
+    tol = _GEOMETRY_RTOL * max(1.0, float(np.max(np.abs(np.concatenate([lo, hi])))))
+    for i, v in enumerate(sc.vehicles):
+        path = f"vehicles[{i}]"
+        if v.id in ids:
+            raise ScenarioError(f"{path}.id", f"duplicate id {v.id!r} (also vehicles[{ids[v.id]}])")
+        ids[v.id] = i
+        for name in ("start_m", "goal_m"):
+            p = np.array(getattr(v, name))
+            if np.any(p < lo - tol) or np.any(p > hi + tol):
+                raise ScenarioError(f"{path}.{name}", "outside bounds_m")
+        for name in ("start_velocity_m_s", "goal_velocity_m_s"):
+            speed = float(np.linalg.norm(getattr(v, name)))
+            if speed > vmax[i] * (1 + _GEOMETRY_RTOL):
+                raise ScenarioError(
+                    f"{path}.{name}", f"speed {speed:.3g} m/s above max_speed_m_s {vmax[i]:.3g}"
+                )
+        dist = float(np.linalg.norm(np.subtract(v.goal_m, v.start_m)))
+        if dist > reach[i] * (1 + _GEOMETRY_RTOL):
+            raise ScenarioError(
+                f"{path}.goal_m",
+                f"{dist:.3f} m from start_m, farther than max_speed_m_s·dt_s·(steps−1) "
+                f"= {reach[i]:.3f} m",
+            )
+    for name in ("start_m", "goal_m"):
+        pts = np.array([getattr(v, name) for v in sc.vehicles])
+        if len(pts) < 2:
+            continue
+        diff = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
+        diff[np.tril_indices(len(pts))] = np.inf
+        i, j = np.unravel_index(int(np.argmin(diff)), diff.shape)
+        if diff[i, j] < d * (1 - _GEOMETRY_RTOL):
+            raise ScenarioError(
+                f"vehicles[{j}].{name}",
+                f"{diff[i, j]:.3f} m from vehicles[{i}].{name}, closer than separation_m {d:g}",
+            )
+    opts = sc.planner
+    if opts.tau_max < opts.tau0:
+        raise ScenarioError("planner.tau_max", "must be at least planner.tau0")
+
+
+def scenario_from_dict(doc: Any) -> Scenario:
+    """Validate a parsed document and return the scenario.
+
+    Raises:
+        ScenarioError: naming the first offending field.
+    """
+    if not isinstance(doc, dict):
+        raise ScenarioError("", "top level must be a mapping of scenario fields")
+    try:
+        sc = Scenario.model_validate(doc)
+    except ValidationError as err:
+        raise _from_pydantic(err) from None
+    _check_physics(sc)
+    return sc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read a scenario file (``.yaml``, ``.yml`` or ``.json``; content decides) and validate it.
+
+    Raises:
+        ScenarioError: the file is missing, not YAML/JSON, or fails validation; the message names
+            the file and the field.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError("", "no such file", str(path)) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ScenarioError("", f"cannot read: {err.__class__.__name__}", str(path)) from None
+    try:
+        if path.suffix.lower() == ".json":
+            doc = json.loads(text)
+        else:
+            doc = yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as err:
+        line = getattr(getattr(err, "problem_mark", None), "line", None)
+        if line is None:
+            line = getattr(err, "lineno", None)
+            line = None if line is None else line - 1
+        where = f" (line {line + 1})" if line is not None else ""
+        raise ScenarioError("", f"not valid YAML/JSON{where}", str(path)) from None
+    try:
+        return scenario_from_dict(doc)
+    except ScenarioError as err:
+        raise err.with_source(str(path)) from None
+

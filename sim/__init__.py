@@ -1,0 +1,1 @@
+"""dcaswarm sim package (see README)."""
