@@ -8,6 +8,7 @@ Every document is validated completely before any solve; the first problem found
 from __future__ import annotations
 
 import json
+import re
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
@@ -318,6 +319,24 @@ def _check_physics(sc: Scenario) -> None:
         raise ScenarioError("planner.tau_max", "must be at least planner.tau0")
 
 
+class _Yaml12FloatLoader(yaml.SafeLoader):
+    """SafeLoader that reads ``1.0e4`` / ``1e-3`` as floats (YAML 1.2), not strings (YAML 1.1)."""
+
+
+_Yaml12FloatLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
 def scenario_from_dict(doc: Any) -> Scenario:
     """Validate a parsed document and return the scenario.
 
@@ -352,7 +371,7 @@ def load_scenario(path: str | Path) -> Scenario:
         if path.suffix.lower() == ".json":
             doc = json.loads(text)
         else:
-            doc = yaml.safe_load(text)
+            doc = yaml.load(text, Loader=_Yaml12FloatLoader)  # noqa: S506 (safe loader)
     except (json.JSONDecodeError, yaml.YAMLError) as err:
         line = getattr(getattr(err, "problem_mark", None), "line", None)
         if line is None:

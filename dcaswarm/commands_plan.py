@@ -1,0 +1,83 @@
+"""``dcaswarm plan`` and ``dcaswarm plot``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
+from dcaswarm.progress import IterationPrinter
+from planner import Method, PlanResult, load_scenario
+from planner import plan as run_plan
+
+
+def print_plan_summary(result: PlanResult, path: Path) -> None:
+    """Status, iterations, objective, separation and time of a plan as a small table."""
+    table = Table(show_header=False, box=None, pad_edge=False)
+    colour = "green" if result.feasible else "red"
+    table.add_row("status", f"[{colour}]{result.status.value}[/]")
+    table.add_row("method", result.method.value)
+    table.add_row("iterations", str(result.iterations))
+    obj = result.objective
+    if obj is not None:
+        table.add_row(
+            "objective", f"{obj.total:.4f}  (force {obj.force:.4f}, goal {obj.goal:.4f})"
+        )
+    sep = result.min_separation_m
+    if sep is not None:
+        d = result.scenario.separation_m
+        table.add_row("min separation", f"{sep:.4f} m  (required {d:g} m, at plan points)")
+    for key in ("mip_gap", "reason", "max_slack_m"):
+        if result.solver_info.get(key) is not None:
+            table.add_row(key.replace("_", " "), str(result.solver_info[key]))
+    table.add_row("wall time", f"{result.wall_time_s:.2f} s")
+    table.add_row("plan", str(path))
+    console.print(table)
+
+
+@app.command("plan")
+@user_errors
+def plan_command(
+    scenario: Annotated[Path, typer.Argument(help="Scenario file (YAML or JSON).")],
+    out: Annotated[
+        Path | None, typer.Option("-o", "--out", help="Output folder (default out/<name>/).")
+    ] = None,
+    method: Annotated[Method, typer.Option(help="Planning method.")] = Method.DCA,
+    time_limit: Annotated[
+        float | None, typer.Option("--time-limit", help="Wall-time limit [s].", min=0.001)
+    ] = None,
+    micp_levels: Annotated[
+        int, typer.Option("--micp-levels", help="MICP polyhedral level L (2 = cube).", min=2)
+    ] = 2,
+) -> None:
+    """Plan a scenario and write OUT/plan.json."""
+    sc = load_scenario(scenario)
+    out_dir = out if out is not None else default_out_dir(sc.name)
+    with IterationPrinter(console, enabled=method is Method.DCA) as printer:
+        result = run_plan(
+            sc, method, time_limit_s=time_limit, progress=printer.update, micp_levels=micp_levels
+        )
+    path = result.save(out_dir)
+    print_plan_summary(result, path)
+    if not result.feasible:
+        raise typer.Exit(EXIT_FAILED)
+
+
+@app.command("plot")
+@user_errors
+def plot_command(
+    out: Annotated[Path, typer.Argument(help="Folder holding plan.json.")],
+) -> None:
+    """Draw the paper's figures (distances, convergence, trajectories) for OUT/plan.json."""
+    from planner.figures import plot_plan
+
+    result = PlanResult.load(out)
+    if not result.has_trajectories:
+        console.print(f"plan has no trajectories (status {result.status.value}); nothing to plot")
+        raise typer.Exit(EXIT_FAILED)
+    folder = Path(out) if Path(out).is_dir() else Path(out).parent
+    for path in plot_plan(result, folder / "figures"):
+        console.print(str(path))

@@ -1,0 +1,298 @@
+"""Penalty DC algorithm (paper Section V) for collision-free multi-UAV trajectories.
+
+The collision constraint ``d − ‖p_i − p_j‖ ≤ s_ijk`` is a difference of convex functions; each
+iteration replaces the concave ``−‖p_i − p_j‖`` by its linearisation at an earlier iterate
+``x̂`` and solves the SOCP
+
+    min  f0(p, f) + τ Σ s     s.t.  (p, v, f) ∈ Ω,  n̂_ijk · (p_ik − p_jk) ≥ d − s_ijk,  s ≥ 0,
+
+where ``n̂_ijk = (x̂_ik − x̂_jk)/‖x̂_ik − x̂_jk‖`` (the constant terms of the linearisation cancel:
+``g(x̂) − ∇g(x̂)·x̂ = 0``).  Because ‖·‖ is convex, a point meeting a linearised constraint with
+``s = 0`` meets the true one, so a zero-slack solution is collision-free at every plan point.
+τ grows as ``τ_{m+1} = min(μ τ_m, τ_max)``; the loop stops when ``τ = τ_max`` and
+``|δ_m| ≤ ε`` with ``δ_m`` the change of ``f0 + τ Σ s`` between consecutive iterations.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+import scipy.sparse as sp
+
+from planner.convex import ConvexModel, build_convex_model
+from planner.dynamics import objective_terms, pair_indices
+from planner.errors import SolverError
+from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
+from planner.scenario import CutPolicy, Scenario
+
+log = logging.getLogger(__name__)
+
+#: Largest final slack [m] still counted as zero (Clarabel's feasibility accuracy is ~1e-8).
+SLACK_TOL_M = 1e-6
+#: Size of the symmetry-breaking bump on the straight-line initial point, as a fraction of d.
+PERTURBATION_FRACTION = 0.01
+#: Seed of the deterministic perturbation directions.
+PERTURBATION_SEED = 20231
+
+#: cvxpy status → whether the subproblem's solution can be used as the next iterate.
+_USABLE_STATUS = {
+    cp.OPTIMAL: True,
+    cp.OPTIMAL_INACCURATE: True,
+    cp.INFEASIBLE: False,
+    cp.INFEASIBLE_INACCURATE: False,
+    cp.UNBOUNDED: False,
+    cp.UNBOUNDED_INACCURATE: False,
+    cp.USER_LIMIT: False,
+    cp.SOLVER_ERROR: False,
+}
+
+
+@dataclass(frozen=True)
+class CollisionRows:
+    """The pair-steps that get a collision constraint (all pairs, every free plan point)."""
+
+    i: np.ndarray
+    """(M,) first vehicle of each pair-step."""
+    j: np.ndarray
+    """(M,) second vehicle, ``j > i``."""
+    k: np.ndarray
+    """(M,) plan point index 1..K−2 (start and goal points are fixed and already separated)."""
+    difference: sp.csr_matrix
+    """(M, N·K) sparse map from stacked positions to ``p_ik − p_jk``."""
+
+    @classmethod
+    def all_pairs(cls, n: int, steps: int) -> CollisionRows:
+        """Every pair ``i < j`` at every free step ``k = 1..K−2``."""
+        pi, pj = pair_indices(n)
+        ks = np.arange(1, steps - 1)
+        i = np.repeat(pi, len(ks))
+        j = np.repeat(pj, len(ks))
+        k = np.tile(ks, len(pi))
+        m = len(i)
+        data = np.concatenate([np.ones(m), -np.ones(m)])
+        rows = np.concatenate([np.arange(m), np.arange(m)])
+        cols = np.concatenate([i * steps + k, j * steps + k])
+        diff = sp.csr_matrix((data, (rows, cols)), shape=(m, n * steps))
+        return cls(i=i, j=j, k=k, difference=diff)
+
+    def __len__(self) -> int:
+        return len(self.i)
+
+    def normals(self, positions: np.ndarray) -> np.ndarray:
+        """(M, 3) unit gradients ``n̂`` of ``‖p_i − p_j‖`` at ``positions`` (N, K, 3).
+
+        Coincident points (gradient undefined) get a fixed pseudo-random direction.
+        """
+        delta = positions[self.i, self.k] - positions[self.j, self.k]
+        norm = np.linalg.norm(delta, axis=1)
+        bad = norm < 1e-9
+        if np.any(bad):
+            rng = np.random.default_rng(PERTURBATION_SEED + 1)
+            fallback = rng.normal(size=(int(bad.sum()), 3))
+            delta[bad] = fallback
+            norm[bad] = np.linalg.norm(fallback, axis=1)
+        return delta / norm[:, None]
+
+    def distances(self, positions: np.ndarray) -> np.ndarray:
+        """(M,) true distances ``‖p_ik − p_jk‖`` [m]."""
+        return np.linalg.norm(positions[self.i, self.k] - positions[self.j, self.k], axis=1)
+
+
+def initial_guess(scenario: Scenario) -> np.ndarray:
+    """Straight lines start→goal, bent by a small deterministic bump that breaks symmetry.
+
+    Returns:
+        (N, K, 3) positions [m], ENU. The bump is ``0.01·d·sin(π t)`` along a fixed random unit
+        direction per vehicle, so head-on swaps through a shared point never give coincident
+        linearisation points.
+    """
+    k = scenario.horizon.steps
+    s = np.linspace(0.0, 1.0, k)
+    starts, goals = scenario.starts_m, scenario.goals_m
+    line = starts[:, None, :] + s[None, :, None] * (goals - starts)[:, None, :]
+    rng = np.random.default_rng(PERTURBATION_SEED)
+    direction = rng.normal(size=(scenario.n_vehicles, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    bump = PERTURBATION_FRACTION * scenario.separation_m * np.sin(np.pi * s)
+    return line + bump[None, :, None] * direction[:, None, :]
+
+
+class _Subproblem:
+    """One convex subproblem family P^m_τ in cvxpy."""
+
+    def __init__(self, scenario: Scenario, rows: CollisionRows) -> None:
+        self.scenario = scenario
+        self.rows = rows
+        self.model: ConvexModel = build_convex_model(scenario)
+        self.slack = cp.Variable(len(rows), nonneg=True, name="s") if len(rows) else None
+
+    def _cut(self, normals: cp.Expression | np.ndarray, index: np.ndarray | None = None):
+        d = self.scenario.separation_m
+        diff = self.rows.difference @ self.model.P
+        if index is not None:
+            diff = diff[index]
+        s = self.slack if index is None else self.slack[index]
+        return cp.sum(cp.multiply(normals, diff), axis=1) >= d - s
+
+    def solve(self, normal_sets: list[np.ndarray], tau: float) -> tuple[float, str]:
+        raise NotImplementedError
+
+    def _run(self, problem: cp.Problem, iteration: int) -> tuple[float, str]:
+        try:
+            problem.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError as err:
+            raise SolverError("CLARABEL", str(err), iteration) from err
+        status = problem.status
+        stats = problem.solver_stats
+        solve_time = float(stats.solve_time) if stats and stats.solve_time else 0.0
+        return solve_time, status
+
+
+class _LatestSubproblem(_Subproblem):
+    """Cut policy ``latest``: one DPP problem, only the normals and τ change (no recompiling)."""
+
+    def __init__(self, scenario: Scenario, rows: CollisionRows) -> None:
+        super().__init__(scenario, rows)
+        self.tau = cp.Parameter(nonneg=True, name="tau")
+        constraints = list(self.model.constraints)
+        objective = self.model.f0
+        if len(rows):
+            self.normal_param = cp.Parameter((len(rows), 3), name="n")
+            constraints.append(self._cut(self.normal_param))
+            objective = objective + self.tau * cp.sum(self.slack)
+        self.problem = cp.Problem(cp.Minimize(objective), constraints)
+
+    def solve(self, normal_sets: list[np.ndarray], tau: float, iteration: int = 0):
+        self.tau.value = tau
+        if len(self.rows):
+            self.normal_param.value = normal_sets[-1]
+        return self._run(self.problem, iteration)
+
+
+class _AccumulateSubproblem(_Subproblem):
+    """Cut policy ``accumulate``: every visited linearisation, sharing one slack per pair-step."""
+
+    def solve(self, normal_sets: list[np.ndarray], tau: float, iteration: int = 0):
+        constraints = list(self.model.constraints)
+        objective = self.model.f0
+        if len(self.rows):
+            m = len(self.rows)
+            stacked = np.concatenate(normal_sets)
+            index = np.tile(np.arange(m), len(normal_sets))
+            constraints.append(self._cut(stacked, index))
+            objective = objective + tau * cp.sum(self.slack)
+        problem = cp.Problem(cp.Minimize(objective), constraints)
+        return self._run(problem, iteration)
+
+
+def solve_dca(
+    scenario: Scenario,
+    *,
+    time_limit_s: float | None = None,
+    progress: Callable[[IterationRecord], None] | None = None,
+) -> PlanResult:
+    """Run the penalty DCA on ``scenario`` with its ``planner`` options.
+
+    Args:
+        scenario: the validated problem.
+        time_limit_s: stop after the iteration that passes this wall time (status ``time_limit``).
+        progress: called with each iteration's record as soon as it is solved.
+
+    Returns:
+        The plan. ``converged`` only when the stopping rule held with all slack ≤ 1e-6 m;
+        positive final slack gives ``infeasible`` with ``solver_info["max_slack_m"]``.
+    """
+    t0 = time.perf_counter()
+    opts = scenario.planner
+    rows = CollisionRows.all_pairs(scenario.n_vehicles, scenario.horizon.steps)
+    cls = _LatestSubproblem if opts.cuts is CutPolicy.LATEST else _AccumulateSubproblem
+    sub = cls(scenario, rows)
+
+    point = initial_guess(scenario)
+    normal_sets: list[np.ndarray] = []
+    history: list[IterationRecord] = []
+    tau = opts.tau0
+    prev_merit: float | None = None
+    solution: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    status = PlanStatus.MAX_ITERATIONS
+    info: dict[str, object] = {"cuts_policy": opts.cuts.value, "pair_steps": len(rows)}
+    max_slack = 0.0
+
+    for m in range(opts.max_iterations):
+        if len(rows):
+            normal_sets.append(rows.normals(point))
+        solve_time, cvx_status = sub.solve(normal_sets, tau, iteration=m + 1)
+        if not _USABLE_STATUS.get(cvx_status, False):
+            first = m == 0 and cvx_status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
+            status = PlanStatus.INFEASIBLE if first else PlanStatus.SOLVER_ERROR
+            info["reason"] = (
+                "the dynamics, speed/force limits and geofence admit no trajectory"
+                if first
+                else f"subproblem {m + 1}: Clarabel status {cvx_status}"
+            )
+            log.warning("DCA stopped: %s", info["reason"])
+            break
+        if cvx_status == cp.OPTIMAL_INACCURATE:
+            log.warning("iteration %d: Clarabel reports an inaccurate solution", m + 1)
+        p, v, f = sub.model.unstack()
+        solution = (p, v, f)
+        slack = np.maximum(np.asarray(sub.slack.value), 0.0) if len(rows) else np.zeros(0)
+        max_slack = float(slack.max(initial=0.0))
+        f0 = objective_terms(scenario, p, f).total
+        penalty = tau * float(slack.sum())
+        merit = f0 + penalty
+        delta = None if prev_merit is None else merit - prev_merit
+        record = IterationRecord(
+            iteration=m + 1,
+            tau=tau,
+            objective=f0,
+            penalty=penalty,
+            max_slack=max_slack,
+            delta=delta,
+            cuts=sum(len(n) for n in normal_sets) if opts.cuts is CutPolicy.ACCUMULATE
+            else len(rows),
+            solve_time_s=solve_time,
+        )
+        history.append(record)
+        if progress is not None:
+            progress(record)
+        log.debug("iteration %d: tau=%.4g f0=%.6g max_slack=%.3g", m + 1, tau, f0, max_slack)
+        point = p
+        prev_merit = merit
+        if tau >= opts.tau_max and delta is not None and abs(delta) <= opts.epsilon:
+            status = PlanStatus.CONVERGED
+            break
+        if time_limit_s is not None and time.perf_counter() - t0 > time_limit_s:
+            status = PlanStatus.TIME_LIMIT
+            break
+        tau = min(opts.mu * tau, opts.tau_max)
+
+    if solution is not None and max_slack > SLACK_TOL_M:
+        info["max_slack_m"] = max_slack
+        if status is PlanStatus.CONVERGED or status is PlanStatus.MAX_ITERATIONS:
+            status = PlanStatus.INFEASIBLE
+            info["reason"] = f"final slack {max_slack:.3g} m > {SLACK_TOL_M:g} m: paths collide"
+    trajectories: tuple[VehicleTrajectory, ...] = ()
+    if solution is not None:
+        p, v, f = solution
+        f = f.copy()
+        f[:, -1] = 0.0
+        trajectories = tuple(
+            VehicleTrajectory(id=vid, position_m=p[i], velocity_m_s=v[i], force_n=f[i])
+            for i, vid in enumerate(scenario.ids)
+        )
+    return PlanResult(
+        scenario=scenario,
+        method=Method.DCA,
+        status=status,
+        trajectories=trajectories,
+        iterations=len(history),
+        wall_time_s=time.perf_counter() - t0,
+        history=tuple(history),
+        solver_info=info,
+    )

@@ -1,0 +1,321 @@
+"""Figures of a plan in the style of the paper's Section VI (Figs. 3–5), written as PNG files.
+
+Headless: uses matplotlib's object API with the Agg canvas only (no pyplot, no global backend
+switch, nothing shown). Every file is written atomically: rendered to a temp file in the target
+folder, then renamed over the destination, so readers never see a half-written PNG.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
+
+from planner.dynamics import pair_indices
+from planner.plan import IterationRecord, PlanResult
+from planner.scenario import Bounds
+
+#: Pairs drawn individually only below this count, or when they come within ``near_factor·d``.
+_ALL_PAIRS_MAX = 15
+#: Values ≤ this are drawn at this floor on the log axes of the convergence figure.
+_LOG_FLOOR = 1e-9
+_DPI = 120
+
+
+def _new_figure(width_in: float, height_in: float) -> Figure:
+    fig = Figure(figsize=(width_in, height_in), dpi=_DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save_atomic(fig: Figure, path: str | Path) -> Path:
+    """Render ``fig`` as PNG to ``path`` via a temp file in the same folder and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=_DPI)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _check_positions(positions_m: np.ndarray, n_samples: int | None = None) -> np.ndarray:
+    p = np.asarray(positions_m, dtype=float)
+    if p.ndim != 3 or p.shape[2] != 3:
+        raise ValueError(f"positions_m must have shape (N, M, 3), got {p.shape}")
+    if n_samples is not None and p.shape[1] != n_samples:
+        raise ValueError(f"positions_m has {p.shape[1]} samples but times_s has {n_samples}")
+    return p
+
+
+def plot_pairwise_distance(
+    times_s: np.ndarray,
+    positions_m: np.ndarray,
+    separation_m: float,
+    path: str | Path,
+    title: str = "Pairwise distance",
+    ids: Sequence[str] | None = None,
+    near_factor: float = 3.0,
+) -> Path:
+    """Distance of every vehicle pair over time (paper Fig. 3) with the separation limit.
+
+    With more than 15 pairs only pairs that come within ``near_factor·separation_m`` are drawn
+    (thin lines); the minimum over all pairs is always drawn as a bold envelope.
+
+    Parameters
+    ----------
+    times_s : (M,) sample times [s].
+    positions_m : (N, M, 3) positions at those times, ENU [m].
+    separation_m : d, the required minimum distance [m] (dashed horizontal line).
+    path : PNG file to write.
+    title : figure title.
+    ids : (N,) vehicle ids, used to label the pairs when few are drawn.
+    near_factor : pairs closer than ``near_factor·d`` at some time are drawn when there are many.
+
+    Returns
+    -------
+    Path of the PNG written.
+
+    Raises
+    ------
+    ValueError
+        Shapes disagree (``positions_m`` not ``(N, len(times_s), 3)``) or fewer than 2 vehicles.
+    """
+    t = np.asarray(times_s, dtype=float)
+    if t.ndim != 1:
+        raise ValueError(f"times_s must have shape (M,), got {t.shape}")
+    p = _check_positions(positions_m, len(t))
+    n = p.shape[0]
+    if n < 2:
+        raise ValueError("pairwise distance needs at least 2 vehicles")
+    if ids is not None and len(ids) != n:
+        raise ValueError(f"ids has {len(ids)} entries for {n} vehicles")
+    ii, jj = pair_indices(n)
+    dist = np.linalg.norm(p[ii] - p[jj], axis=2)  # (P, M)
+    envelope = dist.min(axis=0)
+    if len(ii) <= _ALL_PAIRS_MAX:
+        shown = np.arange(len(ii))
+    else:
+        shown = np.flatnonzero(dist.min(axis=1) < near_factor * separation_m)
+
+    fig = _new_figure(7.0, 4.2)
+    ax = fig.add_subplot()
+    label_pairs = ids is not None and len(shown) <= 10
+    for q in shown:
+        label = f"{ids[ii[q]]}–{ids[jj[q]]}" if label_pairs else None
+        ax.plot(t, dist[q], lw=0.8, alpha=0.7, label=label)
+    ax.plot(t, envelope, color="black", lw=2.2, label="minimum over all pairs")
+    ax.axhline(separation_m, color="red", ls="--", lw=1.2, label=f"d = {separation_m:g} m")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("distance between vehicles [m]")
+    if len(shown) < len(ii):
+        title += f"\n({len(shown)} of {len(ii)} pairs come within {near_factor:g}·d; shown)"
+    ax.set_title(title, fontsize=10)
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right", ncol=2 if label_pairs else 1)
+    fig.tight_layout()
+    return _save_atomic(fig, path)
+
+
+def _log_values(values: Sequence[float]) -> np.ndarray:
+    return np.maximum(np.abs(np.asarray(values, dtype=float)), _LOG_FLOOR)
+
+
+def plot_convergence(
+    history: Sequence[IterationRecord], path: str | Path, epsilon: float | None = None
+) -> Path:
+    """DCA convergence (paper Fig. 4): max slack, |δ_m| and τ_m per iteration.
+
+    Parameters
+    ----------
+    history : iteration records, in order (non-empty).
+    path : PNG file to write.
+    epsilon : ε of the stopping rule, drawn as a dashed line on the |δ| panel if given.
+
+    Returns
+    -------
+    Path of the PNG written. Values ≤ 1e-9 are drawn at 1e-9 on the log axes.
+
+    Raises
+    ------
+    ValueError
+        Empty history.
+    """
+    if len(history) == 0:
+        raise ValueError("convergence plot needs at least one iteration record")
+    it = np.array([h.iteration for h in history], dtype=float)
+    fig = _new_figure(7.0, 7.0)
+    ax_s, ax_d, ax_t = fig.subplots(3, 1, sharex=True)
+
+    ax_s.semilogy(it, _log_values([h.max_slack for h in history]), "o-", ms=3)
+    ax_s.set_ylabel("max slack s [m]")
+    ax_s.set_title("Penalty DCA convergence", fontsize=10)
+
+    with_delta = [(h.iteration, h.delta) for h in history if h.delta is not None]
+    if with_delta:
+        ax_d.semilogy(
+            [w[0] for w in with_delta], _log_values([w[1] for w in with_delta]), "o-", ms=3,
+            color="tab:orange",
+        )
+    if epsilon is not None:
+        ax_d.axhline(epsilon, color="red", ls="--", lw=1.0, label=f"ε = {epsilon:g}")
+        ax_d.legend(fontsize=8)
+    ax_d.set_yscale("log")
+    ax_d.set_ylabel("|δ_m| [cost]")
+
+    ax_t.semilogy(it, [h.tau for h in history], "o-", ms=3, color="tab:green")
+    ax_t.set_ylabel("penalty τ_m")
+    ax_t.set_xlabel("DCA iteration")
+    ax_t.xaxis.set_major_locator(MaxNLocator(integer=True))
+    for ax in (ax_s, ax_d, ax_t):
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    return _save_atomic(fig, path)
+
+
+def _bounds_arrays(bounds: Bounds | tuple[Sequence[float], Sequence[float]]) -> tuple:
+    if isinstance(bounds, Bounds):
+        return np.asarray(bounds.min, dtype=float), np.asarray(bounds.max, dtype=float)
+    lo, hi = bounds
+    return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+
+
+def plot_trajectories(
+    positions_m: np.ndarray,
+    ids: Sequence[str],
+    bounds: Bounds | tuple[Sequence[float], Sequence[float]],
+    path_3d: str | Path,
+    path_top: str | Path,
+    starts_m: np.ndarray | None = None,
+    goals_m: np.ndarray | None = None,
+) -> tuple[Path, Path]:
+    """Trajectories in a 3-D view and a top view (x east, y north), paper Fig. 5 style.
+
+    Parameters
+    ----------
+    positions_m : (N, K, 3) positions, ENU [m].
+    ids : (N,) vehicle ids for the legend.
+    bounds : geofence as a :class:`~planner.scenario.Bounds` or ``(min (3,), max (3,))`` [m].
+    path_3d, path_top : PNG files to write.
+    starts_m, goals_m : (N, 3) start (circle) and goal (star) markers [m]; default: the first and
+        last trajectory points.
+
+    Returns
+    -------
+    ``(path_3d, path_top)`` written.
+
+    Raises
+    ------
+    ValueError
+        Shapes disagree.
+    """
+    p = _check_positions(positions_m)
+    n = p.shape[0]
+    if len(ids) != n:
+        raise ValueError(f"ids has {len(ids)} entries for {n} vehicles")
+    starts = p[:, 0] if starts_m is None else np.asarray(starts_m, dtype=float)
+    goals = p[:, -1] if goals_m is None else np.asarray(goals_m, dtype=float)
+    if starts.shape != (n, 3) or goals.shape != (n, 3):
+        raise ValueError(f"starts_m and goals_m must have shape ({n}, 3)")
+    lo, hi = _bounds_arrays(bounds)
+    colours = [f"C{i % 10}" if n <= 10 else _tab20(i) for i in range(n)]
+
+    fig = _new_figure(7.5, 6.0)
+    ax = fig.add_subplot(projection="3d")
+    for i in range(n):
+        ax.plot(p[i, :, 0], p[i, :, 1], p[i, :, 2], color=colours[i], lw=1.2, label=ids[i])
+    ax.scatter(*starts.T, marker="o", color=colours, s=18, depthshade=False)
+    ax.scatter(*goals.T, marker="*", color=colours, s=50, depthshade=False)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    ax.set_zlabel("z up [m]")
+    ax.set_title("Trajectories (o start, * goal)", fontsize=10)
+    ax.legend(fontsize=6, loc="upper left", ncol=1 + n // 8)
+    out_3d = _save_atomic(fig, path_3d)
+
+    fig = _new_figure(6.5, 6.0)
+    ax = fig.add_subplot()
+    for i in range(n):
+        ax.plot(p[i, :, 0], p[i, :, 1], color=colours[i], lw=1.2, label=ids[i])
+    ax.scatter(starts[:, 0], starts[:, 1], marker="o", color=colours, s=18, zorder=3)
+    ax.scatter(goals[:, 0], goals[:, 1], marker="*", color=colours, s=50, zorder=3)
+    ax.plot([lo[0], hi[0], hi[0], lo[0], lo[0]], [lo[1], lo[1], hi[1], hi[1], lo[1]],
+            color="grey", ls=":", lw=1.0)
+    ax.set_xlabel("x east [m]")
+    ax.set_ylabel("y north [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title("Top view (o start, * goal)", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=6, loc="best", ncol=1 + n // 8)
+    fig.tight_layout()
+    out_top = _save_atomic(fig, path_top)
+    return out_3d, out_top
+
+
+def _tab20(i: int) -> tuple[float, float, float, float]:
+    from matplotlib import colormaps
+
+    return colormaps["tab20"](i % 20)
+
+
+def plot_plan(result: PlanResult, out_dir: str | Path) -> list[Path]:
+    """All figures of a plan: ``distance.png`` (if ≥ 2 vehicles), ``convergence.png`` (if there is
+    a history), ``trajectories_3d.png`` and ``trajectories_top.png`` in ``out_dir``.
+
+    Times are ``k·dt_s`` for the plan points k = 0..K−1 (the first point at t = 0).
+
+    Returns
+    -------
+    The PNG files written, in the order above.
+
+    Raises
+    ------
+    ValueError
+        The plan has no trajectories (e.g. MICP ended without an incumbent).
+    """
+    if not result.has_trajectories:
+        raise ValueError(
+            f"cannot plot plan of {result.scenario.name!r}: it has no trajectories "
+            f"(method {result.method.value}, status {result.status.value})"
+        )
+    out = Path(out_dir)
+    sc = result.scenario
+    p = result.positions_m
+    times = np.arange(p.shape[1], dtype=float) * sc.horizon.dt_s
+    label = f"{sc.name}, {result.method.value}"
+    written: list[Path] = []
+    if sc.n_vehicles >= 2:
+        written.append(
+            plot_pairwise_distance(
+                times, p, sc.separation_m, out / "distance.png",
+                title=f"Pairwise distance — {label}", ids=sc.ids,
+            )
+        )
+    if result.history:
+        written.append(
+            plot_convergence(result.history, out / "convergence.png", sc.planner.epsilon)
+        )
+    written.extend(
+        plot_trajectories(
+            p, sc.ids, sc.bounds_m, out / "trajectories_3d.png", out / "trajectories_top.png",
+            starts_m=sc.starts_m, goals_m=sc.goals_m,
+        )
+    )
+    return written

@@ -1,0 +1,50 @@
+"""``plan(scenario, method=...)``: the one entry point that runs a planning method."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from planner.errors import OptionError
+from planner.plan import IterationRecord, Method, PlanResult
+from planner.scenario import Scenario
+
+
+def plan(
+    scenario: Scenario,
+    method: Method | str = Method.DCA,
+    *,
+    time_limit_s: float | None = None,
+    progress: Callable[[IterationRecord], None] | None = None,
+    micp_levels: int = 2,
+) -> PlanResult:
+    """Plan collision-free trajectories for ``scenario``.
+
+    Args:
+        scenario: a validated scenario (see :func:`planner.load_scenario`).
+        method: ``dca`` (penalty DC algorithm, default) or ``micp`` (mixed-integer baseline).
+        time_limit_s: wall-time limit [s]; DCA stops after the iteration that passes it, MICP
+            hands it to SCIP (default 300 s for MICP, none for DCA).
+        progress: DCA only, called with each iteration's record.
+        micp_levels: MICP only, polyhedral approximation level L (2 = the paper's cube).
+
+    Raises:
+        OptionError: unknown method or invalid option value.
+    """
+    try:
+        method = Method(method)
+    except ValueError:
+        choices = ", ".join(m.value for m in Method)
+        raise OptionError("method", f"unknown method {method!r} (choose {choices})") from None
+    if time_limit_s is not None and not time_limit_s > 0:
+        raise OptionError("time_limit_s", f"must be positive, got {time_limit_s}")
+    if method is Method.DCA:
+        from planner.dca import solve_dca
+
+        return solve_dca(scenario, time_limit_s=time_limit_s, progress=progress)
+    from planner.micp import solve_micp
+
+    return solve_micp(
+        scenario,
+        time_limit_s=300.0 if time_limit_s is None else time_limit_s,
+        levels=micp_levels,
+    )
