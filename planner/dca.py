@@ -9,6 +9,8 @@ iteration replaces the concave ``−‖p_i − p_j‖`` by its linearisation at 
 where ``n̂_ijk = (x̂_ik − x̂_jk)/‖x̂_ik − x̂_jk‖`` (the constant terms of the linearisation cancel:
 ``g(x̂) − ∇g(x̂)·x̂ = 0``).  Because ‖·‖ is convex, a point meeting a linearised constraint with
 ``s = 0`` meets the true one, so a zero-slack solution is collision-free at every plan point.
+With ``intersample: on`` (default) the cuts sit at each pair's closest approach between plan
+points instead (see :mod:`planner.cuts`), which makes the plan safe in continuous time.
 τ grows as ``τ_{m+1} = min(μ τ_m, τ_max)``; the loop stops when ``τ = τ_max`` and
 ``|δ_m| ≤ ε`` with ``δ_m`` the change of ``f0 + τ Σ s`` between consecutive iterations.
 """
@@ -18,17 +20,17 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import cvxpy as cp
 import numpy as np
-import scipy.sparse as sp
 
 from planner.convex import ConvexModel, build_convex_model
-from planner.dynamics import objective_terms, pair_indices
+from planner.cuts import CutSet, Linearisation, straight_line_state
+from planner.dynamics import objective_terms
 from planner.errors import SolverError
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
-from planner.scenario import CutPolicy, Scenario
+from planner.scenario import CutPolicy, Intersample, Scenario
+from planner.trajectory import SwarmTrajectory, continuous_min_separation
 
 log = logging.getLogger(__name__)
 
@@ -50,57 +52,6 @@ _USABLE_STATUS = {
     cp.USER_LIMIT: False,
     cp.SOLVER_ERROR: False,
 }
-
-
-@dataclass(frozen=True)
-class CollisionRows:
-    """The pair-steps that get a collision constraint (all pairs, every free plan point)."""
-
-    i: np.ndarray
-    """(M,) first vehicle of each pair-step."""
-    j: np.ndarray
-    """(M,) second vehicle, ``j > i``."""
-    k: np.ndarray
-    """(M,) plan point index 1..K−2 (start and goal points are fixed and already separated)."""
-    difference: sp.csr_matrix
-    """(M, N·K) sparse map from stacked positions to ``p_ik − p_jk``."""
-
-    @classmethod
-    def all_pairs(cls, n: int, steps: int) -> CollisionRows:
-        """Every pair ``i < j`` at every free step ``k = 1..K−2``."""
-        pi, pj = pair_indices(n)
-        ks = np.arange(1, steps - 1)
-        i = np.repeat(pi, len(ks))
-        j = np.repeat(pj, len(ks))
-        k = np.tile(ks, len(pi))
-        m = len(i)
-        data = np.concatenate([np.ones(m), -np.ones(m)])
-        rows = np.concatenate([np.arange(m), np.arange(m)])
-        cols = np.concatenate([i * steps + k, j * steps + k])
-        diff = sp.csr_matrix((data, (rows, cols)), shape=(m, n * steps))
-        return cls(i=i, j=j, k=k, difference=diff)
-
-    def __len__(self) -> int:
-        return len(self.i)
-
-    def normals(self, positions: np.ndarray) -> np.ndarray:
-        """(M, 3) unit gradients ``n̂`` of ``‖p_i − p_j‖`` at ``positions`` (N, K, 3).
-
-        Coincident points (gradient undefined) get a fixed pseudo-random direction.
-        """
-        delta = positions[self.i, self.k] - positions[self.j, self.k]
-        norm = np.linalg.norm(delta, axis=1)
-        bad = norm < 1e-9
-        if np.any(bad):
-            rng = np.random.default_rng(PERTURBATION_SEED + 1)
-            fallback = rng.normal(size=(int(bad.sum()), 3))
-            delta[bad] = fallback
-            norm[bad] = np.linalg.norm(fallback, axis=1)
-        return delta / norm[:, None]
-
-    def distances(self, positions: np.ndarray) -> np.ndarray:
-        """(M,) true distances ``‖p_ik − p_jk‖`` [m]."""
-        return np.linalg.norm(positions[self.i, self.k] - positions[self.j, self.k], axis=1)
 
 
 def initial_guess(scenario: Scenario) -> np.ndarray:
@@ -125,21 +76,27 @@ def initial_guess(scenario: Scenario) -> np.ndarray:
 class _Subproblem:
     """One convex subproblem family P^m_τ in cvxpy."""
 
-    def __init__(self, scenario: Scenario, rows: CollisionRows) -> None:
+    def __init__(self, scenario: Scenario, cuts: CutSet) -> None:
         self.scenario = scenario
-        self.rows = rows
+        self.cuts = cuts
         self.model: ConvexModel = build_convex_model(scenario)
-        self.slack = cp.Variable(len(rows), nonneg=True, name="s") if len(rows) else None
+        self.slack = cp.Variable(len(cuts), nonneg=True, name="s") if len(cuts) else None
+        # Stacked difference rows Δp, Δv, Δf/m of every cut, shared by all linearisations.
+        self._dp = cuts.diff @ self.model.P
+        self._dv = cuts.diff @ self.model.V if cuts.uses_velocity else None
+        self._df = cuts.diff_scaled @ self.model.F if cuts.uses_velocity else None
 
-    def _cut(self, normals: cp.Expression | np.ndarray, index: np.ndarray | None = None):
-        d = self.scenario.separation_m
-        diff = self.rows.difference @ self.model.P
-        if index is not None:
-            diff = diff[index]
+    def _cut(self, a_p, a_v, a_f, index: np.ndarray | None = None) -> cp.Constraint:
+        def rows(expr: cp.Expression) -> cp.Expression:
+            return expr if index is None else expr[index]
+
+        lhs = cp.multiply(a_p, rows(self._dp))
+        if self._dv is not None:
+            lhs = lhs + cp.multiply(a_v, rows(self._dv)) + cp.multiply(a_f, rows(self._df))
         s = self.slack if index is None else self.slack[index]
-        return cp.sum(cp.multiply(normals, diff), axis=1) >= d - s
+        return cp.sum(lhs, axis=1) >= self.scenario.separation_m - s
 
-    def solve(self, normal_sets: list[np.ndarray], tau: float) -> tuple[float, str]:
+    def solve(self, lins: list[Linearisation], tau: float, iteration: int) -> tuple[float, str]:
         raise NotImplementedError
 
     def _run(self, problem: cp.Problem, iteration: int) -> tuple[float, str]:
@@ -147,47 +104,59 @@ class _Subproblem:
             problem.solve(solver=cp.CLARABEL)
         except cp.error.SolverError as err:
             raise SolverError("CLARABEL", str(err), iteration) from err
-        status = problem.status
         stats = problem.solver_stats
         solve_time = float(stats.solve_time) if stats and stats.solve_time else 0.0
-        return solve_time, status
+        return solve_time, problem.status
 
 
 class _LatestSubproblem(_Subproblem):
-    """Cut policy ``latest``: one DPP problem, only the normals and τ change (no recompiling)."""
+    """Cut policy ``latest``: one DPP problem; only cut coefficients and τ change."""
 
-    def __init__(self, scenario: Scenario, rows: CollisionRows) -> None:
-        super().__init__(scenario, rows)
+    def __init__(self, scenario: Scenario, cuts: CutSet) -> None:
+        super().__init__(scenario, cuts)
         self.tau = cp.Parameter(nonneg=True, name="tau")
         constraints = list(self.model.constraints)
         objective = self.model.f0
-        if len(rows):
-            self.normal_param = cp.Parameter((len(rows), 3), name="n")
-            constraints.append(self._cut(self.normal_param))
+        if len(cuts):
+            m = len(cuts)
+            self.a_p = cp.Parameter((m, 3), name="a_p")
+            self.a_v = cp.Parameter((m, 3), name="a_v")
+            self.a_f = cp.Parameter((m, 3), name="a_f")
+            constraints.append(self._cut(self.a_p, self.a_v, self.a_f))
             objective = objective + self.tau * cp.sum(self.slack)
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
 
-    def solve(self, normal_sets: list[np.ndarray], tau: float, iteration: int = 0):
+    def solve(self, lins: list[Linearisation], tau: float, iteration: int) -> tuple[float, str]:
         self.tau.value = tau
-        if len(self.rows):
-            self.normal_param.value = normal_sets[-1]
+        if len(self.cuts):
+            self.a_p.value = lins[-1].a_p
+            self.a_v.value = lins[-1].a_v
+            self.a_f.value = lins[-1].a_f
         return self._run(self.problem, iteration)
 
 
 class _AccumulateSubproblem(_Subproblem):
-    """Cut policy ``accumulate``: every visited linearisation, sharing one slack per pair-step."""
+    """Cut policy ``accumulate``: every visited linearisation, one slack per pair-step."""
 
-    def solve(self, normal_sets: list[np.ndarray], tau: float, iteration: int = 0):
+    def solve(self, lins: list[Linearisation], tau: float, iteration: int) -> tuple[float, str]:
         constraints = list(self.model.constraints)
         objective = self.model.f0
-        if len(self.rows):
-            m = len(self.rows)
-            stacked = np.concatenate(normal_sets)
-            index = np.tile(np.arange(m), len(normal_sets))
-            constraints.append(self._cut(stacked, index))
+        if len(self.cuts):
+            index = np.tile(np.arange(len(self.cuts)), len(lins))
+            stacked = [np.concatenate([getattr(lin, a) for lin in lins]) for a in
+                       ("a_p", "a_v", "a_f")]
+            constraints.append(self._cut(*stacked, index=index))
             objective = objective + tau * cp.sum(self.slack)
         problem = cp.Problem(cp.Minimize(objective), constraints)
         return self._run(problem, iteration)
+
+
+def _continuous_gap(scenario: Scenario, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> float:
+    """How far [m] the continuous trajectories of an iterate fall short of ``d`` (≤ 0: safe)."""
+    traj = SwarmTrajectory(
+        scenario.ids, scenario.horizon.dt_s, scenario.discretization, p, v, f, scenario.mass_kg
+    )
+    return scenario.separation_m - continuous_min_separation(traj)[0]
 
 
 def solve_dca(
@@ -209,24 +178,30 @@ def solve_dca(
     """
     t0 = time.perf_counter()
     opts = scenario.planner
-    rows = CollisionRows.all_pairs(scenario.n_vehicles, scenario.horizon.steps)
+    intersample = opts.intersample is Intersample.ON
+    cuts = CutSet(scenario, intersample=intersample)
     cls = _LatestSubproblem if opts.cuts is CutPolicy.LATEST else _AccumulateSubproblem
-    sub = cls(scenario, rows)
+    sub = cls(scenario, cuts)
 
-    point = initial_guess(scenario)
-    normal_sets: list[np.ndarray] = []
+    p = initial_guess(scenario)
+    v, f = straight_line_state(p, scenario.horizon.dt_s)
+    lins: list[Linearisation] = []
     history: list[IterationRecord] = []
     tau = opts.tau0
     prev_merit: float | None = None
     solution: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     status = PlanStatus.MAX_ITERATIONS
-    info: dict[str, object] = {"cuts_policy": opts.cuts.value, "pair_steps": len(rows)}
+    info: dict[str, object] = {
+        "cuts_policy": opts.cuts.value,
+        "intersample": opts.intersample.value,
+        "pair_steps": len(cuts),
+    }
     max_slack = 0.0
 
     for m in range(opts.max_iterations):
-        if len(rows):
-            normal_sets.append(rows.normals(point))
-        solve_time, cvx_status = sub.solve(normal_sets, tau, iteration=m + 1)
+        if len(cuts):
+            lins.append(cuts.linearise(p, v, f))
+        solve_time, cvx_status = sub.solve(lins, tau, iteration=m + 1)
         if not _USABLE_STATUS.get(cvx_status, False):
             first = m == 0 and cvx_status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
             status = PlanStatus.INFEASIBLE if first else PlanStatus.SOLVER_ERROR
@@ -241,7 +216,7 @@ def solve_dca(
             log.warning("iteration %d: Clarabel reports an inaccurate solution", m + 1)
         p, v, f = sub.model.unstack()
         solution = (p, v, f)
-        slack = np.maximum(np.asarray(sub.slack.value), 0.0) if len(rows) else np.zeros(0)
+        slack = np.maximum(np.asarray(sub.slack.value), 0.0) if len(cuts) else np.zeros(0)
         max_slack = float(slack.max(initial=0.0))
         f0 = objective_terms(scenario, p, f).total
         penalty = tau * float(slack.sum())
@@ -254,19 +229,20 @@ def solve_dca(
             penalty=penalty,
             max_slack=max_slack,
             delta=delta,
-            cuts=sum(len(n) for n in normal_sets) if opts.cuts is CutPolicy.ACCUMULATE
-            else len(rows),
+            cuts=len(cuts) * (len(lins) if opts.cuts is CutPolicy.ACCUMULATE else 1),
             solve_time_s=solve_time,
         )
         history.append(record)
         if progress is not None:
             progress(record)
         log.debug("iteration %d: tau=%.4g f0=%.6g max_slack=%.3g", m + 1, tau, f0, max_slack)
-        point = p
         prev_merit = merit
         if tau >= opts.tau_max and delta is not None and abs(delta) <= opts.epsilon:
-            status = PlanStatus.CONVERGED
-            break
+            # With intersample cuts the iterate must also be safe between plan points; the
+            # cuts move to the new closest approaches, so keep iterating until it is.
+            if not intersample or _continuous_gap(scenario, p, v, f) <= SLACK_TOL_M:
+                status = PlanStatus.CONVERGED
+                break
         if time_limit_s is not None and time.perf_counter() - t0 > time_limit_s:
             status = PlanStatus.TIME_LIMIT
             break

@@ -148,6 +148,24 @@ class PlanResult:
         return closest_approach(self.positions_m).distance_m
 
     @property
+    def min_separation_continuous_m(self) -> float | None:
+        """Smallest pairwise distance over continuous time between plan points [m].
+
+        Uses the continuous model of :mod:`planner.trajectory` (exact, any setpoint rate).
+        """
+        if not self.has_trajectories:
+            return None
+        from planner.trajectory import SwarmTrajectory, continuous_min_separation
+
+        return continuous_min_separation(SwarmTrajectory.from_plan(self))[0]
+
+    @property
+    def continuous_safe(self) -> bool:
+        """Every pair at least ``separation_m`` apart (within 1e-6 m) at every instant."""
+        sep = self.min_separation_continuous_m
+        return sep is not None and sep >= self.scenario.separation_m - SEPARATION_TOL_M
+
+    @property
     def feasible(self) -> bool:
         """Every pair at least ``separation_m`` apart (within 1e-6 m) at every plan point."""
         sep = self.min_separation_m
@@ -158,6 +176,7 @@ class PlanResult:
         """The ``plan.json`` document."""
         obj = self.objective
         sep = self.min_separation_m
+        sep_c = self.min_separation_continuous_m
         return {
             "format": PLAN_FORMAT,
             "scenario": self.scenario.normalised(),
@@ -172,6 +191,7 @@ class PlanResult:
             "iterations": self.iterations,
             "wall_time_s": self.wall_time_s,
             "min_separation_m": None if sep is None or math.isinf(sep) else sep,
+            "min_separation_continuous_m": None if sep_c is None or math.isinf(sep_c) else sep_c,
             "vehicles": [
                 {
                     "id": t.id,
@@ -224,7 +244,8 @@ class PlanResult:
         except FileNotFoundError:
             raise PlanFileError(str(path), "no such file") from None
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise PlanFileError(str(path), f"not readable JSON ({err.__class__.__name__})") from None
+            reason = f"not readable JSON ({err.__class__.__name__})"
+            raise PlanFileError(str(path), reason) from None
         return cls.from_dict(doc, source=str(path))
 
     @classmethod

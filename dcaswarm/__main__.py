@@ -1,0 +1,5 @@
+"""``python -m dcaswarm``."""
+
+from dcaswarm.cli import main
+
+main()

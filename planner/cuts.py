@@ -1,0 +1,121 @@
+"""Collision constraints of the DCA subproblems and their linearisation.
+
+A cut row ``r`` constrains the separation of vehicles ``i < j`` at time ``σ`` into step ``k``:
+
+    Δ_r(x) = (p_ik − p_jk) + σ (v_ik − v_jk) + c σ² (f_ik/m_i − f_jk/m_j),
+
+affine in the decision variables, with ``c = 1/2`` for zoh and ``c = 0`` for euler (see
+:mod:`planner.trajectory`). Linearising ``‖Δ_r‖`` at the iterate ``x̂`` gives the cut
+``n̂_r · Δ_r(x) ≥ d − s_r`` with ``n̂_r = Δ_r(x̂)/‖Δ_r(x̂)‖``; since ``‖·‖`` is convex,
+``‖Δ_r(x)‖ ≥ n̂_r · Δ_r(x)``, so a cut met with zero slack is met by the true distance.
+
+Two families:
+
+* ``grid`` (``intersample: off``, the paper): ``σ = 0`` at the free plan points k = 1..K−2.
+* ``intervals`` (default): one row per pair and step k = 0..K−2, placed at the time ``σ*`` of
+  the pair's closest approach on that step in the current iterate (exact, see
+  :func:`planner.trajectory.interval_closest_approach`). At a fixed point ``x̂ = x`` the cut
+  sits at the minimiser of the distance over the whole closed step, so meeting it means the
+  continuous trajectories keep ``d`` at every instant, not only at the plan points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from planner.dynamics import pair_indices
+from planner.scenario import Discretization, Scenario
+from planner.trajectory import SwarmTrajectory, interval_closest_approach
+
+#: Seed of the fixed directions used where the gradient of ‖Δ‖ is undefined (Δ = 0).
+_DEGENERATE_SEED = 20232
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """Coefficients of one set of cuts: ``Σ_axis (a_p·ΔP + a_v·ΔV + a_f·ΔF) ≥ d − s``."""
+
+    a_p: np.ndarray
+    """(M, 3) multiplies the stacked position difference rows."""
+    a_v: np.ndarray
+    """(M, 3) multiplies the velocity difference rows (σ n̂)."""
+    a_f: np.ndarray
+    """(M, 3) multiplies the mass-scaled force difference rows (c σ² n̂)."""
+
+
+class CutSet:
+    """Which pair-steps get a collision cut, and the sparse maps that build ``Δ_r``."""
+
+    def __init__(self, scenario: Scenario, intersample: bool) -> None:
+        n, steps = scenario.n_vehicles, scenario.horizon.steps
+        self.scenario = scenario
+        self.intersample = intersample
+        pi, pj = pair_indices(n)
+        ks = np.arange(0, steps - 1) if intersample else np.arange(1, steps - 1)
+        self.i = np.repeat(pi, len(ks))
+        self.j = np.repeat(pj, len(ks))
+        self.k = np.tile(ks, len(pi))
+        self.pairs = (pi, pj)
+        m = len(self.i)
+        rows = np.concatenate([np.arange(m), np.arange(m)])
+        cols = np.concatenate([self.i * steps + self.k, self.j * steps + self.k])
+        shape = (m, n * steps)
+        self.diff = sp.csr_matrix(
+            (np.concatenate([np.ones(m), -np.ones(m)]), (rows, cols)), shape=shape
+        )
+        inv_m = 1.0 / scenario.mass_kg
+        self.diff_scaled = sp.csr_matrix(
+            (np.concatenate([inv_m[self.i], -inv_m[self.j]]), (rows, cols)), shape=shape
+        )
+        self.force_coef = 0.5 if scenario.discretization is Discretization.ZOH else 0.0
+
+    def __len__(self) -> int:
+        return len(self.i)
+
+    @property
+    def uses_velocity(self) -> bool:
+        """True when cuts involve velocities and forces (intersample cuts)."""
+        return self.intersample
+
+    def _trajectory(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> SwarmTrajectory:
+        sc = self.scenario
+        return SwarmTrajectory(
+            sc.ids, sc.horizon.dt_s, sc.discretization, p, v, f, sc.mass_kg
+        )
+
+    def times(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """(M,) cut times σ_r into their steps [s] for iterate (p, v, f), each (N, K, 3)."""
+        if not self.intersample:
+            return np.zeros(len(self))
+        ap = interval_closest_approach(self._trajectory(p, v, f), self.pairs)
+        return ap.sigma_s  # ordered pair-major, step-minor like self.i/self.j/self.k
+
+    def linearise(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> Linearisation:
+        """Cut coefficients at iterate (p, v, f), each (N, K, 3)."""
+        sigma = self.times(p, v, f)
+        a = f / self.scenario.mass_kg[:, None, None]
+        i, j, k = self.i, self.j, self.k
+        s = sigma[:, None]
+        delta = (p[i, k] - p[j, k]) + s * (v[i, k] - v[j, k])
+        delta = delta + self.force_coef * s**2 * (a[i, k] - a[j, k])
+        norm = np.linalg.norm(delta, axis=1)
+        bad = norm < 1e-9
+        if np.any(bad):
+            fallback = np.random.default_rng(_DEGENERATE_SEED).normal(size=(int(bad.sum()), 3))
+            delta[bad] = fallback
+            norm[bad] = np.linalg.norm(fallback, axis=1)
+        n_hat = delta / norm[:, None]
+        return Linearisation(a_p=n_hat, a_v=s * n_hat, a_f=self.force_coef * s**2 * n_hat)
+
+
+def straight_line_state(positions_m: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Velocities and forces that make ``positions_m`` (N, K, 3) piecewise linear in time.
+
+    Used to place the first intersample cuts on the initial point.
+    """
+    v = np.zeros_like(positions_m)
+    v[:, :-1] = np.diff(positions_m, axis=1) / dt_s
+    return v, np.zeros_like(positions_m)
