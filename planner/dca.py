@@ -21,15 +21,14 @@ import logging
 import time
 from collections.abc import Callable
 
-import cvxpy as cp
 import numpy as np
 
-from planner.convex import ConvexModel, build_convex_model
 from planner.cuts import CutSet, Linearisation, straight_line_state
 from planner.dynamics import objective_terms
 from planner.errors import SolverError
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import CutPolicy, Intersample, Scenario
+from planner.subproblem import SubproblemStatus, make_subproblem
 from planner.trajectory import SwarmTrajectory, continuous_min_separation
 
 log = logging.getLogger(__name__)
@@ -40,19 +39,6 @@ SLACK_TOL_M = 1e-6
 PERTURBATION_FRACTION = 0.01
 #: Seed of the deterministic perturbation directions.
 PERTURBATION_SEED = 20231
-
-#: cvxpy status → whether the subproblem's solution can be used as the next iterate.
-_USABLE_STATUS = {
-    cp.OPTIMAL: True,
-    cp.OPTIMAL_INACCURATE: True,
-    cp.INFEASIBLE: False,
-    cp.INFEASIBLE_INACCURATE: False,
-    cp.UNBOUNDED: False,
-    cp.UNBOUNDED_INACCURATE: False,
-    cp.USER_LIMIT: False,
-    cp.SOLVER_ERROR: False,
-}
-
 
 def initial_guess(scenario: Scenario) -> np.ndarray:
     """Straight lines start→goal, bent by a small deterministic bump that breaks symmetry.
@@ -71,84 +57,6 @@ def initial_guess(scenario: Scenario) -> np.ndarray:
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     bump = PERTURBATION_FRACTION * scenario.separation_m * np.sin(np.pi * s)
     return line + bump[None, :, None] * direction[:, None, :]
-
-
-class _Subproblem:
-    """One convex subproblem family P^m_τ in cvxpy."""
-
-    def __init__(self, scenario: Scenario, cuts: CutSet) -> None:
-        self.scenario = scenario
-        self.cuts = cuts
-        self.model: ConvexModel = build_convex_model(scenario)
-        self.slack = cp.Variable(len(cuts), nonneg=True, name="s") if len(cuts) else None
-        # Stacked difference rows Δp, Δv, Δf/m of every cut, shared by all linearisations.
-        self._dp = cuts.diff @ self.model.P
-        self._dv = cuts.diff @ self.model.V if cuts.uses_velocity else None
-        self._df = cuts.diff_scaled @ self.model.F if cuts.uses_velocity else None
-
-    def _cut(self, a_p, a_v, a_f, index: np.ndarray | None = None) -> cp.Constraint:
-        def rows(expr: cp.Expression) -> cp.Expression:
-            return expr if index is None else expr[index]
-
-        lhs = cp.multiply(a_p, rows(self._dp))
-        if self._dv is not None:
-            lhs = lhs + cp.multiply(a_v, rows(self._dv)) + cp.multiply(a_f, rows(self._df))
-        s = self.slack if index is None else self.slack[index]
-        return cp.sum(lhs, axis=1) >= self.scenario.separation_m - s
-
-    def solve(self, lins: list[Linearisation], tau: float, iteration: int) -> tuple[float, str]:
-        raise NotImplementedError
-
-    def _run(self, problem: cp.Problem, iteration: int) -> tuple[float, str]:
-        try:
-            problem.solve(solver=cp.CLARABEL)
-        except cp.error.SolverError as err:
-            raise SolverError("CLARABEL", str(err), iteration) from err
-        stats = problem.solver_stats
-        solve_time = float(stats.solve_time) if stats and stats.solve_time else 0.0
-        return solve_time, problem.status
-
-
-class _LatestSubproblem(_Subproblem):
-    """Cut policy ``latest``: one DPP problem; only cut coefficients and τ change."""
-
-    def __init__(self, scenario: Scenario, cuts: CutSet) -> None:
-        super().__init__(scenario, cuts)
-        self.tau = cp.Parameter(nonneg=True, name="tau")
-        constraints = list(self.model.constraints)
-        objective = self.model.f0
-        if len(cuts):
-            m = len(cuts)
-            self.a_p = cp.Parameter((m, 3), name="a_p")
-            self.a_v = cp.Parameter((m, 3), name="a_v")
-            self.a_f = cp.Parameter((m, 3), name="a_f")
-            constraints.append(self._cut(self.a_p, self.a_v, self.a_f))
-            objective = objective + self.tau * cp.sum(self.slack)
-        self.problem = cp.Problem(cp.Minimize(objective), constraints)
-
-    def solve(self, lins: list[Linearisation], tau: float, iteration: int) -> tuple[float, str]:
-        self.tau.value = tau
-        if len(self.cuts):
-            self.a_p.value = lins[-1].a_p
-            self.a_v.value = lins[-1].a_v
-            self.a_f.value = lins[-1].a_f
-        return self._run(self.problem, iteration)
-
-
-class _AccumulateSubproblem(_Subproblem):
-    """Cut policy ``accumulate``: every visited linearisation, one slack per pair-step."""
-
-    def solve(self, lins: list[Linearisation], tau: float, iteration: int) -> tuple[float, str]:
-        constraints = list(self.model.constraints)
-        objective = self.model.f0
-        if len(self.cuts):
-            index = np.tile(np.arange(len(self.cuts)), len(lins))
-            stacked = [np.concatenate([getattr(lin, a) for lin in lins]) for a in
-                       ("a_p", "a_v", "a_f")]
-            constraints.append(self._cut(*stacked, index=index))
-            objective = objective + tau * cp.sum(self.slack)
-        problem = cp.Problem(cp.Minimize(objective), constraints)
-        return self._run(problem, iteration)
 
 
 def _continuous_gap(scenario: Scenario, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> float:
@@ -180,8 +88,7 @@ def solve_dca(
     opts = scenario.planner
     intersample = opts.intersample is Intersample.ON
     cuts = CutSet(scenario, intersample=intersample)
-    cls = _LatestSubproblem if opts.cuts is CutPolicy.LATEST else _AccumulateSubproblem
-    sub = cls(scenario, cuts)
+    sub = make_subproblem(scenario, cuts)
 
     p = initial_guess(scenario)
     v, f = straight_line_state(p, scenario.horizon.dt_s)
@@ -201,22 +108,25 @@ def solve_dca(
     for m in range(opts.max_iterations):
         if len(cuts):
             lins.append(cuts.linearise(p, v, f))
-        solve_time, cvx_status = sub.solve(lins, tau, iteration=m + 1)
-        if not _USABLE_STATUS.get(cvx_status, False):
-            first = m == 0 and cvx_status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
+        try:
+            sol = sub.solve(lins, tau)
+        except SolverError as err:
+            raise SolverError(err.solver, err.status, m + 1) from err
+        if not sol.usable:
+            first = m == 0 and sol.status is SubproblemStatus.INFEASIBLE
             status = PlanStatus.INFEASIBLE if first else PlanStatus.SOLVER_ERROR
             info["reason"] = (
                 "the dynamics, speed/force limits and geofence admit no trajectory"
                 if first
-                else f"subproblem {m + 1}: Clarabel status {cvx_status}"
+                else f"subproblem {m + 1}: solver status {sol.solver_status}"
             )
             log.warning("DCA stopped: %s", info["reason"])
             break
-        if cvx_status == cp.OPTIMAL_INACCURATE:
-            log.warning("iteration %d: Clarabel reports an inaccurate solution", m + 1)
-        p, v, f = sub.model.unstack()
+        if sol.status is SubproblemStatus.INACCURATE:
+            log.warning("iteration %d: the solver reports an inaccurate solution", m + 1)
+        p, v, f = sol.p, sol.v, sol.f
         solution = (p, v, f)
-        slack = np.maximum(np.asarray(sub.slack.value), 0.0) if len(cuts) else np.zeros(0)
+        slack = sol.slack
         max_slack = float(slack.max(initial=0.0))
         f0 = objective_terms(scenario, p, f).total
         penalty = tau * float(slack.sum())
@@ -230,7 +140,7 @@ def solve_dca(
             max_slack=max_slack,
             delta=delta,
             cuts=len(cuts) * (len(lins) if opts.cuts is CutPolicy.ACCUMULATE else 1),
-            solve_time_s=solve_time,
+            solve_time_s=sol.solve_time_s,
         )
         history.append(record)
         if progress is not None:

@@ -21,6 +21,10 @@ from planner.errors import ScenarioError
 
 #: Relative tolerance used when checking user geometry against limits (not a solver tolerance).
 _GEOMETRY_RTOL = 1e-9
+#: Upper limit on horizon.steps; beyond it (K − 1)·ΔT cannot even be computed for huge K.
+_MAX_STEPS = 1_000_000
+#: An unknown key is named as ``.key`` when it looks like this, else as ``['key']`` (repr).
+_PLAIN_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 
 def _three_numbers(value: Any) -> Any:
@@ -58,11 +62,34 @@ class CutPolicy(str, Enum):
     ACCUMULATE = "accumulate"
 
 
+class Intersample(str, Enum):
+    """Whether separation is enforced between plan points too."""
+
+    #: Cuts at each pair's closest approach on every step: safe in continuous time (default).
+    ON = "on"
+    #: Only at the K plan points, exactly as in the paper (paths may pass closer between them).
+    OFF = "off"
+
+
+def _on_off(value: Any) -> Any:
+    # YAML 1.1 reads a bare on/off as a boolean; accept both spellings.
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    return value
+
+
+class Backend(str, Enum):
+    """Which code assembles and solves the DCA's convex subproblems."""
+
+    #: cvxpy formulation, DPP-compiled once, solved by Clarabel: the readable reference.
+    CVXPY = "cvxpy"
+
+
 class Horizon(_Model):
     """Time grid of the plan: K points k = 1..K spaced ``dt_s`` apart."""
 
-    steps: Annotated[int, Field(strict=True, ge=2)]
-    """K, the number of plan points (≥ 2)."""
+    steps: Annotated[int, Field(strict=True, ge=2, le=_MAX_STEPS)]
+    """K, the number of plan points (2 ≤ K ≤ 1 000 000)."""
     dt_s: PositiveReal
     """ΔT, the step length [s]."""
 
@@ -148,6 +175,10 @@ class PlannerOptions(_Model):
     """Iteration cap; ending there gives status ``max_iterations``."""
     cuts: CutPolicy = CutPolicy.LATEST
     """Which linearisations each subproblem keeps."""
+    intersample: Annotated[Intersample, BeforeValidator(_on_off)] = Intersample.ON
+    """Continuous-time separation (``on``) or plan points only (``off``, paper-exact)."""
+    backend: Backend = Backend.CVXPY
+    """Subproblem backend."""
 
 
 class Scenario(_Model):
@@ -259,7 +290,14 @@ def _from_pydantic(err: ValidationError) -> ScenarioError:
     loc = tuple(first["loc"])
     kind = first["type"]
     if kind == "extra_forbidden":
-        return ScenarioError(_format_loc(loc), "unknown key")
+        # The last loc part is the user's key, verbatim: quote it unless it is plain, so that
+        # keys holding newlines, brackets or dots still give one unambiguous line.
+        parent, key = _format_loc(loc[:-1]), loc[-1]
+        if isinstance(key, str) and _PLAIN_KEY.fullmatch(key):
+            field = f"{parent}.{key}" if parent else key
+        else:
+            field = f"{parent}[{key!r}]"
+        return ScenarioError(field, "unknown key")
     if kind == "missing":
         return ScenarioError(_format_loc(loc), "required field missing")
     msg = first["msg"]
@@ -270,6 +308,13 @@ def _from_pydantic(err: ValidationError) -> ScenarioError:
 
 def _check_physics(sc: Scenario) -> None:
     """Semantic checks a schema cannot express. Raises ScenarioError on the first failure."""
+    # Huge (finite) inputs overflow to inf, which compares correctly; numpy's RuntimeWarning
+    # would only add lines to the one-line error the CLI prints.
+    with np.errstate(over="ignore", invalid="ignore"):
+        _check_physics_unguarded(sc)
+
+
+def _check_physics_unguarded(sc: Scenario) -> None:
     lo = np.array(sc.bounds_m.min)
     hi = np.array(sc.bounds_m.max)
     for axis in range(3):
@@ -354,7 +399,7 @@ def scenario_from_dict(doc: Any) -> Scenario:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read a scenario file (``.yaml``, ``.yml`` or ``.json``; content decides) and validate it.
+    """Read a scenario file and validate it: ``.json`` is parsed as JSON, anything else as YAML.
 
     Raises:
         ScenarioError: the file is missing, not YAML/JSON, or fails validation; the message names
@@ -372,6 +417,8 @@ def load_scenario(path: str | Path) -> Scenario:
             doc = json.loads(text)
         else:
             doc = yaml.load(text, Loader=_Yaml12FloatLoader)  # noqa: S506 (safe loader)
+    except RecursionError:
+        raise ScenarioError("", "not valid YAML/JSON (nested too deeply)", str(path)) from None
     except (json.JSONDecodeError, yaml.YAMLError) as err:
         line = getattr(getattr(err, "problem_mark", None), "line", None)
         if line is None:

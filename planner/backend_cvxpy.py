@@ -1,0 +1,109 @@
+"""The cvxpy backend of the DCA subproblems: readable reference formulation (Clarabel solver).
+
+``latest`` cuts use one DPP problem compiled once (only the cut coefficients and τ are
+parameters); ``accumulate`` rebuilds the problem as the cut set grows.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cvxpy as cp
+import numpy as np
+
+from planner.convex import ConvexModel, build_convex_model
+from planner.cuts import CutSet, Linearisation
+from planner.errors import SolverError
+from planner.scenario import Scenario
+from planner.subproblem import SubproblemSolution, SubproblemStatus
+
+#: cvxpy's status strings → ours (explicit; anything not listed is a failure).
+STATUS_MAP = {
+    cp.OPTIMAL: SubproblemStatus.SOLVED,
+    cp.OPTIMAL_INACCURATE: SubproblemStatus.INACCURATE,
+    cp.INFEASIBLE: SubproblemStatus.INFEASIBLE,
+    cp.INFEASIBLE_INACCURATE: SubproblemStatus.INFEASIBLE,
+}
+
+
+class _CvxpySubproblem:
+    """One convex subproblem family P^m_τ in cvxpy."""
+
+    def __init__(self, scenario: Scenario, cuts: CutSet) -> None:
+        self.scenario = scenario
+        self.cuts = cuts
+        self.model: ConvexModel = build_convex_model(scenario)
+        self.slack = cp.Variable(len(cuts), nonneg=True, name="s") if len(cuts) else None
+        # Stacked difference rows Δp, Δv, Δf/m of every cut, shared by all linearisations.
+        self._dp = cuts.diff @ self.model.P
+        self._dv = cuts.diff @ self.model.V if cuts.uses_velocity else None
+        self._df = cuts.diff_scaled @ self.model.F if cuts.uses_velocity else None
+
+    def _cut(self, a_p, a_v, a_f, index: np.ndarray | None = None) -> cp.Constraint:
+        def rows(expr: cp.Expression) -> cp.Expression:
+            return expr if index is None else expr[index]
+
+        lhs = cp.multiply(a_p, rows(self._dp))
+        if self._dv is not None:
+            lhs = lhs + cp.multiply(a_v, rows(self._dv)) + cp.multiply(a_f, rows(self._df))
+        s = self.slack if index is None else self.slack[index]
+        return cp.sum(lhs, axis=1) >= self.scenario.separation_m - s
+
+    def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
+        raise NotImplementedError
+
+    def _run(self, problem: cp.Problem) -> SubproblemSolution:
+        try:
+            problem.solve(solver=cp.CLARABEL)
+        except cp.error.SolverError as err:
+            raise SolverError("CLARABEL", str(err)) from err
+        stats = problem.solver_stats
+        solve_time = float(stats.solve_time) if stats and stats.solve_time else 0.0
+        status = STATUS_MAP.get(problem.status, SubproblemStatus.FAILED)
+        if status not in (SubproblemStatus.SOLVED, SubproblemStatus.INACCURATE):
+            return SubproblemSolution(status, problem.status, solve_time)
+        p, v, f = self.model.unstack()
+        slack = np.maximum(np.asarray(self.slack.value), 0.0) if len(self.cuts) else np.zeros(0)
+        return SubproblemSolution(status, problem.status, solve_time, p, v, f, slack)
+
+
+class LatestCvxpySubproblem(_CvxpySubproblem):
+    """Cut policy ``latest``: one DPP problem; only cut coefficients and τ change."""
+
+    def __init__(self, scenario: Scenario, cuts: CutSet) -> None:
+        super().__init__(scenario, cuts)
+        self.tau = cp.Parameter(nonneg=True, name="tau")
+        constraints = list(self.model.constraints)
+        objective = self.model.f0
+        if len(cuts):
+            m = len(cuts)
+            self.a_p = cp.Parameter((m, 3), name="a_p")
+            self.a_v = cp.Parameter((m, 3), name="a_v")
+            self.a_f = cp.Parameter((m, 3), name="a_f")
+            constraints.append(self._cut(self.a_p, self.a_v, self.a_f))
+            objective = objective + self.tau * cp.sum(self.slack)
+        self.problem = cp.Problem(cp.Minimize(objective), constraints)
+
+    def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
+        self.tau.value = tau
+        if len(self.cuts):
+            self.a_p.value = lins[-1].a_p
+            self.a_v.value = lins[-1].a_v
+            self.a_f.value = lins[-1].a_f
+        return self._run(self.problem)
+
+
+class AccumulateCvxpySubproblem(_CvxpySubproblem):
+    """Cut policy ``accumulate``: every visited linearisation, one slack per pair-step."""
+
+    def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
+        constraints = list(self.model.constraints)
+        objective = self.model.f0
+        if len(self.cuts):
+            index = np.tile(np.arange(len(self.cuts)), len(lins))
+            stacked = [np.concatenate([getattr(lin, a) for lin in lins]) for a in
+                       ("a_p", "a_v", "a_f")]
+            constraints.append(self._cut(*stacked, index=index))
+            objective = objective + tau * cp.sum(self.slack)
+        problem = cp.Problem(cp.Minimize(objective), constraints)
+        return self._run(problem)

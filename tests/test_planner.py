@@ -1,0 +1,182 @@
+"""Physics and optimality of DCA plans on every shipped mission and on reference scenarios."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import Method, PlanResult, PlanStatus, load_scenario, plan
+from planner.dynamics import boundary_residual, closest_approach, dynamics_residual
+from planner.scenario import CutPolicy, Intersample, Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSIONS = sorted((ROOT / "missions").glob("*.yaml"))
+DATA = Path(__file__).parent / "data"
+
+#: Residual / limit tolerances of the contract (absolute metres, relative limits).
+TOL = 1e-6
+
+
+def with_planner(sc: Scenario, **update: object) -> Scenario:
+    """A copy of ``sc`` with planner options replaced."""
+    return sc.model_copy(update={"planner": sc.planner.model_copy(update=update)})
+
+
+@pytest.fixture(scope="session")
+def mission_plans(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[PlanResult, Path]]:
+    """Each shipped mission planned once with defaults, saved and reloaded from plan.json."""
+    out = {}
+    for path in MISSIONS:
+        result = plan(load_scenario(path))
+        saved = result.save(tmp_path_factory.mktemp(path.stem))
+        out[path.stem] = (result, saved)
+    return out
+
+
+def assert_physical(result: PlanResult) -> None:
+    """Dynamics, boundary states, limits and separation of a plan, to the contract's tolerance."""
+    sc = result.scenario
+    p, v, f = result.positions_m, result.velocities_m_s, result.forces_n
+    assert dynamics_residual(sc, p, v, f) <= TOL
+    assert boundary_residual(sc, p, v, f) <= TOL
+    speed = np.linalg.norm(v, axis=2)
+    force = np.linalg.norm(f, axis=2)
+    assert np.all(speed <= sc.max_speed_m_s[:, None] * (1 + TOL))
+    assert np.all(force <= sc.max_force_n[:, None] * (1 + TOL))
+    lo, hi = np.array(sc.bounds_m.min), np.array(sc.bounds_m.max)
+    assert np.all(p >= lo - TOL) and np.all(p <= hi + TOL)
+    n = sc.n_vehicles
+    if n > 1:
+        dist = np.linalg.norm(p[:, None] - p[None, :], axis=3)
+        dist[np.arange(n), np.arange(n)] = np.inf
+        assert dist.min() >= sc.separation_m - TOL
+
+
+@pytest.mark.parametrize("name", [p.stem for p in MISSIONS])
+def test_shipped_mission_plan_is_physical_and_safe(mission_plans, name: str) -> None:
+    result, saved = mission_plans[name]
+    assert result.status is PlanStatus.CONVERGED
+    assert_physical(result)
+    # Default planner is continuous-time safe: exact minimum between plan points too.
+    assert result.min_separation_continuous_m >= result.scenario.separation_m - TOL
+    # plan.json round trip: same trajectories, and its objective equals the recomputed one.
+    doc = json.loads(saved.read_text())
+    loaded = PlanResult.load(saved)
+    np.testing.assert_array_equal(loaded.positions_m, result.positions_m)
+    recomputed = loaded.objective
+    assert doc["objective"]["total"] == pytest.approx(recomputed.total, rel=1e-12)
+    assert doc["objective"]["force"] + doc["objective"]["goal"] == pytest.approx(
+        doc["objective"]["total"], rel=1e-12
+    )
+    assert doc["min_separation_m"] == pytest.approx(closest_approach(result.positions_m).distance_m)
+    assert doc["status"] == "converged" and doc["feasible"] is True
+    # The history ends on the stopping rule: τ at its cap and |δ| ≤ ε, zero slack.
+    last = result.history[-1]
+    opts = result.scenario.planner
+    assert last.tau == opts.tau_max and abs(last.delta) <= opts.epsilon
+    assert last.max_slack <= 1e-6
+    assert len(doc["history"]) == result.iterations
+
+
+def test_straight_lines_collide_in_every_shipped_mission() -> None:
+    """The missions are congested: flown straight at constant speed, some pair comes within d."""
+    for path in MISSIONS:
+        sc = load_scenario(path)
+        t = np.linspace(0.0, 1.0, 400)
+        lines = sc.starts_m[:, None] + t[None, :, None] * (sc.goals_m - sc.starts_m)[:, None]
+        assert closest_approach(lines).distance_m < sc.separation_m, path.name
+
+
+@pytest.mark.parametrize(
+    ("name", "reference_objective"),
+    [
+        # Reference DCA (latest cuts) and dccp reached 181.51 on random_N5 and 289.65–289.80 on
+        # swap_N5 (shared/reference/anchor-results.md); the same problem must land there.
+        ("ref_random_N5", 181.51),
+        ("ref_swap_N5", 289.65),
+    ],
+)
+def test_paper_mode_matches_reference_runs(name: str, reference_objective: float) -> None:
+    sc = load_scenario(DATA / f"{name}.yaml")
+    assert sc.planner.intersample is Intersample.OFF
+    result = plan(sc)
+    assert result.status is PlanStatus.CONVERGED
+    assert_physical(result)
+    assert result.objective.total == pytest.approx(reference_objective, rel=0.01)
+
+
+def test_paper_mode_can_pass_closer_between_samples_and_default_cannot() -> None:
+    """intersample off keeps d at plan points only; the default keeps it at every instant."""
+    sc = load_scenario(DATA / "ref_swap_N5.yaml")
+    paper = plan(sc)
+    assert paper.min_separation_m >= sc.separation_m - TOL
+    assert paper.min_separation_continuous_m < sc.separation_m - 0.1
+    safe = plan(with_planner(sc, intersample=Intersample.ON))
+    assert safe.status is PlanStatus.CONVERGED
+    assert safe.min_separation_continuous_m >= sc.separation_m - TOL
+    # Safety between samples costs something, but not much.
+    assert paper.objective.total <= safe.objective.total <= 1.05 * paper.objective.total
+
+
+def test_accumulate_policy_is_faithful_and_never_labels_collisions_converged() -> None:
+    """The paper's growing cut set: on a swap it cannot drive the slack to zero (measured)."""
+    sc = with_planner(load_scenario(DATA / "ref_swap_N5.yaml"), cuts=CutPolicy.ACCUMULATE)
+    result = plan(sc)
+    assert result.iterations >= 2
+    cuts = [h.cuts for h in result.history]
+    assert cuts == [cuts[0] * (m + 1) for m in range(len(cuts))]  # one set added per iteration
+    if result.history[-1].max_slack > 1e-6:
+        assert result.status is PlanStatus.INFEASIBLE
+        assert result.solver_info["max_slack_m"] == pytest.approx(result.history[-1].max_slack)
+        assert not result.feasible
+    else:
+        assert result.feasible
+
+
+def test_single_vehicle_needs_no_cuts_and_is_optimal_straight() -> None:
+    doc = {
+        "name": "solo",
+        "separation_m": 5.0,
+        "horizon": {"steps": 15, "dt_s": 1.0},
+        "bounds_m": {"min": [-50, -50, 0], "max": [50, 50, 50]},
+        "vehicles": [{"id": "a", "start_m": [-10, 0, 10], "goal_m": [10, 0, 10]}],
+    }
+    from planner import scenario_from_dict
+
+    result = plan(scenario_from_dict(doc))
+    assert result.status is PlanStatus.CONVERGED
+    assert_physical(result)
+    # Without neighbours the optimum flies in the start–goal line (y, z stay put).
+    assert np.abs(result.positions_m[0, :, 1:] - np.array([0, 10])).max() < 1e-5
+
+
+def test_unreachable_goal_under_force_limit_is_infeasible_not_a_crash() -> None:
+    from planner import scenario_from_dict
+
+    doc = {
+        "name": "weak",
+        "separation_m": 5.0,
+        "horizon": {"steps": 6, "dt_s": 1.0},
+        "bounds_m": {"min": [-50, -50, 0], "max": [50, 50, 50]},
+        "vehicle_defaults": {"max_speed_m_s": 10.0, "max_force_n": 0.1},
+        "vehicles": [{"id": "a", "start_m": [-20, 0, 10], "goal_m": [20, 0, 10]}],
+    }
+    result = plan(scenario_from_dict(doc))
+    assert result.status is PlanStatus.INFEASIBLE
+    assert "admit no trajectory" in result.solver_info["reason"]
+    assert not result.has_trajectories and result.objective is None
+
+
+def test_dca_beats_cube_micp(mission_plans) -> None:
+    """The paper's Table I effect: DCA's sphere constraint is less conservative than the cube."""
+    for name in ("demo_3", "paper_5"):
+        sc = load_scenario(ROOT / "missions" / f"{name}.yaml")
+        micp = plan(sc, Method.MICP, time_limit_s=120.0)
+        assert micp.has_trajectories, micp.solver_info
+        assert_physical(micp)
+        dca_paper = plan(with_planner(sc, intersample=Intersample.OFF))
+        assert dca_paper.objective.total <= micp.objective.total + 1e-6
+        assert mission_plans[name][0].objective.total <= micp.objective.total + 1e-6
