@@ -1,0 +1,176 @@
+"""Export validated setpoint streams as mission files plus a manifest.
+
+Writes, per vehicle, ``OUT/missions/<id>.plan`` (QGroundControl), ``OUT/missions/<id>.waypoints``
+(QGC WPL 110) and ``OUT/setpoints/<id>.csv`` (local NED), then ``OUT/manifest.json`` (format
+``dcaswarm-missions/1``) naming every file with its SHA-256 and the validation it came from.
+Nothing is written unless :func:`~mavlink_bridge.gate.require_validated` passes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+from mavlink_bridge.errors import ExportError, MissingHomeError
+from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins
+from mavlink_bridge.gate import VALIDATION_FILE, require_validated
+from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_mission
+from mavlink_bridge.qgc_plan import DEFAULT_CRUISE_SPEED_M_S, plan_document, write_plan
+from mavlink_bridge.setpoint_csv import write_setpoint_csv
+from mavlink_bridge.waypoints import write_waypoints
+from planner.plan import PlanResult, write_json_atomic
+from planner.trajectory import SetpointStream
+
+log = logging.getLogger(__name__)
+
+MANIFEST_FORMAT = "dcaswarm-missions/1"
+MANIFEST_FILE = "manifest.json"
+GENERATOR = "dcaswarm"
+
+
+class ExportFormat(str, Enum):
+    """Which files :func:`export_missions` writes per vehicle."""
+
+    #: QGroundControl plan, ``missions/<id>.plan``.
+    PLAN = "plan"
+    #: QGC WPL 110 waypoint list, ``missions/<id>.waypoints``.
+    WAYPOINTS = "waypoints"
+    #: Setpoint stream in local NED, ``setpoints/<id>.csv``.
+    CSV = "csv"
+
+
+ALL_FORMATS = frozenset(ExportFormat)
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What :func:`export_missions` wrote."""
+
+    manifest: Path
+    files: dict[str, Path]
+    """Path relative to OUT (posix) → file."""
+    missions: dict[str, Mission]
+    """Vehicle id → its mission."""
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _resolve_origins(origins: Any, ids: list[str], home: GeoPoint) -> dict[str, VehicleOrigin]:
+    if origins is not None and isinstance(origins, Mapping):
+        if all(isinstance(v, VehicleOrigin) for v in origins.values()):
+            unknown = sorted(set(origins) - set(ids))
+            if unknown:
+                raise ExportError("", f"origins: no vehicle {unknown[0]!r} in the scenario")
+            return {vid: origins.get(vid, VehicleOrigin.plan_origin()) for vid in ids}
+    return load_origins(origins, ids, home)
+
+
+def _formats(formats: Iterable[Any]) -> frozenset[ExportFormat]:
+    try:
+        return frozenset(ExportFormat(f) for f in formats)
+    except ValueError as err:
+        raise ExportError("", f"formats: {err}") from None
+
+
+def export_missions(
+    out_dir: str | Path,
+    plan: PlanResult,
+    streams: tuple[SetpointStream, ...] | list[SetpointStream],
+    formats: Iterable[ExportFormat | str] = ALL_FORMATS,
+    autopilot: Autopilot | str = Autopilot.PX4,
+    origins: Mapping[str, Any] | None = None,
+    end: EndAction | str = EndAction.HOLD,
+    waypoint_every_s: float | None = None,
+    max_deviation_m: float | None = None,
+    cruise_speed_m_s: float = DEFAULT_CRUISE_SPEED_M_S,
+) -> ExportResult:
+    """Write mission files for every vehicle of ``plan`` from its validated ``streams``.
+
+    Args:
+        origins: ``{id: VehicleOrigin}``, or a delivery-config mapping for
+            :func:`~mavlink_bridge.frames.load_origins`; vehicles not named use the plan origin.
+
+    Raises:
+        ValidationGateError: (a subclass) no passed validation for exactly these streams.
+        MissingHomeError: the scenario has no home.
+        OriginConfigError, MissionBuildError, ExportError: bad inputs.
+    """
+    out = Path(out_dir)
+    fmts = _formats(formats)
+    autopilot, end = Autopilot(autopilot), EndAction(end)
+    record = require_validated(out, streams)
+    sc = plan.scenario
+    if sc.home is None:
+        raise MissingHomeError(sc.name)
+    home = GeoPoint.from_home(sc.home)
+    ids = [s.vehicle_id for s in streams]
+    if ids != sc.ids:
+        raise ExportError(str(out), f"stream vehicles {ids} differ from the plan's {sc.ids}")
+    vorigins = _resolve_origins(origins, sc.ids, home)
+
+    files: dict[str, Path] = {}
+    missions: dict[str, Mission] = {}
+    vehicles = []
+    for stream in streams:
+        vid = stream.vehicle_id
+        origin = vorigins[vid]
+        mission = build_mission(
+            stream, home, origin, autopilot, end,
+            waypoint_every_s=waypoint_every_s, max_deviation_m=max_deviation_m,
+        )
+        missions[vid] = mission
+        vfiles: dict[str, str] = {}
+        if ExportFormat.PLAN in fmts:
+            doc = plan_document(mission, sc.bounds_m.min, sc.bounds_m.max, cruise_speed_m_s)
+            vfiles["plan"] = f"missions/{vid}.plan"
+            files[vfiles["plan"]] = write_plan(out / vfiles["plan"], doc)
+        if ExportFormat.WAYPOINTS in fmts:
+            vfiles["waypoints"] = f"missions/{vid}.waypoints"
+            files[vfiles["waypoints"]] = write_waypoints(out / vfiles["waypoints"], mission)
+        if ExportFormat.CSV in fmts:
+            vfiles["csv"] = f"setpoints/{vid}.csv"
+            files[vfiles["csv"]] = write_setpoint_csv(out / vfiles["csv"], stream, origin)
+        vehicles.append({
+            "id": vid,
+            "origin": origin.to_dict(),
+            "vehicle_home": mission.vehicle_home.as_list(),
+            "files": vfiles,
+            "mission": {
+                "items": len(mission.items),
+                "waypoints": len(mission.arrival_times_s),
+                "waypoint_seq": mission.waypoint_seq,
+                "arrival_times_s": mission.arrival_times_s.tolist(),
+                "leg_speeds_m_s": mission.leg_speeds_m_s.tolist(),
+                "max_deviation_m": mission.max_deviation_m,
+                "deviation_bound_m": mission.deviation_bound_m,
+            },
+        })
+        log.info("%s: %d mission items, %d waypoints", vid, len(mission.items),
+                 len(mission.arrival_times_s))
+
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "generator": GENERATOR,
+        "scenario": sc.name,
+        "autopilot": autopilot.value,
+        "end_action": end.value,
+        "rate_hz": streams[0].rate_hz if streams else None,
+        "home": {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m},
+        "validation": {
+            "file": VALIDATION_FILE,
+            "sha256": record.file_sha256,
+            "stream_sha256": record.stream_sha256,
+        },
+        "vehicles": vehicles,
+        "files": {rel: {"sha256": _sha256(p)} for rel, p in sorted(files.items())},
+    }
+    manifest_path = out / MANIFEST_FILE
+    write_json_atomic(manifest_path, manifest)
+    return ExportResult(manifest_path, files, missions)

@@ -1,0 +1,366 @@
+"""Autopilot missions (MISSION_ITEM_INT lists) from a validated setpoint stream.
+
+A mission is ``NAV_TAKEOFF`` at the start position to the start altitude, then ``NAV_WAYPOINT``
+items at chosen stream samples, each leg preceded (when its planned speed changes) by
+``DO_CHANGE_SPEED`` so it is flown on the plan's schedule, then a final hold
+(``NAV_LOITER_UNLIM``) or ``NAV_LAND`` at the goal.
+
+Altitudes (``z``, frame ``GLOBAL_RELATIVE_ALT_INT``) are metres above the *vehicle's* home, which
+is taken to be its :class:`~mavlink_bridge.frames.VehicleOrigin` (the arming point): a waypoint's
+``z`` is its AMSL altitude (pymap3d) minus the AMSL altitude of that origin. With the default
+origin this equals the plan's ENU ``z`` up to Earth curvature, ``d²/(2R)`` at a horizontal
+distance ``d`` from home (0.8 mm at 100 m); an origin raised by ``Δz`` lowers every ``z`` by
+``Δz``, so the vehicle still flies the plan's absolute altitudes.
+
+MAVLink numbers are pymavlink's ``common`` dialect constants (NAV_WAYPOINT 16, NAV_LOITER_UNLIM
+17, NAV_LAND 21, NAV_TAKEOFF 22, DO_CHANGE_SPEED 178; frames GLOBAL 0, MISSION 2,
+GLOBAL_RELATIVE_ALT_INT 6; SPEED_TYPE_GROUNDSPEED 1), checked against the installed dialect.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge.errors import MissionBuildError
+from mavlink_bridge.frames import GeoPoint, VehicleOrigin, enu_to_geodetic, vehicle_home
+from planner.trajectory import SetpointStream
+
+log = logging.getLogger(__name__)
+
+#: Default bound on the distance of every stream sample from its mission leg [m].
+DEFAULT_MAX_DEVIATION_M = 0.5
+#: A DO_CHANGE_SPEED is inserted when a leg's speed differs from the commanded one by more [m/s].
+SPEED_CHANGE_TOL_M_S = 0.1
+#: Smallest acceptance radius written [m].
+MIN_ACCEPTANCE_RADIUS_M = 0.1
+#: Legs shorter than this are flown as a hold (param1 of NAV_WAYPOINT) instead of a speed [m].
+MIN_LEG_M = 0.01
+
+
+class Autopilot(str, Enum):
+    """Which flight stack a mission is for."""
+
+    #: PX4: the mission starts at seq 0 with the first real item; home is not a mission item.
+    PX4 = "px4"
+    #: ArduPilot: seq 0 is the home position (NAV_WAYPOINT, frame GLOBAL, altitude AMSL).
+    ARDUPILOT = "ardupilot"
+
+    @property
+    def mav_autopilot(self) -> int:
+        """MAV_AUTOPILOT enum value (PX4 12, ARDUPILOTMEGA 3), as QGC's ``firmwareType``."""
+        if self is Autopilot.PX4:
+            return int(mavlink.MAV_AUTOPILOT_PX4)
+        return int(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+
+
+class EndAction(str, Enum):
+    """What a vehicle does after its last waypoint (the goal)."""
+
+    #: Hold position at the goal indefinitely (NAV_LOITER_UNLIM).
+    HOLD = "hold"
+    #: Land straight below the goal (NAV_LAND).
+    LAND = "land"
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One MISSION_ITEM_INT: the fields a mission upload sends."""
+
+    seq: int
+    frame: int
+    """MAV_FRAME: 6 (GLOBAL_RELATIVE_ALT_INT) for nav items, 2 (MISSION) for DO commands,
+    0 (GLOBAL, altitude AMSL) for ArduPilot's home item."""
+    command: int
+    """MAV_CMD."""
+    current: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    """Latitude ·1e7 (0 for DO commands)."""
+    y: int
+    """Longitude ·1e7 (0 for DO commands)."""
+    z: float
+    """Altitude [m] in ``frame`` (above the vehicle's home for frame 6; AMSL for frame 0)."""
+
+    @property
+    def lat_deg(self) -> float:
+        """Latitude [deg]."""
+        return self.x / 1e7
+
+    @property
+    def lon_deg(self) -> float:
+        """Longitude [deg]."""
+        return self.y / 1e7
+
+    @property
+    def params(self) -> tuple[float, float, float, float]:
+        """(param1, param2, param3, param4)."""
+        return (self.param1, self.param2, self.param3, self.param4)
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A vehicle's mission plus what it is meant to do when (for mission-mode validation)."""
+
+    vehicle_id: str
+    autopilot: Autopilot
+    end: EndAction
+    home: GeoPoint
+    """The plan origin (scenario home)."""
+    vehicle_home: GeoPoint
+    """The vehicle's home = its origin; relative altitudes are above this point."""
+    origin: VehicleOrigin
+    items: tuple[MissionItem, ...]
+    item_times_s: np.ndarray
+    """(len(items),) planned time each item completes [s, stream time]: takeoff 0, a waypoint its
+    arrival (for a hold waypoint, the end of the hold), DO_CHANGE_SPEED the start of its leg, the
+    final hold the goal time; NaN for ArduPilot's home item and for NAV_LAND."""
+    waypoint_enu_m: np.ndarray
+    """(W, 3) plan-frame positions of the takeoff point and every waypoint, goal last [m]."""
+    waypoint_sample: np.ndarray
+    """(W,) index of each waypoint's stream sample."""
+    arrival_times_s: np.ndarray
+    """(W,) planned arrival times [s]."""
+    leg_speeds_m_s: np.ndarray
+    """(W−1,) planned average speed of each leg: length / duration [m/s]."""
+    max_deviation_m: float
+    """Largest distance of any stream sample from its leg (achieved) [m]."""
+    max_schedule_error_m: float
+    """Largest distance of any sample from where constant-speed legs put the vehicle at its
+    time (≥ ``max_deviation_m``; ≤ the bound when waypoints come from ``max_deviation_m``) [m]."""
+    deviation_bound_m: float | None
+    """The requested bound, or None when waypoints were placed every ``waypoint_every_s``."""
+
+    @property
+    def waypoint_seq(self) -> list[int]:
+        """(W,) seq of the item reaching each waypoint (the takeoff, then each NAV_WAYPOINT)."""
+        nav = (mavlink.MAV_CMD_NAV_TAKEOFF, mavlink.MAV_CMD_NAV_WAYPOINT)
+        start = 1 if self.autopilot is Autopilot.ARDUPILOT else 0
+        return [it.seq for it in self.items[start:] if it.command in nav]
+
+    @property
+    def speed_changes(self) -> list[MissionItem]:
+        """The DO_CHANGE_SPEED items."""
+        return [it for it in self.items if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED]
+
+
+# -- waypoint selection -------------------------------------------------------------------------
+def segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances of ``points`` (n, 3) from the segment a–b (a point when a == b) [m]."""
+    ab = b - a
+    den = float(ab @ ab)
+    if den <= 0.0:
+        return np.linalg.norm(points - a, axis=-1)
+    s = np.clip((points - a) @ ab / den, 0.0, 1.0)
+    return np.linalg.norm(points - (a + s[:, None] * ab), axis=-1)
+
+
+def synchronized_distances(
+    points: np.ndarray, t_s: np.ndarray, a: np.ndarray, b: np.ndarray, ta: float, tb: float
+) -> np.ndarray:
+    """Distances of ``points`` at times ``t_s`` from where a leg a→b flown at constant speed
+    from ``ta`` to ``tb`` puts the vehicle at the same times [m]. Never less than the distance
+    from the segment, so a bound on it bounds both path and schedule deviation."""
+    s = np.clip((t_s - ta) / (tb - ta), 0.0, 1.0)
+    return np.linalg.norm(points - (a + s[:, None] * (b - a)), axis=-1)
+
+
+def select_max_deviation(
+    position_m: np.ndarray, t_s: np.ndarray, max_deviation_m: float
+) -> np.ndarray:
+    """Sample indices (sorted, first and last included) whose legs stay within the bound.
+
+    Douglas–Peucker on the 3-D positions with the *time-synchronised* distance (the vehicle
+    flies each leg at its constant average speed): a leg is split at its worst sample while
+    that sample is more than ``max_deviation_m`` from where the leg puts the vehicle at that
+    time. On return every sample is within the bound of its leg — in space (distance from the
+    segment) and in schedule. A larger bound never keeps more waypoints.
+    """
+    p = np.asarray(position_m, dtype=float)
+    t = np.asarray(t_s, dtype=float)
+    n = len(p)
+    keep = {0, n - 1}
+    stack = [(0, n - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j - i < 2:
+            continue
+        d = synchronized_distances(p[i + 1 : j], t[i + 1 : j], p[i], p[j], t[i], t[j])
+        k = int(np.argmax(d))
+        if d[k] > max_deviation_m:
+            mid = i + 1 + k
+            keep.add(mid)
+            stack.extend(((i, mid), (mid, j)))
+    return np.array(sorted(keep), dtype=int)
+
+
+def select_every(t_s: np.ndarray, every_s: float) -> np.ndarray:
+    """Indices of the first sample at or after each multiple of ``every_s``, plus the ends."""
+    t = np.asarray(t_s, dtype=float)
+    targets = np.arange(1, int(math.floor((t[-1] - t[0]) / every_s + 1e-9)) + 1) * every_s + t[0]
+    idx = np.searchsorted(t, targets - 1e-9)
+    return np.unique(np.concatenate([[0], idx[idx < len(t)], [len(t) - 1]])).astype(int)
+
+
+def path_deviation(position_m: np.ndarray, waypoint_sample: np.ndarray) -> np.ndarray:
+    """(M,) distance of every stream sample from the leg it belongs to [m]."""
+    p = np.asarray(position_m, dtype=float)
+    dev = np.zeros(len(p))
+    for i, j in zip(waypoint_sample[:-1], waypoint_sample[1:], strict=True):
+        dev[i : j + 1] = np.maximum(dev[i : j + 1], segment_distances(p[i : j + 1], p[i], p[j]))
+    return dev
+
+
+def schedule_deviation(
+    position_m: np.ndarray, t_s: np.ndarray, waypoint_sample: np.ndarray
+) -> np.ndarray:
+    """(M,) distance of every sample from where constant-speed legs put the vehicle then [m]."""
+    p, t = np.asarray(position_m, dtype=float), np.asarray(t_s, dtype=float)
+    dev = np.zeros(len(p))
+    for i, j in zip(waypoint_sample[:-1], waypoint_sample[1:], strict=True):
+        d = synchronized_distances(p[i : j + 1], t[i : j + 1], p[i], p[j], t[i], t[j])
+        dev[i : j + 1] = np.maximum(dev[i : j + 1], d)
+    return dev
+
+
+# -- mission building ---------------------------------------------------------------------------
+def _check_stream(stream: SetpointStream) -> None:
+    t, p = np.asarray(stream.t_s), np.asarray(stream.position_m)
+    if len(t) < 2 or p.shape != (len(t), 3):
+        raise MissionBuildError(stream.vehicle_id, "stream needs ≥ 2 samples of (t, 3-D position)")
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
+        raise MissionBuildError(stream.vehicle_id, "stream has non-finite samples")
+    if np.any(np.diff(t) <= 0):
+        raise MissionBuildError(stream.vehicle_id, "stream times must strictly increase")
+
+
+def _choose(
+    stream: SetpointStream, waypoint_every_s: float | None, max_deviation_m: float | None
+) -> tuple[np.ndarray, float | None]:
+    if waypoint_every_s is not None and max_deviation_m is not None:
+        raise MissionBuildError(
+            stream.vehicle_id, "give waypoint_every_s or max_deviation_m, not both"
+        )
+    if waypoint_every_s is not None:
+        if not (math.isfinite(waypoint_every_s) and waypoint_every_s > 0):
+            raise MissionBuildError(stream.vehicle_id, "waypoint_every_s must be > 0")
+        return select_every(stream.t_s, waypoint_every_s), None
+    bound = DEFAULT_MAX_DEVIATION_M if max_deviation_m is None else float(max_deviation_m)
+    if not (math.isfinite(bound) and bound > 0):
+        raise MissionBuildError(stream.vehicle_id, "max_deviation_m must be > 0")
+    return select_max_deviation(stream.position_m, stream.t_s, bound), bound
+
+
+def build_mission(
+    stream: SetpointStream,
+    home: GeoPoint | Any,
+    origin: VehicleOrigin | None = None,
+    autopilot: Autopilot = Autopilot.PX4,
+    end: EndAction = EndAction.HOLD,
+    waypoint_every_s: float | None = None,
+    max_deviation_m: float | None = None,
+) -> Mission:
+    """The mission flying ``stream`` (plan ENU) from ``home`` (the plan origin, WGS-84).
+
+    Waypoints: every ``waypoint_every_s`` seconds of the stream, or else the (time-synchronised)
+    Douglas–Peucker waypoints within ``max_deviation_m`` (default 0.5 m) of every stream sample,
+    in space and in schedule (see :func:`select_max_deviation`).
+
+    Raises:
+        MissionBuildError: bad stream or options.
+    """
+    home = home if isinstance(home, GeoPoint) else GeoPoint.from_home(home)
+    origin = origin or VehicleOrigin.plan_origin()
+    autopilot, end = Autopilot(autopilot), EndAction(end)
+    vid = stream.vehicle_id
+    _check_stream(stream)
+    sel, bound = _choose(stream, waypoint_every_s, max_deviation_m)
+    t = np.asarray(stream.t_s, dtype=float)
+    pos = np.asarray(stream.position_m, dtype=float)
+    wp, wt = pos[sel], t[sel]
+    dev = float(np.max(path_deviation(pos, sel)))
+    sched = float(np.max(schedule_deviation(pos, t, sel)))
+    leg_len = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+    leg_dur = np.diff(wt)
+    leg_speed = leg_len / leg_dur
+
+    v_home = vehicle_home(origin, home)
+    lat, lon, alt = enu_to_geodetic(wp, home)
+    rel_alt = alt - v_home.alt_m
+    xs = np.round(lat * 1e7).astype(np.int64)
+    ys = np.round(lon * 1e7).astype(np.int64)
+    if rel_alt[0] < 0.5:
+        log.warning("%s: takeoff altitude %.2f m above home is below 0.5 m", vid, rel_alt[0])
+
+    rows: list[tuple[int, int, tuple[float, float, float, float], int, int, float, float]] = []
+    nan = float("nan")
+    rel = int(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+
+    def nav(cmd: int, params: tuple[float, ...], w: int, z: float, when: float) -> None:
+        rows.append((rel, cmd, params, int(xs[w]), int(ys[w]), float(z), when))  # type: ignore
+
+    if autopilot is Autopilot.ARDUPILOT:  # ArduPilot: seq 0 is home, absolute altitude
+        rows.append((
+            int(mavlink.MAV_FRAME_GLOBAL), int(mavlink.MAV_CMD_NAV_WAYPOINT), (0.0, 0.0, 0.0, 0.0),
+            round(v_home.lat_deg * 1e7), round(v_home.lon_deg * 1e7), v_home.alt_m, nan,
+        ))
+    nav(int(mavlink.MAV_CMD_NAV_TAKEOFF), (0.0, 0.0, 0.0, nan), 0, rel_alt[0], float(wt[0]))
+    commanded: float | None = None
+    for k in range(len(leg_len)):
+        w = k + 1
+        hold = 0.0
+        if leg_len[k] < MIN_LEG_M:
+            hold = float(leg_dur[k])  # standing still: wait at the (same) point instead
+        elif commanded is None or abs(leg_speed[k] - commanded) > SPEED_CHANGE_TOL_M_S:
+            commanded = float(leg_speed[k])
+            rows.append((
+                int(mavlink.MAV_FRAME_MISSION), int(mavlink.MAV_CMD_DO_CHANGE_SPEED),
+                (float(mavlink.SPEED_TYPE_GROUNDSPEED), commanded, -1.0, 0.0), 0, 0, 0.0,
+                float(wt[k]),
+            ))
+        dev_ref = bound if bound is not None else dev
+        radius = max(MIN_ACCEPTANCE_RADIUS_M, min(0.5 * dev_ref, 0.25 * float(leg_len[k])))
+        nav(int(mavlink.MAV_CMD_NAV_WAYPOINT), (hold, radius, 0.0, nan), w, rel_alt[w],
+            float(wt[w]))
+    goal = len(wp) - 1
+    if end is EndAction.HOLD:
+        # The one item that differs between firmwares besides the home: ArduPilot rejects NaN
+        # in LOITER_UNLIM's param4 (AP_Mission::sanity_check_params allows NaN only in param4
+        # of NAV_WAYPOINT/LAND/TAKEOFF); PX4 reads NaN as "keep the current yaw mode".
+        yaw = 0.0 if autopilot is Autopilot.ARDUPILOT else nan
+        nav(int(mavlink.MAV_CMD_NAV_LOITER_UNLIM), (0.0, 0.0, 0.0, yaw), goal, rel_alt[goal],
+            float(wt[goal]))
+    else:
+        nav(int(mavlink.MAV_CMD_NAV_LAND), (0.0, 0.0, 0.0, nan), goal, 0.0, nan)
+
+    items = tuple(
+        MissionItem(seq, frame, cmd, int(seq == 0), 1, *params, x, y, z)
+        for seq, (frame, cmd, params, x, y, z, _) in enumerate(rows)
+    )
+    return Mission(
+        vehicle_id=vid,
+        autopilot=autopilot,
+        end=end,
+        home=home,
+        vehicle_home=v_home,
+        origin=origin,
+        items=items,
+        item_times_s=np.array([r[-1] for r in rows], dtype=float),
+        waypoint_enu_m=wp,
+        waypoint_sample=sel,
+        arrival_times_s=wt,
+        leg_speeds_m_s=leg_speed,
+        max_deviation_m=dev,
+        max_schedule_error_m=sched,
+        deviation_bound_m=bound,
+    )

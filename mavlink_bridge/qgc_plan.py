@@ -1,0 +1,166 @@
+"""QGroundControl ``.plan`` files (JSON), one per vehicle.
+
+Field names and values follow QGC's own writers (mavlink/qgroundcontrol):
+
+* top level ``fileType`` "Plan", ``version`` 1, ``groundStation``, ``mission``, ``geoFence``,
+  ``rallyPoints``: docs/en/qgc-dev-guide/file_formats/plan.md ("Plan File Format").
+* ``mission``: ``version`` 2, ``firmwareType`` (MAV_AUTOPILOT), ``vehicleType`` (MAV_TYPE),
+  ``cruiseSpeed``, ``hoverSpeed``, ``plannedHomePosition`` [lat, lon, AMSL alt], ``items``:
+  src/MissionManager/MissionController.cc ``MissionController::save``; ``globalPlanAltitudeMode``
+  is listed as required in plan.md. The home is *not* an item for any firmware: it is
+  ``plannedHomePosition``; QGC itself inserts it at seq 0 when uploading to ArduPilot
+  (``sendHomePositionToVehicle()`` true; MissionManager/PlanManager ``writeMissionItems``).
+* ``SimpleItem``: ``type``, ``frame``, ``command``, ``autoContinue``, ``doJumpId``, ``params``
+  (7 values: param1..4, latitude [deg], longitude [deg], altitude [m]; NaN is written as
+  ``null``, which QGC reads back as NaN via ``JsonHelper::possibleNaNJsonValue``):
+  src/MissionManager/MissionItem.cc ``MissionItem::save``/``load``. Items that specify an
+  altitude also carry ``AltitudeMode``, ``Altitude`` and ``AMSLAltAboveTerrain`` (``null`` when
+  no terrain data): src/MissionManager/SimpleMissionItem.cc ``SimpleMissionItem::save``.
+  ``AltitudeMode`` 1 is ``AltitudeModeRelative`` (QGroundControlQmlGlobal ``AltMode``:
+  Mixed 0, Relative 1, Absolute 2, CalcAboveTerrain 3, TerrainFrame 4).
+* QGC writes the non-``_INT`` frames in plan files (the plan.md examples use frame 3,
+  GLOBAL_RELATIVE_ALT), so MISSION_ITEM_INT frames 6/5 are written as 3/0 here.
+* ``geoFence``: ``version`` 2, ``circles``, ``polygons``: GeoFenceController.cc ``save``;
+  a polygon is ``{"version": 1, "inclusion": bool, "polygon": [[lat, lon], ...]}`` with
+  clockwise winding: QGCFencePolygon.cc/.h (``_jsonCurrentVersion = 1``) and plan.md.
+  Upstream QGC fence polygons have **no altitude field** (only some forks add
+  ``maxAltitude``), so the box's altitude limits are recorded in the extra key
+  ``dcaswarmAltitudeLimits`` (QGC ignores unknown keys); on the vehicle, PX4's
+  ``GF_MAX_VER_DIST`` / ArduPilot's ``FENCE_ALT_MAX`` parameters enforce them.
+* ``rallyPoints``: ``{"points": [], "version": 2}`` (plan.md).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge.frames import GeoPoint, enu_to_geodetic
+from mavlink_bridge.missions import Autopilot, Mission, MissionItem
+from planner.plan import write_text_atomic
+
+GROUND_STATION = "dcaswarm"
+PLAN_FILE_VERSION = 1
+MISSION_VERSION = 2
+GEOFENCE_VERSION = 2
+FENCE_POLYGON_VERSION = 1
+RALLY_VERSION = 2
+#: QGroundControlQmlGlobal::AltitudeModeRelative.
+ALTITUDE_MODE_RELATIVE = 1
+#: QGroundControlQmlGlobal::AltitudeModeAbsolute.
+ALTITUDE_MODE_ABSOLUTE = 2
+#: QGC's default cruise speed (fixed-wing only; unused by a quadrotor) [m/s].
+DEFAULT_CRUISE_SPEED_M_S = 15.0
+#: Extra key (not a QGC field) with the geofence box's altitude limits.
+ALTITUDE_LIMITS_KEY = "dcaswarmAltitudeLimits"
+
+#: MISSION_ITEM_INT frame → the frame QGC writes in a plan file.
+_PLAN_FRAME = {
+    int(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT): int(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT),
+    int(mavlink.MAV_FRAME_GLOBAL_INT): int(mavlink.MAV_FRAME_GLOBAL),
+}
+_ALTITUDE_FRAMES = {int(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT), int(mavlink.MAV_FRAME_GLOBAL)}
+
+
+def _num(value: float) -> float | None:
+    """A JSON number, or None (``null``) for NaN as QGC writes it."""
+    return None if math.isnan(value) else float(value)
+
+
+def simple_item(item: MissionItem, do_jump_id: int) -> dict[str, Any]:
+    """The QGC ``SimpleItem`` dict of one mission item."""
+    frame = _PLAN_FRAME.get(item.frame, item.frame)
+    is_do = item.frame == int(mavlink.MAV_FRAME_MISSION)
+    lat, lon = (0.0, 0.0) if is_do else (item.lat_deg, item.lon_deg)
+    doc: dict[str, Any] = {
+        "autoContinue": bool(item.autocontinue),
+        "command": int(item.command),
+        "doJumpId": int(do_jump_id),
+        "frame": int(frame),
+        "params": [*(_num(p) for p in item.params), lat, lon, float(item.z)],
+        "type": "SimpleItem",
+    }
+    if frame in _ALTITUDE_FRAMES:
+        doc["AMSLAltAboveTerrain"] = None
+        doc["Altitude"] = float(item.z)
+        rel = frame == int(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT)
+        doc["AltitudeMode"] = ALTITUDE_MODE_RELATIVE if rel else ALTITUDE_MODE_ABSOLUTE
+    return doc
+
+
+def fence_polygon(bounds_min: Any, bounds_max: Any, home: GeoPoint) -> list[list[float]]:
+    """The 4 corners [[lat, lon], ...] of the plan's box, clockwise seen from above (NW first)."""
+    x0, y0 = float(bounds_min[0]), float(bounds_min[1])
+    x1, y1 = float(bounds_max[0]), float(bounds_max[1])
+    corners = np.array([[x0, y1, 0.0], [x1, y1, 0.0], [x1, y0, 0.0], [x0, y0, 0.0]])
+    lat, lon, _ = enu_to_geodetic(corners, home)
+    return [[float(a), float(b)] for a, b in zip(lat, lon, strict=True)]
+
+
+def plan_document(
+    mission: Mission,
+    bounds_min: Any,
+    bounds_max: Any,
+    cruise_speed_m_s: float = DEFAULT_CRUISE_SPEED_M_S,
+    hover_speed_m_s: float | None = None,
+) -> dict[str, Any]:
+    """The ``.plan`` document of one vehicle's mission.
+
+    ``hover_speed_m_s`` defaults to the mission's mean planned speed (path length / duration);
+    QGC uses it only for time estimates, the DO_CHANGE_SPEED items set the real speeds.
+    """
+    items = list(mission.items)
+    if mission.autopilot is Autopilot.ARDUPILOT:
+        items = items[1:]  # seq 0 is home: QGC holds it in plannedHomePosition instead
+    if hover_speed_m_s is None:
+        dur = float(mission.arrival_times_s[-1] - mission.arrival_times_s[0])
+        length = float(np.sum(np.linalg.norm(np.diff(mission.waypoint_enu_m, axis=0), axis=1)))
+        hover_speed_m_s = length / dur if dur > 0 else 1.0
+    vh = mission.vehicle_home
+    return {
+        "fileType": "Plan",
+        "geoFence": {
+            "circles": [],
+            "polygons": [
+                {
+                    "inclusion": True,
+                    "polygon": fence_polygon(bounds_min, bounds_max, mission.home),
+                    "version": FENCE_POLYGON_VERSION,
+                }
+            ],
+            "version": GEOFENCE_VERSION,
+            ALTITUDE_LIMITS_KEY: {
+                "min_amsl_m": mission.home.alt_m + float(bounds_min[2]),
+                "max_amsl_m": mission.home.alt_m + float(bounds_max[2]),
+                "min_rel_home_m": mission.home.alt_m + float(bounds_min[2]) - vh.alt_m,
+                "max_rel_home_m": mission.home.alt_m + float(bounds_max[2]) - vh.alt_m,
+                "note": "plan box altitude limits; QGC fences have no altitude field, set "
+                "GF_MAX_VER_DIST (PX4) or FENCE_ALT_MAX (ArduPilot) on the vehicle",
+            },
+        },
+        "groundStation": GROUND_STATION,
+        "mission": {
+            "cruiseSpeed": float(cruise_speed_m_s),
+            "firmwareType": mission.autopilot.mav_autopilot,
+            "globalPlanAltitudeMode": ALTITUDE_MODE_RELATIVE,
+            "hoverSpeed": float(hover_speed_m_s),
+            "items": [simple_item(it, i + 1) for i, it in enumerate(items)],
+            "plannedHomePosition": vh.as_list(),
+            "vehicleType": int(mavlink.MAV_TYPE_QUADROTOR),
+            "version": MISSION_VERSION,
+        },
+        "rallyPoints": {"points": [], "version": RALLY_VERSION},
+        "version": PLAN_FILE_VERSION,
+    }
+
+
+def write_plan(path: str | Path, document: dict[str, Any]) -> Path:
+    """Write a ``.plan`` document atomically (4-space JSON like QGC's, no NaN)."""
+    path = Path(path)
+    write_text_atomic(path, json.dumps(document, indent=4, allow_nan=False) + "\n")
+    return path
