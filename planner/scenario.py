@@ -81,6 +81,8 @@ def _on_off(value: Any) -> Any:
 class Backend(str, Enum):
     """Which code assembles and solves the DCA's convex subproblems."""
 
+    #: Conic form assembled directly with numpy/scipy, solved by Clarabel's own API (default).
+    CLARABEL = "clarabel"
     #: cvxpy formulation, DPP-compiled once, solved by Clarabel: the readable reference.
     CVXPY = "cvxpy"
 
@@ -177,8 +179,8 @@ class PlannerOptions(_Model):
     """Which linearisations each subproblem keeps."""
     intersample: Annotated[Intersample, BeforeValidator(_on_off)] = Intersample.ON
     """Continuous-time separation (``on``) or plan points only (``off``, paper-exact)."""
-    backend: Backend = Backend.CVXPY
-    """Subproblem backend."""
+    backend: Backend = Backend.CLARABEL
+    """Subproblem backend: direct Clarabel (default, fast) or the cvxpy reference."""
 
 
 class Scenario(_Model):

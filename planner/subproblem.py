@@ -71,4 +71,14 @@ def make_subproblem(scenario: Scenario, cuts: CutSet) -> Subproblem:
 
         cls = LatestCvxpySubproblem if opts.cuts is CutPolicy.LATEST else AccumulateCvxpySubproblem
         return cls(scenario, cuts)
+    if opts.backend is Backend.CLARABEL:
+        from planner.backend_clarabel import (
+            AccumulateClarabelSubproblem,
+            LatestClarabelSubproblem,
+        )
+
+        latest = opts.cuts is CutPolicy.LATEST
+        return (LatestClarabelSubproblem if latest else AccumulateClarabelSubproblem)(
+            scenario, cuts
+        )
     raise OptionError("planner.backend", f"unknown backend {opts.backend!r}")

@@ -1,0 +1,136 @@
+"""The direct Clarabel backend solves the same subproblems as the cvxpy reference backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import PlanStatus, load_scenario, plan
+from planner.backend_clarabel import (
+    STATUS_MAP,
+    AccumulateClarabelSubproblem,
+    LatestClarabelSubproblem,
+)
+from planner.backend_cvxpy import AccumulateCvxpySubproblem, LatestCvxpySubproblem
+from planner.cuts import CutSet, Linearisation, straight_line_state
+from planner.dca import initial_guess
+from planner.dynamics import boundary_residual, dynamics_residual, objective_terms
+from planner.scenario import Backend, Scenario
+from planner.subproblem import SubproblemSolution, SubproblemStatus, make_subproblem
+
+ROOT = Path(__file__).resolve().parents[1]
+CASES = {
+    "demo_3": ROOT / "missions" / "demo_3.yaml",
+    "paper_5": ROOT / "missions" / "paper_5.yaml",
+    "ref_swap_N5": ROOT / "tests" / "data" / "ref_swap_N5.yaml",
+}
+#: Relative agreement of f0 + τ Σ s between the backends (both solve to Clarabel's 1e-8 gap).
+OBJ_RTOL = 1e-6
+#: Position agreement [m]. Looser than the objective: the optimum is flat along some
+#: directions, so 1e-8 in cost leaves ~1e-4 m of freedom (largest seen: 2.5e-4 m).
+POS_ATOL_M = 5e-4
+
+
+def _with_planner(sc: Scenario, **update: object) -> Scenario:
+    return sc.model_copy(update={"planner": sc.planner.model_copy(update=update)})
+
+
+def _merit(sc: Scenario, sol: SubproblemSolution, tau: float) -> float:
+    assert sol.p is not None and sol.f is not None and sol.slack is not None
+    return objective_terms(sc, sol.p, sol.f).total + tau * float(sol.slack.sum())
+
+
+def _assert_same(sc: Scenario, ref: SubproblemSolution, got: SubproblemSolution,
+                 tau: float) -> None:
+    assert ref.status is SubproblemStatus.SOLVED
+    assert got.status is SubproblemStatus.SOLVED, got.solver_status
+    assert got.p is not None and ref.p is not None and got.slack is not None
+    assert got.p.shape == ref.p.shape == (sc.n_vehicles, sc.horizon.steps, 3)
+    assert got.slack.shape == ref.slack.shape
+    assert _merit(sc, got, tau) == pytest.approx(_merit(sc, ref, tau), rel=OBJ_RTOL)
+    np.testing.assert_allclose(got.p, ref.p, rtol=0, atol=POS_ATOL_M)
+    assert dynamics_residual(sc, got.p, got.v, got.f) <= 1e-6
+    assert boundary_residual(sc, got.p, got.v, got.f) <= 1e-6
+    assert got.solve_time_s > 0
+
+
+@pytest.fixture(scope="module", params=[(name, inter) for name in CASES for inter in (False, True)],
+                ids=lambda c: f"{c[0]}-intersample_{'on' if c[1] else 'off'}")
+def case(request: pytest.FixtureRequest) -> tuple[Scenario, CutSet, Linearisation]:
+    """A scenario, its cut set and the first linearisation (as the DCA loop builds them)."""
+    name, intersample = request.param
+    sc = load_scenario(CASES[name])
+    cuts = CutSet(sc, intersample=intersample)
+    p = initial_guess(sc)
+    v, f = straight_line_state(p, sc.horizon.dt_s)
+    return sc, cuts, cuts.linearise(p, v, f)
+
+
+def test_latest_matches_cvxpy(case: tuple[Scenario, CutSet, Linearisation]) -> None:
+    sc, cuts, lin1 = case
+    ref, got = LatestCvxpySubproblem(sc, cuts), LatestClarabelSubproblem(sc, cuts)
+    first = ref.solve([lin1], 1.0)
+    _assert_same(sc, first, got.solve([lin1], 1.0), 1.0)
+    # Second solve goes through the data-update path with new cuts and τ.
+    assert first.p is not None
+    lin2 = cuts.linearise(first.p, first.v, first.f)
+    _assert_same(sc, ref.solve([lin2], 1.5), got.solve([lin2], 1.5), 1.5)
+
+
+def test_accumulate_matches_cvxpy(case: tuple[Scenario, CutSet, Linearisation]) -> None:
+    sc, cuts, lin1 = case
+    ref, got = AccumulateCvxpySubproblem(sc, cuts), AccumulateClarabelSubproblem(sc, cuts)
+    first = ref.solve([lin1], 1.0)
+    _assert_same(sc, first, got.solve([lin1], 1.0), 1.0)
+    assert first.p is not None
+    lin2 = cuts.linearise(first.p, first.v, first.f)
+    _assert_same(sc, ref.solve([lin1, lin2], 2.0), got.solve([lin1, lin2], 2.0), 2.0)
+
+
+def test_make_subproblem_selects_clarabel() -> None:
+    sc = load_scenario(CASES["demo_3"])
+    cuts = CutSet(sc, intersample=True)
+    sub = make_subproblem(_with_planner(sc, backend=Backend.CLARABEL), cuts)
+    assert isinstance(sub, LatestClarabelSubproblem)
+    sub = make_subproblem(_with_planner(sc, backend=Backend.CLARABEL, cuts="accumulate"), cuts)
+    assert isinstance(sub, AccumulateClarabelSubproblem)
+    assert Backend("clarabel") is Backend.CLARABEL
+
+
+def test_status_map_is_explicit() -> None:
+    assert STATUS_MAP["Solved"] is SubproblemStatus.SOLVED
+    assert STATUS_MAP["AlmostSolved"] is SubproblemStatus.INACCURATE
+    assert STATUS_MAP["PrimalInfeasible"] is SubproblemStatus.INFEASIBLE
+    assert STATUS_MAP["AlmostPrimalInfeasible"] is SubproblemStatus.INFEASIBLE
+    assert "MaxIterations" not in STATUS_MAP and "NumericalError" not in STATUS_MAP
+
+
+def test_infeasible_box_is_reported() -> None:
+    # Squeeze the geofence below the start altitude: Ω is empty, cuts or not.
+    sc = load_scenario(CASES["demo_3"])
+    tight = sc.model_copy(update={"bounds_m": sc.bounds_m.model_copy(
+        update={"max": (40.0, 40.0, 5.0)})})
+    cuts = CutSet(tight, intersample=False)
+    p = initial_guess(tight)
+    lin = cuts.linearise(p, *straight_line_state(p, tight.horizon.dt_s))
+    sol = LatestClarabelSubproblem(tight, cuts).solve([lin], 1.0)
+    assert sol.status is SubproblemStatus.INFEASIBLE
+    assert not sol.usable and sol.p is None
+
+
+@pytest.mark.parametrize("name", ["demo_3", "paper_5"])
+def test_plan_matches_cvxpy(name: str) -> None:
+    sc = load_scenario(CASES[name])
+    ref = plan(_with_planner(sc, backend=Backend.CVXPY))
+    got = plan(_with_planner(sc, backend=Backend.CLARABEL))
+    assert ref.status is PlanStatus.CONVERGED
+    assert got.status is PlanStatus.CONVERGED
+    last_ref, last_got = ref.history[-1], got.history[-1]
+    assert last_got.objective + last_got.penalty == pytest.approx(
+        last_ref.objective + last_ref.penalty, rel=OBJ_RTOL)
+    p = np.stack([t.position_m for t in got.trajectories])
+    v = np.stack([t.velocity_m_s for t in got.trajectories])
+    f = np.stack([t.force_n for t in got.trajectories])
+    assert dynamics_residual(sc, p, v, f) <= 1e-6
