@@ -18,6 +18,10 @@ from rich.console import Console
 from rich.markup import escape
 
 from planner.errors import PlannerError
+from sim.errors import SimError
+
+#: Library errors that mean "bad input": reported in one line with exit code 2.
+USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError)
 
 app = typer.Typer(
     add_completion=False,
@@ -48,7 +52,7 @@ def user_errors(func: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
-        except PlannerError as err:
+        except USER_ERRORS as err:
             raise fail_bad_input(str(err)) from None
 
     return wrapper  # type: ignore[return-value]
@@ -66,7 +70,7 @@ def _root(
 
 
 def _register() -> None:
-    from dcaswarm import commands_plan  # noqa: F401  (registers commands on ``app``)
+    from dcaswarm import commands_plan, commands_validate  # noqa: F401  (register commands)
 
 
 def main() -> None:

@@ -1,0 +1,153 @@
+"""``dcaswarm validate`` and ``dcaswarm run``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
+from dcaswarm.commands_plan import print_plan_summary
+from dcaswarm.pipeline import VALIDATION_FILE, ValidateOptions, run_pipeline, validate_plan
+from dcaswarm.progress import IterationPrinter
+from planner import PlanResult, load_scenario
+from planner.trajectory import sample_times
+from sim.disturbances import Disturbances
+from sim.replay import ReplayMode
+from sim.validate import ValidationReport
+
+ModeOpt = Annotated[ReplayMode, typer.Option("--mode", help="Replay mode.")]
+RateOpt = Annotated[float, typer.Option("--rate", help="Setpoint rate [Hz], 1–400.")]
+PhysicsOpt = Annotated[float, typer.Option("--physics-hz", help="Physics rate [Hz].")]
+WindOpt = Annotated[
+    tuple[float, float, float],
+    typer.Option("--wind", help="Constant wind force X Y Z, ENU [N]."),
+]
+NoiseOpt = Annotated[float, typer.Option("--noise", help="Force noise std per axis [N].")]
+LatencyOpt = Annotated[float, typer.Option("--latency", help="Setpoint latency [s].")]
+DropOpt = Annotated[float, typer.Option("--drop", help="Probability a setpoint is lost.")]
+MonteCarloOpt = Annotated[
+    int, typer.Option("--monte-carlo", help="Seeded disturbed replays; worst one reported.")
+]
+SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the disturbances.")]
+GravityOpt = Annotated[
+    bool, typer.Option("--gravity", help="Gravity on, compensated by thrust.")
+]
+
+
+def _options(
+    mode: ReplayMode,
+    rate: float,
+    physics_hz: float,
+    wind: tuple[float, float, float],
+    noise: float,
+    latency: float,
+    drop: float,
+    monte_carlo: int,
+    seed: int,
+    gravity: bool,
+) -> ValidateOptions:
+    if monte_carlo < 0:
+        from sim.errors import ReplayInputError
+
+        raise ReplayInputError("--monte-carlo", f"{monte_carlo} must be ≥ 0")
+    dist = Disturbances(
+        wind_n=wind, force_noise_std_n=noise, latency_s=latency, drop_probability=drop, seed=seed
+    )
+    return ValidateOptions(
+        mode=mode,
+        rate_hz=rate,
+        physics_hz=physics_hz,
+        gravity=gravity,
+        disturbances=dist,
+        monte_carlo_runs=monte_carlo,
+    )
+
+
+def print_report(report: ValidationReport, path: Path) -> None:
+    """The pass/fail table of a validation."""
+    table = Table(title=f"validation ({report.mode.value}, {report.rate_hz:g} Hz setpoints)")
+    for col in ("check", "result", "value", "limit"):
+        table.add_column(col)
+    for check in report.checks:
+        ok = check["passed"]
+        table.add_row(
+            check["name"],
+            "[green]pass[/]" if ok else "[bold red]FAIL[/]",
+            _fmt(check.get("value")),
+            _fmt(check.get("limit")),
+        )
+    console.print(table)
+    if report.worst_pair is not None:
+        a, b, t = report.worst_pair
+        console.print(
+            f"closest approach {report.min_separation_m:.4f} m between {a} and {b} at t = {t:.2f} s"
+            f" (required {report.required_separation_m:g} m)"
+        )
+    verdict = "[green]PASSED[/]" if report.passed else "[bold red]FAILED[/]"
+    console.print(f"{verdict}  {path}")
+
+
+def _fmt(value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return "—" if value is None else str(value)
+
+
+@app.command("validate")
+@user_errors
+def validate_command(
+    out: Annotated[Path, typer.Argument(help="Folder holding plan.json.")],
+    mode: ModeOpt = ReplayMode.TRACK,
+    rate: RateOpt = 20.0,
+    physics_hz: PhysicsOpt = 240.0,
+    wind: WindOpt = (0.0, 0.0, 0.0),
+    noise: NoiseOpt = 0.0,
+    latency: LatencyOpt = 0.0,
+    drop: DropOpt = 0.0,
+    monte_carlo: MonteCarloOpt = 0,
+    seed: SeedOpt = 0,
+    gravity: GravityOpt = False,
+) -> None:
+    """Replay OUT/plan.json's setpoint streams in pybullet; write OUT/validation.json."""
+    options = _options(mode, rate, physics_hz, wind, noise, latency, drop, monte_carlo, seed,
+                       gravity)
+    result = PlanResult.load(out)
+    folder = out if out.is_dir() else out.parent
+    if not result.has_trajectories:
+        from planner.errors import PlanFileError
+
+        raise PlanFileError(str(folder / "plan.json"), f"no trajectories (status "
+                            f"{result.status.value}): nothing to validate")
+    report = validate_plan(result, folder, options)
+    print_report(report, folder / VALIDATION_FILE)
+    if not report.passed:
+        raise typer.Exit(EXIT_FAILED)
+
+
+@app.command("run")
+@user_errors
+def run_command(
+    scenario: Annotated[Path, typer.Argument(help="Scenario file (YAML or JSON).")],
+    out: Annotated[
+        Path | None, typer.Option("-o", "--out", help="Output folder (default out/<name>/).")
+    ] = None,
+    mode: ModeOpt = ReplayMode.TRACK,
+    rate: RateOpt = 20.0,
+) -> None:
+    """Plan → sample → validate a scenario, stopping at the first failed stage."""
+    sc = load_scenario(scenario)
+    out_dir = out if out is not None else default_out_dir(sc.name)
+    options = ValidateOptions(mode=mode, rate_hz=rate)
+    sample_times(1.0, rate)  # refuse a bad --rate before the (long) planning stage
+    with IterationPrinter(console) as printer:
+        outcome = run_pipeline(sc, out_dir, options, progress=printer.update)
+    print_plan_summary(outcome.plan, outcome.plan_path)
+    if outcome.report is None:
+        raise typer.Exit(EXIT_FAILED)
+    print_report(outcome.report, out_dir / VALIDATION_FILE)
+    console.print(f"outputs in {out_dir}/ (plan.json, validation.json, figures/)")
+    if not outcome.report.passed:
+        raise typer.Exit(EXIT_FAILED)

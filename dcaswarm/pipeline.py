@@ -1,0 +1,98 @@
+"""The plan → sample → validate (→ deliver) pipeline, composing planner, sim and mavlink_bridge.
+
+Every stage reads and writes files in one output folder ``OUT``:
+``plan.json`` → ``validation.json`` + ``figures/`` (→ ``missions/``, ``setpoints/``, ...).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from planner import IterationRecord, PlanResult, Scenario
+from planner import plan as run_plan
+from planner.plan import write_json_atomic
+from planner.trajectory import DEFAULT_RATE_HZ, SetpointStream, SwarmTrajectory
+from sim.disturbances import Disturbances
+from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode
+from sim.report import write_figures
+from sim.validate import ValidationReport, monte_carlo, validate
+
+log = logging.getLogger(__name__)
+
+VALIDATION_FILE = "validation.json"
+
+
+@dataclass(frozen=True)
+class ValidateOptions:
+    """How to replay and check a plan's setpoint streams."""
+
+    mode: ReplayMode = ReplayMode.TRACK
+    """Replay mode."""
+    rate_hz: float = DEFAULT_RATE_HZ
+    """Setpoint rate of the streams that are validated (and later sent) [Hz]."""
+    physics_hz: float = DEFAULT_PHYSICS_HZ
+    """pybullet physics rate [Hz]."""
+    gravity: bool = False
+    """Simulate gravity with a thrust that compensates it (force limit applies to thrust)."""
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    """Wind, force noise, latency, drops (seeded)."""
+    monte_carlo_runs: int = 0
+    """0: one replay; N ≥ 1: N seeded disturbed replays, the worst one reported."""
+    figures: bool = True
+    """Write ``OUT/figures/``."""
+
+
+def plan_streams(result: PlanResult, rate_hz: float) -> tuple[SetpointStream, ...]:
+    """The setpoint streams of a plan at ``rate_hz``: exactly what is validated and sent."""
+    return SwarmTrajectory.from_plan(result).sample(rate_hz)
+
+
+def validate_plan(
+    result: PlanResult, out_dir: Path, options: ValidateOptions
+) -> ValidationReport:
+    """Sample, replay and check ``result``; write ``OUT/validation.json`` (and figures)."""
+    streams = plan_streams(result, options.rate_hz)
+    kwargs = {"mode": options.mode, "physics_hz": options.physics_hz, "gravity": options.gravity}
+    if options.monte_carlo_runs > 0:
+        report = monte_carlo(
+            result,
+            streams,
+            runs=options.monte_carlo_runs,
+            seed=options.disturbances.seed,
+            disturbances=options.disturbances,
+            **kwargs,
+        )
+    else:
+        report = validate(result, streams, disturbances=options.disturbances, **kwargs)
+    if options.figures:
+        write_figures(report, out_dir)  # writes OUT/figures/
+    write_json_atomic(out_dir / VALIDATION_FILE, report.to_dict())
+    return report
+
+
+@dataclass
+class RunOutcome:
+    """What ``dcaswarm run`` produced."""
+
+    plan: PlanResult
+    plan_path: Path
+    report: ValidationReport | None = None
+    """None when planning gave no collision-free plan (validation not attempted)."""
+
+
+def run_pipeline(
+    scenario: Scenario,
+    out_dir: Path,
+    options: ValidateOptions,
+    progress: Callable[[IterationRecord], None] | None = None,
+) -> RunOutcome:
+    """Plan, then validate if the plan is collision-free; stop at the first failed stage."""
+    result = run_plan(scenario, progress=progress)
+    plan_path = result.save(out_dir)
+    if not result.feasible:
+        log.warning("planning gave status %s; not validating", result.status.value)
+        return RunOutcome(result, plan_path)
+    return RunOutcome(result, plan_path, validate_plan(result, out_dir, options))

@@ -1,0 +1,41 @@
+"""Errors raised by the simulation layer.
+
+Every error ``sim`` raises on purpose derives from :class:`SimError`, so callers (the CLI, the
+send gate) can turn them into one clear line without catching unrelated bugs. Subclasses keep
+their cause as attributes, never only in the message.
+"""
+
+from __future__ import annotations
+
+
+class SimError(Exception):
+    """Base class of every deliberate simulation error."""
+
+
+class ReplayInputError(SimError):
+    """The plan, the setpoint streams or a replay option cannot be simulated as given.
+
+    Attributes:
+        field: what is wrong, e.g. ``physics_hz``, ``streams[2].vehicle_id``,
+            ``disturbances.latency_s``.
+        reason: why, without the field name.
+    """
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")
+
+
+class PhysicsBackendError(SimError):
+    """pybullet failed (could not connect, create a body, or step).
+
+    Attributes:
+        operation: the pybullet operation that failed, e.g. ``connect``.
+        reason: pybullet's own message.
+    """
+
+    def __init__(self, operation: str, reason: str) -> None:
+        self.operation = operation
+        self.reason = reason
+        super().__init__(f"pybullet {operation} failed: {reason}")

@@ -1,0 +1,330 @@
+"""Headless pybullet replay of a plan's setpoint streams: one point-mass sphere per UAV.
+
+World
+    pybullet in DIRECT mode, one rigid sphere of radius d/2 and the scenario's mass per vehicle,
+    a fixed physics step ``h = 1/physics_hz`` with one sub-step, no damping, no sleeping, and no
+    gravity unless ``gravity=True`` (then the vehicles must produce ``m g`` of thrust on +z out
+    of the same force limit). Sphere-sphere collision response is off (collision group and mask
+    0), so overlapping spheres pass through each other and never disturb the check, while
+    ``getClosestPoints`` still measures them (it ignores the filters).
+
+Exact zero-order-hold physics on bullet's integrator
+    Bullet integrates semi-implicitly, ``v ← v + h F/m; p ← p + h v``, which under a constant
+    force overshoots the exact ``p + h v + h² F/(2m)`` by ``h² F/(2m)`` every step. Keeping the
+    body's velocity offset by half a step, ``v_bullet = v − h F_prev/(2m)`` (``F_prev`` the force
+    of the step just finished), turns semi-implicit Euler into the leapfrog scheme, which is exact
+    for a force held over each physics step. Keeping the offset right when the force changes
+    from ``F_prev`` to ``F`` needs the impulse ``−h (F − F_prev)/2`` on top of ``F``, i.e. bullet
+    is given ``(F + F_prev)/2`` for that step (``F_prev = 0`` at t = 0, where the body starts
+    with the true velocity). In ``forces`` mode the force only changes at plan points, so a zoh
+    plan is reproduced to rounding error; the true velocity is read back as
+    ``v_bullet + h F_prev/(2m)``. The physics itself is untouched: an euler plan, whose positions
+    assume ``p_{k+1} = p_k + ΔT v_k``, drifts from the same forces by about ``ΔT² f/(2m)`` per step.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from planner.dynamics import pair_indices
+from planner.plan import PlanResult
+from planner.trajectory import SetpointStream, SwarmTrajectory
+from sim.controller import (
+    GRAVITY_M_S2,
+    ControllerGains,
+    demanded_force,
+    held_samples,
+    references,
+    saturate,
+)
+from sim.disturbances import Disturbances, draw
+from sim.errors import ReplayInputError
+from sim.world import World
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PHYSICS_HZ = 240.0
+MIN_PHYSICS_HZ = 10.0
+MAX_PHYSICS_HZ = 10_000.0
+#: Pairs closer than ``d·(1 + NEAR_FACTOR)`` are measured by pybullet on that physics step.
+NEAR_FACTOR = 0.05
+#: Allowed disagreement between numpy's and pybullet's centre distance [m].
+CROSSCHECK_TOL_M = 1e-6
+
+
+class ReplayMode(str, Enum):
+    """How the vehicles are driven through the plan."""
+
+    #: Open loop: the plan's force f_k is held over step k (exact zoh physics); no feedback, no
+    #: setpoints. Shows how the plan's own model differs from physics (``max_model_drift_m``).
+    FORCES = "forces"
+    #: Closed loop (default): each vehicle's PD position controller tracks its received setpoint
+    #: stream under the force limit, like an autopilot flying the mission.
+    TRACK = "track"
+    #: Waypoint missions: each vehicle flies its mission items (waypoints, speeds, acceptance
+    #: radii, holds) like a multicopter's mission mode; see :mod:`sim.mission_replay`
+    #: (``validate_missions``), which needs the routes — :func:`replay` does not fly this mode.
+    MISSION = "mission"
+
+
+@dataclass
+class ClosestPointQuery:
+    """One pybullet ``getClosestPoints`` measurement next to numpy's."""
+
+    step: int
+    i: int
+    j: int
+    numpy_m: float
+    """Centre distance from the positions read back [m]."""
+    pybullet_m: float | None
+    """Centre distance ``d + contactDistance`` reported by pybullet [m]; None if none returned."""
+
+    def agrees(self, separation_m: float) -> bool:
+        """Same distance within 1e-6 m and the same contact verdict (distance < d)."""
+        if self.pybullet_m is None:
+            return False
+        if abs(self.pybullet_m - self.numpy_m) > CROSSCHECK_TOL_M:
+            return False
+        if abs(self.numpy_m - separation_m) <= CROSSCHECK_TOL_M:
+            return True
+        return (self.pybullet_m < separation_m) == (self.numpy_m < separation_m)
+
+
+@dataclass
+class SimRun:
+    """Time series of one replay at every physics step (sample n at ``t_s[n] = n·h``)."""
+
+    mode: ReplayMode
+    physics_hz: float
+    rate_hz: float
+    gravity: bool
+    ids: list[str]
+    disturbances: Disturbances
+    gains: ControllerGains
+    t_s: np.ndarray
+    """(S+1,) times [s]."""
+    positions_m: np.ndarray
+    """(N, S+1, 3) simulated positions, ENU [m]."""
+    velocities_m_s: np.ndarray
+    """(N, S+1, 3) simulated (true) velocities [m/s]."""
+    reference_m: np.ndarray
+    """(N, S+1, 3) the plan's continuous position at the same times [m]."""
+    command_n: np.ndarray
+    """(N, S, 3) force the vehicle produced on each step (thrust, saturated), without wind and
+    noise [N]."""
+    demand_ratio: np.ndarray
+    """(N, S) unsaturated controller demand / limit (forces mode: the applied force / limit)."""
+    feedforward_ratio: np.ndarray
+    """(N, S) force the reference needs, ``‖m a_ref + m g ẑ‖`` / limit."""
+    max_force_n: np.ndarray
+    max_speed_m_s: np.ndarray
+    separation_m: float
+    """d [m]."""
+    bounds_m: tuple[np.ndarray, np.ndarray]
+    """Geofence ``(min (3,), max (3,))`` [m]."""
+    queries: list[ClosestPointQuery] = field(default_factory=list)
+    plan_point_steps: np.ndarray | None = None
+    """(K,) physics sample index of each plan point (forces mode), else None."""
+
+    @property
+    def speeds_m_s(self) -> np.ndarray:
+        """(N, S+1) speeds [m/s]."""
+        return np.linalg.norm(self.velocities_m_s, axis=-1)
+
+    @property
+    def speed_ratio(self) -> np.ndarray:
+        """(N, S+1) speed / limit."""
+        return self.speeds_m_s / self.max_speed_m_s[:, None]
+
+    @property
+    def force_ratio(self) -> np.ndarray:
+        """(N, S) produced force / limit."""
+        return np.linalg.norm(self.command_n, axis=-1) / self.max_force_n[:, None]
+
+    @property
+    def tracking_error_m(self) -> np.ndarray:
+        """(N, S+1) distance to the plan's continuous position [m]."""
+        return np.linalg.norm(self.positions_m - self.reference_m, axis=-1)
+
+
+def check_streams(plan: PlanResult, streams: Sequence[SetpointStream]) -> None:
+    """Raise :class:`ReplayInputError` unless ``streams`` are one per vehicle on a common clock
+    that spans the plan."""
+    if not plan.has_trajectories:
+        raise ReplayInputError("plan", f"has no trajectories (status {plan.status.value})")
+    sc = plan.scenario
+    if len(streams) != sc.n_vehicles:
+        raise ReplayInputError("streams", f"{len(streams)} streams for {sc.n_vehicles} vehicles")
+    t0 = np.asarray(streams[0].t_s, dtype=float)
+    for i, (s, vid) in enumerate(zip(streams, sc.ids, strict=True)):
+        if s.vehicle_id != vid:
+            raise ReplayInputError(f"streams[{i}].vehicle_id",
+                                   f"{s.vehicle_id!r}, expected {vid!r}")
+        if s.rate_hz != streams[0].rate_hz:
+            raise ReplayInputError(f"streams[{i}].rate_hz", "differs from streams[0]")
+        t = np.asarray(s.t_s, dtype=float)
+        if t.shape != t0.shape or not np.array_equal(t, t0):
+            raise ReplayInputError(f"streams[{i}].t_s", "differs from streams[0].t_s")
+        for name in ("position_m", "velocity_m_s", "acceleration_m_s2"):
+            arr = np.asarray(getattr(s, name), dtype=float)
+            if arr.shape != (len(t), 3) or not np.all(np.isfinite(arr)):
+                raise ReplayInputError(f"streams[{i}].{name}",
+                                       f"expected {len(t)}×3 finite numbers")
+    if t0.ndim != 1 or len(t0) < 2 or t0[0] != 0.0 or np.any(np.diff(t0) <= 0.0):
+        raise ReplayInputError("streams[0].t_s", "must increase from 0")
+    if abs(t0[-1] - sc.horizon.duration_s) > 1e-9 * max(1.0, sc.horizon.duration_s):
+        raise ReplayInputError(
+            "streams[0].t_s", f"ends at {t0[-1]:g} s, the plan at {sc.horizon.duration_s:g} s"
+        )
+
+
+def steps_per_plan_step(dt_s: float, physics_hz: float) -> int:
+    """Physics steps in one plan step; :class:`ReplayInputError` unless a whole number."""
+    ratio = dt_s * physics_hz
+    whole = round(ratio)
+    if whole < 1 or abs(ratio - whole) > 1e-9 * max(1.0, ratio):
+        raise ReplayInputError(
+            "physics_hz",
+            f"plan step {dt_s:g} s is not a whole number of physics steps of 1/{physics_hz:g} s"
+            f" ({ratio:g}); choose physics_hz so that dt_s·physics_hz is an integer",
+        )
+    return int(whole)
+
+
+def replay(
+    plan: PlanResult,
+    streams: Sequence[SetpointStream],
+    mode: ReplayMode | str = ReplayMode.TRACK,
+    physics_hz: float = DEFAULT_PHYSICS_HZ,
+    disturbances: Disturbances | None = None,
+    gravity: bool = False,
+    gains: ControllerGains | None = None,
+    settle_s: float = 0.0,
+) -> SimRun:
+    """Fly ``streams`` (``track``) or the plan's forces (``forces``) in pybullet.
+
+    Args:
+        settle_s: extra time after the stream ends (``track`` only), holding the last setpoint.
+
+    Raises:
+        ReplayInputError: inconsistent streams, a bad option, or (``forces``) a plan step that is
+            not a whole number of physics steps.
+        PhysicsBackendError: pybullet failed.
+    """
+    try:
+        mode = ReplayMode(mode)
+    except ValueError:
+        raise ReplayInputError("mode", f"{mode!r} is not one of "
+                               f"{', '.join(m.value for m in ReplayMode)}") from None
+    if mode is ReplayMode.MISSION:
+        raise ReplayInputError("mode", "mission mode flies waypoint routes, not streams: use "
+                               "sim.mission_replay.validate_missions")
+    physics_hz = float(physics_hz)
+    if not (math.isfinite(physics_hz) and MIN_PHYSICS_HZ <= physics_hz <= MAX_PHYSICS_HZ):
+        raise ReplayInputError("physics_hz", f"{physics_hz:g} outside "
+                               f"{MIN_PHYSICS_HZ:g}–{MAX_PHYSICS_HZ:g} Hz")
+    if not (math.isfinite(settle_s) and settle_s >= 0.0):
+        raise ReplayInputError("settle_s", f"{settle_s!r} must be finite and ≥ 0")
+    dist = disturbances or Disturbances()
+    gains = gains or ControllerGains()
+    check_streams(plan, streams)
+    sc = plan.scenario
+    n = sc.n_vehicles
+    h = 1.0 / physics_hz
+    m = sc.mass_kg
+    fmax = sc.max_force_n
+    t_samples = np.asarray(streams[0].t_s, dtype=float)
+    sp_p = np.stack([np.asarray(s.position_m, dtype=float) for s in streams])
+    sp_v = np.stack([np.asarray(s.velocity_m_s, dtype=float) for s in streams])
+    sp_a = np.stack([np.asarray(s.acceleration_m_s2, dtype=float) for s in streams])
+    hover = np.zeros((n, 3))
+    if gravity:
+        hover[:, 2] = m * GRAVITY_M_S2
+    g_force = -hover  # gravity on each body [N] (bullet applies it itself)
+
+    plan_steps = None
+    if mode is ReplayMode.FORCES:
+        per = steps_per_plan_step(sc.horizon.dt_s, physics_hz)
+        n_steps = (sc.horizon.steps - 1) * per
+        plan_steps = np.arange(sc.horizon.steps) * per
+        if dist.latency_s > 0.0 or dist.drop_probability > 0.0:
+            log.warning("forces mode flies no setpoints: latency and drops are ignored")
+        p0, v0 = plan.positions_m[:, 0], plan.velocities_m_s[:, 0]
+    else:
+        n_steps = int(math.ceil((sc.horizon.duration_s + settle_s) * physics_hz - 1e-9))
+        p0, v0 = sp_p[:, 0], sp_v[:, 0]
+    t = np.arange(n_steps + 1) * h
+    draws = draw(dist, n, len(t_samples), n_steps)
+    wind = np.asarray(dist.wind_n, dtype=float)[None, :]
+
+    if mode is ReplayMode.FORCES:
+        k = np.arange(n_steps) // per
+        command = plan.forces_n[:, k] + hover[:, None, :]  # (N, S, 3)
+        demand_ratio = np.linalg.norm(command, axis=-1) / fmax[:, None]
+        ff_ratio = demand_ratio.copy()
+    else:
+        index, age = held_samples(t[:-1], t_samples, draws.received, dist.latency_s)
+        p_ref, v_ref, a_ref = references(sp_p, sp_v, sp_a, index, age, gains)
+        ff = m[:, None, None] * a_ref + hover[:, None, :]
+        ff_ratio = np.linalg.norm(ff, axis=-1) / fmax[:, None]
+        command = np.zeros((n, n_steps, 3))
+        demand_ratio = np.zeros((n, n_steps))
+
+    ii, jj = pair_indices(n)
+    d = sc.separation_m
+    radius = d / 2.0
+    positions = np.zeros((n, n_steps + 1, 3))
+    velocities = np.zeros((n, n_steps + 1, 3))
+    queries: list[ClosestPointQuery] = []
+    best = math.inf
+    f_prev = np.zeros((n, 3))  # physical force of the previous step (0 before t = 0)
+    half = (h / (2.0 * m))[:, None]
+    world = World(m, radius, p0, v0, physics_hz, gravity)
+    try:
+        for s in range(n_steps + 1):
+            pos, vel_b = world.state()
+            vel = vel_b + half * f_prev
+            positions[:, s], velocities[:, s] = pos, vel
+            if len(ii):
+                sep = np.linalg.norm(pos[ii] - pos[jj], axis=1)
+                q_min = int(np.argmin(sep))
+                near = set(np.flatnonzero(sep < d * (1.0 + NEAR_FACTOR)).tolist())
+                if sep[q_min] < best:
+                    best = float(sep[q_min])
+                    near.add(q_min)
+                for q in sorted(near):
+                    a, b = int(ii[q]), int(jj[q])
+                    queries.append(ClosestPointQuery(
+                        s, a, b, float(sep[q]), world.centre_distance(a, b, sep[q], radius)))
+            if s == n_steps:
+                break
+            if mode is ReplayMode.TRACK:
+                want = demanded_force(m, pos, vel, p_ref[:, s], v_ref[:, s], a_ref[:, s],
+                                      gains, hover)
+                demand_ratio[:, s] = np.linalg.norm(want, axis=1) / fmax
+                command[:, s] = saturate(want, fmax)
+            f_now = command[:, s] + wind + g_force
+            if draws.noise_n is not None:
+                f_now = f_now + draws.noise_n[:, s]
+            world.step(0.5 * (f_now + f_prev) - g_force, pos)
+            f_prev = f_now
+    finally:
+        world.close()
+
+    reference, _, _ = SwarmTrajectory.from_plan(plan).state_at(t)
+    return SimRun(
+        mode=mode, physics_hz=physics_hz, rate_hz=float(streams[0].rate_hz), gravity=gravity,
+        ids=list(sc.ids), disturbances=dist, gains=gains, t_s=t, positions_m=positions,
+        velocities_m_s=velocities, reference_m=reference, command_n=command,
+        demand_ratio=demand_ratio, feedforward_ratio=ff_ratio, max_force_n=fmax,
+        max_speed_m_s=sc.max_speed_m_s, separation_m=d,
+        bounds_m=(np.asarray(sc.bounds_m.min, dtype=float),
+                  np.asarray(sc.bounds_m.max, dtype=float)),
+        queries=queries, plan_point_steps=plan_steps,
+    )

@@ -1,0 +1,119 @@
+"""Files of a validation: ``validation.json`` and the figures of the simulated run.
+
+Figures go to ``OUT/figures/``: pairwise distance over time with the d line, speed ratio and
+force ratio per vehicle, and the simulated trajectories in 3-D and from the top. Time series are
+subsampled to at most :data:`MAX_FIGURE_SAMPLES` points (always keeping the worst step).
+matplotlib is used headless (object API, Agg canvas) and imported only when drawing.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from planner.dynamics import pair_indices
+from planner.plan import write_json_atomic
+from sim.errors import ReplayInputError
+from sim.replay import SimRun
+from sim.validate import ValidationReport, time_series
+
+log = logging.getLogger(__name__)
+
+MAX_FIGURE_SAMPLES = 2000
+VALIDATION_FILE = "validation.json"
+
+
+def write_report(report: ValidationReport, out_dir: str | Path) -> Path:
+    """Write ``OUT/validation.json`` atomically; returns the file."""
+    path = Path(out_dir) / VALIDATION_FILE
+    write_json_atomic(path, report.to_dict())
+    return path
+
+
+def subsample(n_samples: int, keep: int | None = None) -> np.ndarray:
+    """At most :data:`MAX_FIGURE_SAMPLES` sorted indices of ``n_samples``, including the ends and
+    ``keep``."""
+    idx = np.unique(np.linspace(0, n_samples - 1, min(n_samples, MAX_FIGURE_SAMPLES)).astype(int))
+    if keep is not None and keep not in idx:
+        if len(idx) >= MAX_FIGURE_SAMPLES:
+            idx = np.delete(idx, int(np.argmin(np.abs(idx[1:-1] - keep))) + 1)
+        idx = np.sort(np.append(idx, keep))
+    return idx
+
+
+def _save_png(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png", dpi=110)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _ratio_figure(t: np.ndarray, ratio: np.ndarray, ids: list[str], ylabel: str, title: str,
+                  path: Path) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7.0, 4.2), dpi=110)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for i, vid in enumerate(ids):
+        ax.plot(t, ratio[i], lw=0.9, label=vid)
+    ax.axhline(1.0, color="red", ls="--", lw=1.2, label="limit")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=6, loc="upper right", ncol=1 + len(ids) // 8)
+    fig.tight_layout()
+    return _save_png(fig, path)
+
+
+def write_figures(source: ValidationReport | SimRun, out_dir: str | Path) -> list[Path]:
+    """PNG figures of the simulated run in ``out_dir/figures/``; returns the files written.
+
+    Args:
+        source: a report that still carries its run (``report.run``), or a run.
+    """
+    from planner.figures import plot_pairwise_distance, plot_trajectories
+
+    run = source.run if isinstance(source, ValidationReport) else source
+    if run is None:
+        raise ReplayInputError("report.run", "this report carries no simulated run")
+    series = time_series(run)
+    pos = series["positions_m"]
+    n = pos.shape[0]
+    worst = None
+    if n >= 2:
+        ii, jj = pair_indices(n)
+        worst = int(np.argmin(np.linalg.norm(pos[ii] - pos[jj], axis=-1).min(axis=0)))
+    idx = subsample(len(series["t_s"]), worst)
+    t = series["t_s"][idx]
+    out = Path(out_dir) / "figures"
+    written: list[Path] = []
+    mode = run.mode.value
+    if n >= 2:
+        written.append(plot_pairwise_distance(
+            t, pos[:, idx], run.separation_m, out / "sim_pairwise_distance.png",
+            title=f"Pairwise distance, pybullet {mode} replay", ids=run.ids))
+    written.append(_ratio_figure(t, series["speed_ratio"][:, idx], run.ids, "speed / limit",
+                                 f"Speed ratio, {mode} replay", out / "sim_speed_ratio.png"))
+    written.append(_ratio_figure(t, series["force_ratio"][:, idx], run.ids, "force / limit",
+                                 f"Produced force ratio, {mode} replay",
+                                 out / "sim_force_ratio.png"))
+    written.extend(plot_trajectories(pos[:, idx], run.ids, run.bounds_m,
+                                     out / "sim_trajectories_3d.png",
+                                     out / "sim_trajectories_top.png"))
+    log.info("wrote %d simulation figures to %s", len(written), out)
+    return written

@@ -1,0 +1,340 @@
+"""Validation of setpoint streams in the pybullet swarm, and its report (``dcaswarm-validation/1``).
+
+A plan's streams may be sent only after a passed validation whose ``stream_sha256`` equals the
+hash of exactly the streams to be sent. Checks, over every physics step of the replay:
+
+``separation``
+    the smallest centre distance of any pair ≥ d (within 1e-6 m), numpy over all pairs.
+``pybullet_crosscheck``
+    pybullet's ``getClosestPoints`` on the d/2 spheres agrees with numpy (distance within 1e-6 m,
+    same contact verdict) wherever a pair came within 5 % of d and wherever the running minimum
+    fell, which includes the worst step.
+``max_force``
+    the force the mission needs ≤ each vehicle's limit: in ``forces`` mode the plan's force
+    (plus hover thrust with gravity); in ``track`` mode the feed-forward ``m a_ref`` of the
+    received setpoints (plus hover thrust). The controller's output is saturated and so cannot
+    exceed the limit; a vehicle that cannot follow shows up here (the stream asks for more than
+    it has) and in ``tracking_error`` (it falls behind). The unsaturated demand including
+    feedback is reported as ``max_demand_ratio`` (information).
+``max_speed``
+    simulated speed ≤ limit (relative tolerance 1e-6).
+``geofence``
+    no physics sample outside ``bounds_m`` by more than 1e-6 m.
+``goal_error``
+    final distance to the goal ≤ max(0.05 d, 0.25 m).
+``tracking_error``
+    distance to the plan's continuous position at the same time ≤ d/4 (``track``; information
+    only in ``forces`` mode, where the drift from the plan is the point).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planner.dynamics import pair_indices
+from planner.plan import SEPARATION_TOL_M, PlanResult
+from planner.trajectory import SetpointStream, stream_sha256
+from sim.controller import ControllerGains
+from sim.disturbances import Disturbances
+from sim.errors import ReplayInputError
+from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode, SimRun, replay
+
+log = logging.getLogger(__name__)
+
+VALIDATION_FORMAT = "dcaswarm-validation/1"
+FORCE_RTOL = 1e-9
+SPEED_RTOL = 1e-6
+GEOFENCE_TOL_M = 1e-6
+
+
+def _num(x: Any) -> float | int | None:
+    """A JSON-safe float (None for NaN/inf/None)."""
+    if x is None:
+        return None
+    if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
+        return int(x)
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _check(name: str, passed: bool, value: Any, limit: Any, upper: bool, **extra: Any) -> dict:
+    """One check; ``upper`` means value must stay below limit (margin = limit − value)."""
+    v, lim = _num(value), _num(limit)
+    margin = None
+    if v is not None and lim is not None:
+        margin = lim - v if upper else v - lim
+    return {"name": name, "passed": bool(passed), "value": v, "limit": lim, "margin": margin,
+            **extra}
+
+
+@dataclass
+class ValidationReport:
+    """Outcome of one validation; :meth:`to_dict` is the ``validation.json`` document."""
+
+    passed: bool
+    mode: ReplayMode
+    rate_hz: float
+    physics_hz: float
+    gravity: bool
+    min_separation_m: float
+    required_separation_m: float
+    worst_pair: tuple[str, str, float] | None
+    max_force_ratio: float
+    max_demand_ratio: float
+    max_speed_ratio: float
+    geofence_violations: int
+    max_geofence_excursion_m: float
+    max_tracking_error_m: float
+    max_goal_error_m: float
+    pybullet_agrees: bool
+    pybullet_queries: int
+    checks: list[dict[str, Any]]
+    stream_sha256: str
+    per_vehicle: list[dict[str, Any]]
+    disturbances: Disturbances
+    max_model_drift_m: float | None = None
+    monte_carlo: dict[str, Any] | None = None
+    run: SimRun | None = field(default=None, repr=False, compare=False)
+    """The simulated time series (not part of the document)."""
+
+    @property
+    def failed_checks(self) -> list[str]:
+        """Names of the checks that failed."""
+        return [c["name"] for c in self.checks if not c["passed"]]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON document (no NaN or inf; ``None`` where a value does not exist)."""
+        return {
+            "format": VALIDATION_FORMAT,
+            "passed": bool(self.passed),
+            "mode": self.mode.value,
+            "rate_hz": float(self.rate_hz),
+            "physics_hz": float(self.physics_hz),
+            "min_separation_m": _num(self.min_separation_m),
+            "required_separation_m": float(self.required_separation_m),
+            "worst_pair": None if self.worst_pair is None else list(self.worst_pair),
+            "max_force_ratio": _num(self.max_force_ratio),
+            "max_speed_ratio": _num(self.max_speed_ratio),
+            "geofence_violations": int(self.geofence_violations),
+            "max_tracking_error_m": _num(self.max_tracking_error_m),
+            "checks": [dict(c) for c in self.checks],
+            "stream_sha256": self.stream_sha256,
+            "gravity": bool(self.gravity),
+            "max_demand_ratio": _num(self.max_demand_ratio),
+            "max_geofence_excursion_m": _num(self.max_geofence_excursion_m),
+            "max_goal_error_m": _num(self.max_goal_error_m),
+            "pybullet_agrees": bool(self.pybullet_agrees),
+            "pybullet_queries": int(self.pybullet_queries),
+            "max_model_drift_m": _num(self.max_model_drift_m),
+            "per_vehicle": [dict(v) for v in self.per_vehicle],
+            "disturbances": self.disturbances.to_dict(),
+            "monte_carlo": self.monte_carlo,
+        }
+
+    def time_series(self) -> dict[str, np.ndarray]:
+        """``t_s`` (S,), ``positions_m`` (N, S, 3), ``speed_ratio`` (N, S), ``force_ratio`` (N, S)
+        (the last step's force repeated at the end), ``tracking_error_m`` (N, S)."""
+        if self.run is None:
+            raise ReplayInputError("report.run", "this report carries no simulated run")
+        return time_series(self.run)
+
+
+def time_series(run: SimRun) -> dict[str, np.ndarray]:
+    """The simulated time series of ``run`` on the physics samples (see
+    :meth:`ValidationReport.time_series`)."""
+    force = run.force_ratio
+    force = np.concatenate([force, force[:, -1:]], axis=1) if force.shape[1] else \
+        np.zeros(run.t_s.shape)[None].repeat(len(run.ids), 0)
+    return {
+        "t_s": run.t_s,
+        "positions_m": run.positions_m,
+        "speed_ratio": run.speed_ratio,
+        "force_ratio": force,
+        "tracking_error_m": run.tracking_error_m,
+    }
+
+
+def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -> ValidationReport:
+    """Turn a replay into a report (all checks)."""
+    sc = plan.scenario
+    ids = sc.ids
+    n = sc.n_vehicles
+    d = sc.separation_m
+    pos = run.positions_m
+    # -- separation over every physics sample -------------------------------------------------
+    ii, jj = pair_indices(n)
+    min_sep, worst, worst_key = math.inf, None, None
+    if len(ii):
+        sep = np.linalg.norm(pos[ii] - pos[jj], axis=-1)  # (P, S+1)
+        q, s = np.unravel_index(int(np.argmin(sep)), sep.shape)
+        min_sep = float(sep[q, s])
+        worst = (ids[ii[q]], ids[jj[q]], float(run.t_s[s]))
+        worst_key = (int(s), int(ii[q]), int(jj[q]))
+    agree = all(qr.agrees(d) for qr in run.queries)
+    disagreements = sum(not qr.agrees(d) for qr in run.queries)
+    if worst_key is not None:
+        queried = {(qr.step, qr.i, qr.j) for qr in run.queries}
+        if worst_key not in queried:
+            agree = False
+            disagreements += 1
+    # -- limits ---------------------------------------------------------------------------------
+    ff = run.feedforward_ratio.max(axis=1) if run.feedforward_ratio.size else np.zeros(n)
+    demand = run.demand_ratio.max(axis=1) if run.demand_ratio.size else np.zeros(n)
+    speed = run.speed_ratio.max(axis=1)
+    lo, hi = np.asarray(sc.bounds_m.min), np.asarray(sc.bounds_m.max)
+    excursion = np.maximum(np.maximum(lo - pos, pos - hi), 0.0).max(axis=-1)  # (N, S+1)
+    outside = (excursion > GEOFENCE_TOL_M).sum(axis=1)
+    goal_err = np.linalg.norm(pos[:, -1] - sc.goals_m, axis=-1)
+    track = run.tracking_error_m.max(axis=1)
+    drift = None
+    if run.plan_point_steps is not None:
+        at_points = pos[:, run.plan_point_steps]
+        drift = float(np.linalg.norm(at_points - plan.positions_m, axis=-1).max())
+    goal_limit = max(0.05 * d, 0.25)
+    forces_mode = run.mode is ReplayMode.FORCES
+    checks = [
+        _check("separation", min_sep >= d - SEPARATION_TOL_M, min_sep, d, upper=False),
+        _check("max_force", ff.max() <= 1.0 + FORCE_RTOL, ff.max(), 1.0, upper=True,
+               basis="plan force" if forces_mode else "setpoint feed-forward"),
+        _check("max_speed", speed.max() <= 1.0 + SPEED_RTOL, speed.max(), 1.0, upper=True),
+        _check("geofence", int(outside.sum()) == 0, int(outside.sum()), 0, upper=True,
+               max_excursion_m=_num(excursion.max())),
+        _check("goal_error", goal_err.max() <= goal_limit, goal_err.max(), goal_limit, upper=True),
+        _check("tracking_error", forces_mode or track.max() <= d / 4.0, track.max(), d / 4.0,
+               upper=True, informational=forces_mode),
+        _check("pybullet_crosscheck", agree, disagreements, 0, upper=True,
+               queries=len(run.queries)),
+    ]
+    per_vehicle = [
+        {
+            "id": ids[i],
+            "max_force_ratio": _num(ff[i]),
+            "max_demand_ratio": _num(demand[i]),
+            "max_speed_ratio": _num(speed[i]),
+            "goal_error_m": _num(goal_err[i]),
+            "max_tracking_error_m": _num(track[i]),
+            "geofence_violations": int(outside[i]),
+        }
+        for i in range(n)
+    ]
+    return ValidationReport(
+        passed=all(c["passed"] for c in checks),
+        mode=run.mode,
+        rate_hz=run.rate_hz,
+        physics_hz=run.physics_hz,
+        gravity=run.gravity,
+        min_separation_m=min_sep,
+        required_separation_m=d,
+        worst_pair=worst,
+        max_force_ratio=float(ff.max()),
+        max_demand_ratio=float(demand.max()),
+        max_speed_ratio=float(speed.max()),
+        geofence_violations=int(outside.sum()),
+        max_geofence_excursion_m=float(excursion.max()),
+        max_tracking_error_m=float(track.max()),
+        max_goal_error_m=float(goal_err.max()),
+        pybullet_agrees=agree,
+        pybullet_queries=len(run.queries),
+        checks=checks,
+        stream_sha256=stream_sha256(tuple(streams)),
+        per_vehicle=per_vehicle,
+        disturbances=run.disturbances,
+        max_model_drift_m=drift,
+        run=run,
+    )
+
+
+def validate(
+    plan: PlanResult,
+    streams: Sequence[SetpointStream],
+    mode: ReplayMode | str = ReplayMode.TRACK,
+    physics_hz: float = DEFAULT_PHYSICS_HZ,
+    disturbances: Disturbances | None = None,
+    gravity: bool = False,
+    gains: ControllerGains | None = None,
+    settle_s: float = 0.0,
+) -> ValidationReport:
+    """Replay ``streams`` (or the plan's forces) in pybullet and check the result.
+
+    Raises:
+        ReplayInputError, PhysicsBackendError: see :func:`sim.replay.replay`.
+    """
+    start = time.perf_counter()
+    run = replay(plan, streams, mode=mode, physics_hz=physics_hz, disturbances=disturbances,
+                 gravity=gravity, gains=gains, settle_s=settle_s)
+    report = evaluate(plan, streams, run)
+    log.info("validated %s mode, %d vehicles, %d physics steps in %.2f s: %s", run.mode.value,
+             len(run.ids), len(run.t_s) - 1, time.perf_counter() - start,
+             "passed" if report.passed else "FAILED " + ",".join(report.failed_checks))
+    return report
+
+
+def _summary(r: int, seed: int, rep: ValidationReport) -> dict[str, Any]:
+    return {
+        "run": r,
+        "seed": seed,
+        "passed": rep.passed,
+        "min_separation_m": _num(rep.min_separation_m),
+        "separation_margin_m": _num(rep.min_separation_m - rep.required_separation_m),
+        "max_force_ratio": _num(rep.max_force_ratio),
+        "max_speed_ratio": _num(rep.max_speed_ratio),
+        "max_tracking_error_m": _num(rep.max_tracking_error_m),
+        "max_goal_error_m": _num(rep.max_goal_error_m),
+        "failed_checks": rep.failed_checks,
+    }
+
+
+def monte_carlo(
+    plan: PlanResult,
+    streams: Sequence[SetpointStream],
+    runs: int = 10,
+    seed: int = 0,
+    disturbances: Disturbances | None = None,
+    **kwargs: Any,
+) -> ValidationReport:
+    """``runs`` disturbed validations (run r uses seed ``seed + r``); the worst one, annotated.
+
+    The worst run is the one with the smallest separation margin (the first on ties). Its
+    report gains a ``monte_carlo`` summary (every run) and a ``monte_carlo`` check that passes
+    only if every run passed; ``passed`` is that verdict. Same inputs and seed give the same
+    document bit for bit.
+
+    Args:
+        kwargs: passed on to :func:`validate` (mode, physics_hz, gravity, gains, settle_s).
+    """
+    if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+        raise ReplayInputError("runs", f"{runs!r} must be an integer ≥ 1")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ReplayInputError("seed", f"{seed!r} must be an integer ≥ 0")
+    base = disturbances or Disturbances()
+    worst: ValidationReport | None = None
+    worst_run = 0
+    per_run = []
+    for r in range(runs):
+        rep = validate(plan, streams, disturbances=base.with_seed(seed + r), **kwargs)
+        per_run.append(_summary(r, seed + r, rep))
+        margin = rep.min_separation_m - rep.required_separation_m
+        if worst is None or margin < worst.min_separation_m - worst.required_separation_m:
+            worst, worst_run = rep, r
+        else:
+            rep.run = None
+    assert worst is not None
+    failed = sum(not s["passed"] for s in per_run)
+    worst.monte_carlo = {
+        "runs": runs,
+        "seed": seed,
+        "passed_runs": runs - failed,
+        "worst_run": worst_run,
+        "per_run": per_run,
+    }
+    worst.checks = [*worst.checks, _check("monte_carlo", failed == 0, failed, 0, upper=True,
+                                          runs=runs)]
+    worst.passed = failed == 0
+    return worst
