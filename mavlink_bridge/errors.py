@@ -131,3 +131,123 @@ class StreamMismatchError(ValidationGateError):
             f"validated streams differ from these (stream_sha256 {found[:12]}… recorded, "
             f"{expected[:12]}… given); validate again",
         )
+
+
+class UploadError(BridgeError):
+    """Uploading (or verifying) one vehicle's mission failed.
+
+    Attributes:
+        vehicle_id: the vehicle.
+        reason: what went wrong (one line).
+    """
+
+    def __init__(self, vehicle_id: str, reason: str) -> None:
+        self.vehicle_id = vehicle_id
+        self.reason = reason
+        super().__init__(_one_line(f"{vehicle_id}: {reason}"))
+
+
+class EndpointError(UploadError):
+    """A vehicle's connection endpoint is malformed, duplicated, or cannot be opened.
+
+    Attributes:
+        endpoint: the endpoint string as given.
+    """
+
+    def __init__(self, vehicle_id: str, endpoint: str, reason: str) -> None:
+        self.endpoint = endpoint
+        super().__init__(vehicle_id, f"endpoint {endpoint!r}: {reason}")
+
+
+class DiscoveryTimeoutError(UploadError):
+    """No autopilot heartbeat arrived on the vehicle's endpoint in time.
+
+    Attributes:
+        endpoint: the MAVSDK connection URL listened/sent on.
+        timeout_s: how long discovery waited [s].
+    """
+
+    def __init__(self, vehicle_id: str, endpoint: str, timeout_s: float) -> None:
+        self.endpoint = endpoint
+        self.timeout_s = timeout_s
+        super().__init__(
+            vehicle_id, f"no autopilot heartbeat on {endpoint} within {timeout_s:.1f} s"
+        )
+
+
+class AutopilotMismatchError(UploadError):
+    """The vehicle reports a different flight stack than the missions were built for.
+
+    Attributes:
+        expected: the autopilot the mission items are for ("px4" / "ardupilot").
+        found: what the vehicle's heartbeat reports.
+    """
+
+    def __init__(self, vehicle_id: str, expected: str, found: str) -> None:
+        self.expected = expected
+        self.found = found
+        super().__init__(
+            vehicle_id, f"mission built for {expected} but the vehicle reports {found}"
+        )
+
+
+class UploadTimeoutError(UploadError):
+    """A mission transfer (upload or download-back) did not complete in time.
+
+    Attributes:
+        stage: "upload" or "download".
+        timeout_s: the time spent on the stage before giving up [s].
+        attempts: transfer attempts made.
+        last_result: the last MAVSDK ``MissionRawResult`` name seen ("" if none).
+    """
+
+    def __init__(
+        self, vehicle_id: str, stage: str, timeout_s: float, attempts: int, last_result: str = ""
+    ) -> None:
+        self.stage = stage
+        self.timeout_s = timeout_s
+        self.attempts = attempts
+        self.last_result = last_result
+        last = f", last result {last_result}" if last_result else ""
+        super().__init__(
+            vehicle_id,
+            f"mission {stage} timed out after {timeout_s:.1f} s ({attempts} attempt(s){last})",
+        )
+
+
+class MissionProtocolError(UploadError):
+    """The mission transfer was refused (NACK) or broke the mission protocol.
+
+    Attributes:
+        stage: "upload" or "download".
+        result: the MAVSDK ``MissionRawResult`` name (e.g. ``DENIED``, ``PROTOCOL_ERROR``).
+    """
+
+    def __init__(self, vehicle_id: str, stage: str, result: str) -> None:
+        self.stage = stage
+        self.result = result
+        super().__init__(vehicle_id, f"mission {stage} failed: {result}")
+
+
+class MissionMismatchError(UploadError):
+    """The mission downloaded back differs from the one uploaded.
+
+    Attributes:
+        seq: the first differing item's seq (for a count mismatch, the first missing/extra seq).
+        field: the first differing field (``count`` for a different number of items).
+        sent: the value uploaded.
+        received: the value downloaded back.
+    """
+
+    def __init__(
+        self, vehicle_id: str, seq: int, field: str, sent: object, received: object
+    ) -> None:
+        self.seq = seq
+        self.field = field
+        self.sent = sent
+        self.received = received
+        super().__init__(
+            vehicle_id,
+            f"downloaded mission differs at seq {seq}, field {field}: "
+            f"sent {sent!r}, received {received!r}",
+        )

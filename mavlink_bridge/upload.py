@@ -1,0 +1,630 @@
+"""Upload missions to several vehicles at once with MAVSDK's ``mission_raw`` plugin, and verify.
+
+For each vehicle: open its endpoint on a MAVSDK instance of its own (a ground station), wait for
+an autopilot heartbeat (discovery), upload the mission items exactly as given
+(:class:`~mavlink_bridge.missions.MissionItem`, MISSION_ITEM_INT semantics — the same items as
+the ``.plan``; for ArduPilot seq 0 is the home item), download the mission back and compare it
+item by item. Vehicles proceed concurrently (``asyncio.gather``); every wait has a timeout, so a
+call returns within about ``timeout_s`` (+ a few seconds of teardown) whatever the vehicles do.
+
+This module does not apply the validation gate: it receives mission items, not setpoint streams.
+Callers (the CLI) must call :func:`mavlink_bridge.gate.require_validated` first.
+
+MAVSDK 4.x (the native ``mavsdk`` package, no ``mavsdk_server``) calls used:
+
+* ``mavsdk.Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))``,
+  ``Mavsdk.add_any_connection_with_handle(url)``, ``Mavsdk.first_autopilot_async(timeout, cb)``
+  / ``cancel_first_autopilot``, ``System.autopilot_type()``, ``System.get_system_id()``,
+  ``Mavsdk.destroy()``;
+* ``mavsdk.plugins.mission_raw.MissionRaw(system)``: ``upload_mission_async(items, cb)``,
+  ``download_mission_async(cb)``, ``cancel_mission_upload()``, ``cancel_mission_download()``;
+  results are ``MissionRawResult`` codes.
+
+The callback (``*_async``) forms are used rather than the ``mavsdk.asyncio`` wrappers: those run
+the blocking C calls in the default executor, where a call cannot be abandoned on timeout
+(``asyncio.run`` would then wait for the thread at exit). Here a timed-out wait is abandoned,
+the transfer cancelled, and late callbacks are ignored.
+
+Endpoints (MAVSDK connection URLs, 4.x syntax) — see :func:`normalize_connection_url`:
+
+* ``udpin://HOST:PORT`` — listen on HOST:PORT (``0.0.0.0`` for every interface; an empty host
+  is taken as ``0.0.0.0``, which 4.x itself rejects). PX4 SITL's default offboard link sends to
+  UDP 14540+i, so ``uav1=udpin://0.0.0.0:14540`` is the usual form.
+* ``udpout://HOST:PORT`` — send to a vehicle listening there (HOST must not be ``0.0.0.0``).
+* ``udp://`` (MAVSDK ≤ 1.x, deprecated in 4.x) is translated the way the installed 4.x
+  interprets it: ``udp://:P`` / ``udp://0.0.0.0:P`` → ``udpin://0.0.0.0:P``, ``udp://HOST:P`` →
+  ``udpout://HOST:P`` (1.x bound HOST instead; 4.x sends to it). ``tcp://H:P`` (1.x, a client)
+  → ``tcpout://H:P``. ``tcpin://``, ``tcpout://``, ``serial://``, ``serial_flowcontrol://`` pass
+  through unchanged.
+
+Verification compares ``seq, frame, command, autocontinue, param1..4, x, y, z`` (``current`` is
+not compared: autopilots rewrite it); floats at float32 precision (what MISSION_ITEM_INT
+carries), NaN equal to NaN. ArduPilot reports its *actual* home as seq 0 on download, not the
+uploaded one, so for :attr:`Autopilot.ARDUPILOT` only seq and command of item 0 are compared
+unless ``strict_home=True``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import re
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mavlink_bridge.errors import (
+    AutopilotMismatchError,
+    DiscoveryTimeoutError,
+    EndpointError,
+    MissionMismatchError,
+    MissionProtocolError,
+    UploadError,
+    UploadTimeoutError,
+)
+from mavlink_bridge.missions import Autopilot, Mission, MissionItem
+
+log = logging.getLogger(__name__)
+
+#: Default bound on everything one vehicle does (discovery, upload, download-back) [s].
+DEFAULT_TIMEOUT_S = 60.0
+#: Default bound on waiting for the vehicle's first autopilot heartbeat [s].
+DEFAULT_DISCOVERY_TIMEOUT_S = 10.0
+#: Default bound on one transfer attempt (MAVSDK gives up on its own after ~6 × 0.5 s per
+#: unanswered message; a transfer is retried while the vehicle's time budget lasts) [s].
+DEFAULT_TRANSFER_TIMEOUT_S = 20.0
+#: Pause before retrying a transfer that ended with a transient result [s].
+RETRY_BACKOFF_S = 0.5
+#: Longest wait for MAVSDK to cancel a transfer or tear an instance down [s].
+TEARDOWN_TIMEOUT_S = 5.0
+#: Fields compared on the download-back check, in the order they are reported.
+COMPARED_FIELDS = (
+    "seq", "frame", "command", "autocontinue", "param1", "param2", "param3", "param4", "x", "y",
+    "z",
+)
+_FLOAT_FIELDS = frozenset({"param1", "param2", "param3", "param4", "z"})
+_HOME_FIELDS = ("seq", "command")
+_PASS_THROUGH = ("tcpin", "tcpout", "serial", "serial_flowcontrol")
+_URL = re.compile(r"^(?P<scheme>[a-z_]+)://(?P<rest>.*)$")
+_HOST_PORT = re.compile(r"^(?P<host>\[[^\]]*\]|[^:]*):(?P<port>\d{1,5})$")
+
+
+# -- results ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class UploadResult:
+    """What happened to one vehicle's mission."""
+
+    vehicle_id: str
+    ok: bool
+    """True when the upload succeeded and (if requested) the download-back matched."""
+    items_sent: int
+    """Items in the mission when the upload completed (0 when it did not)."""
+    items_verified: int
+    """Leading items the download-back matched (all of them when ok and verified)."""
+    error: str | None
+    """One line naming the vehicle and the failure, or None."""
+    elapsed_s: float
+    system_id: int | None = None
+    """MAVLink system id of the autopilot found on the endpoint."""
+    attempts: int = 0
+    """Transfer attempts made (uploads + downloads)."""
+    exception: UploadError | None = field(default=None, compare=False, repr=False)
+    """The error with its attributes (a :class:`~mavlink_bridge.errors.UploadError` subclass)."""
+
+
+@dataclass(frozen=True)
+class ItemMismatch:
+    """The first difference between two item lists."""
+
+    seq: int
+    field: str
+    """A field of :data:`COMPARED_FIELDS`, or ``count``."""
+    sent: Any
+    received: Any
+
+
+# -- endpoints ----------------------------------------------------------------------------------
+def normalize_connection_url(url: str, vehicle_id: str = "") -> str:
+    """``url`` in the installed MAVSDK 4.x syntax (see the module docstring).
+
+    Raises:
+        EndpointError: malformed, or an unsupported scheme.
+    """
+    text = str(url).strip()
+    m = _URL.match(text)
+    if not m:
+        raise EndpointError(vehicle_id, text, "expected SCHEME://HOST:PORT, e.g. udpin://0.0.0.0:14540")
+    scheme, rest = m["scheme"], m["rest"]
+    if scheme in _PASS_THROUGH:
+        return text
+    if scheme not in ("udpin", "udpout", "udp", "tcp"):
+        raise EndpointError(vehicle_id, text, f"unsupported scheme {scheme!r}")
+    hp = _HOST_PORT.match(rest)
+    if not hp:
+        raise EndpointError(vehicle_id, text, "expected HOST:PORT after the scheme")
+    host, port = hp["host"], int(hp["port"])
+    if not 1 <= port <= 65535:
+        raise EndpointError(vehicle_id, text, f"port {port} outside 1–65535")
+    listen_any = host in ("", "0.0.0.0")
+    if scheme == "udp":
+        scheme = "udpin" if listen_any else "udpout"
+        log.info("%s: legacy %s translated to %s://%s:%d", vehicle_id, text, scheme,
+                 "0.0.0.0" if listen_any else host, port)
+    elif scheme == "tcp":
+        scheme = "tcpout"
+    if scheme == "udpin" and host == "":
+        host = "0.0.0.0"
+    if scheme in ("udpout", "tcpout") and listen_any:
+        raise EndpointError(vehicle_id, text, f"{scheme} needs the vehicle's address, not {host!r}")
+    return f"{scheme}://{host}:{port}"
+
+
+def parse_endpoint_arg(arg: str) -> tuple[str, str]:
+    """``"uav1=udpin://0.0.0.0:14540"`` → ``("uav1", "udpin://0.0.0.0:14540")`` (normalized).
+
+    Raises:
+        EndpointError: no ``ID=URL`` form, or a bad URL.
+    """
+    vid, sep, url = str(arg).partition("=")
+    vid = vid.strip()
+    if not sep or not vid:
+        raise EndpointError("", str(arg), "expected VEHICLE_ID=URL, e.g. uav1=udpin://0.0.0.0:14540")
+    return vid, normalize_connection_url(url, vid)
+
+
+def parse_endpoints(args: Iterable[str]) -> dict[str, str]:
+    """CLI ``ID=URL`` arguments → ``{id: url}``.
+
+    Raises:
+        EndpointError: a malformed argument, or a vehicle given twice.
+    """
+    out: dict[str, str] = {}
+    for arg in args:
+        vid, url = parse_endpoint_arg(arg)
+        if vid in out:
+            raise EndpointError(vid, arg, "vehicle given more than once")
+        out[vid] = url
+    return out
+
+
+# -- comparison ---------------------------------------------------------------------------------
+def _same(name: str, a: Any, b: Any) -> bool:
+    if name in _FLOAT_FIELDS:
+        fa, fb = np.float32(float(a)), np.float32(float(b))
+        return bool((math.isnan(fa) and math.isnan(fb)) or fa == fb)
+    return int(a) == int(b)
+
+
+def first_mismatch(
+    sent: Sequence[Any], received: Sequence[Any], skip_home: bool = False
+) -> ItemMismatch | None:
+    """The first difference between ``sent`` and ``received`` items, or None when they match.
+
+    Items are anything with the MISSION_ITEM_INT attributes (this package's
+    :class:`~mavlink_bridge.missions.MissionItem`, MAVSDK's ``MissionItem``). Fields are
+    compared in :data:`COMPARED_FIELDS` order; floats at float32 precision with NaN == NaN.
+    ``skip_home``: only seq and command of item 0 are compared (ArduPilot's home). A different
+    number of items is reported (after the common items) as field ``count``, at the first seq
+    only one list has.
+    """
+    for k, (a, b) in enumerate(zip(sent, received, strict=False)):
+        names = _HOME_FIELDS if (skip_home and k == 0) else COMPARED_FIELDS
+        for name in names:
+            va, vb = getattr(a, name), getattr(b, name)
+            if not _same(name, va, vb):
+                return ItemMismatch(int(getattr(a, "seq", k)), name, va, vb)
+    if len(sent) != len(received):
+        return ItemMismatch(min(len(sent), len(received)), "count", len(sent), len(received))
+    return None
+
+
+def _verified_prefix(mismatch: ItemMismatch | None, n: int) -> int:
+    return n if mismatch is None else min(n, mismatch.seq)
+
+
+# -- MAVSDK glue ---------------------------------------------------------------------------------
+def _mavsdk_items(items: Sequence[MissionItem]) -> list[Any]:
+    from mavsdk.plugins.mission_raw import MissionItem as RawItem
+
+    return [
+        RawItem(
+            seq=int(it.seq), frame=int(it.frame), command=int(it.command),
+            current=int(it.current), autocontinue=int(it.autocontinue),
+            param1=float(it.param1), param2=float(it.param2), param3=float(it.param3),
+            param4=float(it.param4), x=int(it.x), y=int(it.y), z=float(it.z), mission_type=0,
+        )
+        for it in items
+    ]
+
+
+def _settle(fut: asyncio.Future[Any], value: Any) -> None:
+    if not fut.done():
+        fut.set_result(value)
+
+
+def _resolver(loop: asyncio.AbstractEventLoop, fut: asyncio.Future[Any]) -> Callable[[Any], None]:
+    """A thread-safe setter for ``fut``, harmless once the wait is over or the loop closed."""
+
+    def resolve(value: Any) -> None:
+        try:
+            loop.call_soon_threadsafe(_settle, fut, value)
+        except RuntimeError:  # loop closed: the wait was abandoned long ago
+            pass
+
+    return resolve
+
+
+async def _in_thread(fn: Callable[[], Any], timeout_s: float, what: str) -> bool:
+    """Run a blocking MAVSDK call in a daemon thread, waiting at most ``timeout_s``.
+
+    A daemon thread (not the default executor) so that a call that never returns cannot hold
+    the event loop's shutdown or the process exit. Returns whether it finished in time.
+    """
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future[Any] = loop.create_future()
+    resolve = _resolver(loop, fut)
+
+    def run() -> None:
+        try:
+            fn()
+        except Exception as exc:  # noqa: BLE001 - reported, never raised into MAVSDK
+            log.debug("%s raised %r", what, exc)
+        resolve(True)
+
+    threading.Thread(target=run, name=f"mavsdk:{what}", daemon=True).start()
+    try:
+        await asyncio.wait_for(fut, timeout_s)
+        return True
+    except asyncio.TimeoutError:
+        log.warning("%s did not return within %.1f s; abandoned", what, timeout_s)
+        return False
+
+
+_TRANSIENT_NAMES = frozenset({"TIMEOUT", "BUSY", "NO_SYSTEM", "PROTOCOL_ERROR", "UNKNOWN"})
+_TIMEOUT_NAMES = frozenset({"TIMEOUT", "NO_SYSTEM"})
+
+
+class _Vehicle:
+    """One vehicle's upload: a MAVSDK instance, its autopilot system and mission_raw plugin."""
+
+    def __init__(
+        self, vid: str, url: str, items: Sequence[MissionItem], autopilot: Autopilot,
+        deadline: float, discovery_timeout_s: float, transfer_timeout_s: float,
+        verify: bool, strict_home: bool,
+    ) -> None:
+        self.vid, self.url, self.items = vid, url, list(items)
+        self.autopilot = autopilot
+        self.deadline = deadline
+        self.discovery_timeout_s = discovery_timeout_s
+        self.transfer_timeout_s = transfer_timeout_s
+        self.verify, self.strict_home = verify, strict_home
+        self.mavsdk: Any = None
+        self.plugin: Any = None
+        self.system_id: int | None = None
+        self.attempts = 0
+        self.items_sent = 0
+        self.items_verified = 0
+
+    def remaining(self) -> float:
+        return self.deadline - time.monotonic()
+
+    async def run(self) -> None:
+        from mavsdk import ComponentType, Configuration, Mavsdk
+        from mavsdk.exceptions import MavsdkError
+
+        if not self.items:
+            raise UploadError(self.vid, "mission has no items")
+        self.mavsdk = Mavsdk(
+            Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        )
+        try:
+            self.mavsdk.add_any_connection_with_handle(self.url)
+        except MavsdkError as exc:
+            raise EndpointError(self.vid, self.url, f"cannot open ({exc})") from exc
+        system = await self._discover()
+        self.system_id = int(system.get_system_id())
+        self._check_autopilot(system)
+        from mavsdk.plugins.mission_raw import MissionRaw
+
+        self.plugin = MissionRaw(system)
+        await self._transfer("upload")
+        self.items_sent = len(self.items)
+        log.info("%s: uploaded %d items to system %d", self.vid, self.items_sent, self.system_id)
+        if not self.verify:
+            return
+        received = await self._transfer("download")
+        skip_home = self.autopilot is Autopilot.ARDUPILOT and not self.strict_home
+        mismatch = first_mismatch(self.items, received, skip_home=skip_home)
+        self.items_verified = _verified_prefix(mismatch, len(self.items))
+        if mismatch is not None:
+            raise MissionMismatchError(
+                self.vid, mismatch.seq, mismatch.field, mismatch.sent, mismatch.received
+            )
+        log.info("%s: download-back matches all %d items", self.vid, self.items_verified)
+
+    async def _discover(self) -> Any:
+        timeout = min(self.discovery_timeout_s, max(0.0, self.remaining()))
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[Any] = loop.create_future()
+        handle = self.mavsdk.first_autopilot_async(timeout, _resolver(loop, fut))
+        try:
+            system = await asyncio.wait_for(fut, timeout + 1.0)
+        except asyncio.TimeoutError:
+            system = None
+        finally:
+            self.mavsdk.cancel_first_autopilot(handle)
+        if system is None:
+            raise DiscoveryTimeoutError(self.vid, self.url, timeout)
+        return system
+
+    def _check_autopilot(self, system: Any) -> None:
+        from mavsdk import Autopilot as MavsdkAutopilot
+
+        found = MavsdkAutopilot(system.autopilot_type())
+        known = {MavsdkAutopilot.PX4: Autopilot.PX4, MavsdkAutopilot.ARDUPILOT: Autopilot.ARDUPILOT}
+        if found in known and known[found] is not self.autopilot:
+            raise AutopilotMismatchError(self.vid, self.autopilot.value, known[found].value)
+        if found not in known:
+            log.warning(
+                "%s: system %s reports autopilot %s; sending %s items as given",
+                self.vid, self.system_id, found.name, self.autopilot.value,
+            )
+
+    def _start(self, stage: str, resolve: Callable[[Any], None]) -> None:
+        if stage == "upload":
+            self.plugin.upload_mission_async(
+                _mavsdk_items(self.items), lambda result, _ud: resolve((result, None))
+            )
+        else:
+            self.plugin.download_mission_async(
+                lambda result, items, _ud: resolve((result, items))
+            )
+
+    async def _transfer(self, stage: str) -> Any:
+        """One stage, retried on transient results until the vehicle's deadline."""
+        from mavsdk.plugins.mission_raw import MissionRawResult
+
+        started = time.monotonic()
+        attempts = 0
+        last = ""  # the last MAVSDK result name seen, kept across attempts that gave none
+        while True:
+            budget = min(self.transfer_timeout_s, self.remaining())
+            if budget <= 0.05:
+                break
+            attempts += 1
+            self.attempts += 1
+            loop = asyncio.get_running_loop()
+            fut: asyncio.Future[Any] = loop.create_future()
+            self._start(stage, _resolver(loop, fut))
+            try:
+                result, data = await asyncio.wait_for(fut, budget)
+            except asyncio.TimeoutError:
+                cancel = (self.plugin.cancel_mission_upload if stage == "upload"
+                          else self.plugin.cancel_mission_download)
+                await _in_thread(cancel, min(TEARDOWN_TIMEOUT_S, 1.0), f"{self.vid} cancel")
+                log.warning("%s: %s attempt %d gave no result in %.1f s",
+                            self.vid, stage, attempts, budget)
+                continue
+            result = MissionRawResult(result)
+            if result is MissionRawResult.SUCCESS:
+                return data
+            last = result.name
+            if last not in _TRANSIENT_NAMES:
+                raise MissionProtocolError(self.vid, stage, last)
+            log.warning("%s: %s attempt %d ended %s; retrying", self.vid, stage, attempts, last)
+            await asyncio.sleep(min(RETRY_BACKOFF_S, max(0.0, self.remaining())))
+        elapsed = time.monotonic() - started
+        if last and last not in _TIMEOUT_NAMES:
+            raise MissionProtocolError(self.vid, stage, f"{last} (after {attempts} attempt(s))")
+        raise UploadTimeoutError(self.vid, stage, elapsed, attempts, last)
+
+    async def close(self) -> None:
+        if self.mavsdk is not None:
+            mav, self.mavsdk, self.plugin = self.mavsdk, None, None
+            await _in_thread(mav.destroy, TEARDOWN_TIMEOUT_S, f"{self.vid} teardown")
+
+
+async def _upload_one(vehicle: _Vehicle, total_s: float) -> UploadResult:
+    t0 = time.monotonic()
+    error: UploadError | None = None
+    try:
+        # Belt and braces: every wait inside is bounded already.
+        await asyncio.wait_for(vehicle.run(), total_s + 2.0)
+    except UploadError as exc:
+        error = exc
+    except asyncio.TimeoutError:
+        error = UploadTimeoutError(vehicle.vid, "upload", time.monotonic() - t0, vehicle.attempts)
+    except Exception as exc:  # noqa: BLE001 - one vehicle's bug must not sink the others
+        log.exception("%s: unexpected error during upload", vehicle.vid)
+        error = UploadError(vehicle.vid, f"unexpected {type(exc).__name__}: {exc}")
+    finally:
+        await vehicle.close()
+    elapsed = time.monotonic() - t0
+    if error is not None:
+        log.error("%s", error)
+    return UploadResult(
+        vehicle_id=vehicle.vid,
+        ok=error is None,
+        items_sent=vehicle.items_sent,
+        items_verified=vehicle.items_verified,
+        error=None if error is None else str(error),
+        elapsed_s=elapsed,
+        system_id=vehicle.system_id,
+        attempts=vehicle.attempts,
+        exception=error,
+    )
+
+
+def _items_of(mission: Mission | Sequence[MissionItem]) -> list[MissionItem]:
+    return list(mission.items if isinstance(mission, Mission) else mission)
+
+
+def _autopilot_of(autopilot: Any, vid: str, mission: Any) -> Autopilot:
+    if isinstance(autopilot, Mapping):
+        if vid in autopilot:
+            return Autopilot(autopilot[vid])
+        if isinstance(mission, Mission):
+            return mission.autopilot
+        raise UploadError(vid, "no autopilot given for this vehicle")
+    return Autopilot(autopilot)
+
+
+def _check_positive(name: str, value: float) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+    return v
+
+
+_route_lock = threading.Lock()
+_routed = False
+
+
+def route_mavsdk_log(logger_name: str = "mavsdk") -> None:
+    """Send MAVSDK's C++ log lines to the Python logger ``logger_name`` (process-wide, once).
+
+    Without this MAVSDK prints to stdout. MAVSDK's subscription is global: this replaces any
+    other ``mavsdk.log_subscribe`` callback.
+    """
+    global _routed
+    with _route_lock:
+        if _routed:
+            return
+        from mavsdk import LogLevel, log_subscribe
+
+        target = logging.getLogger(logger_name)
+        levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
+                  LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR}
+
+        def forward(level: Any, message: str, file: str | None, line: int) -> bool:
+            where = f" ({file}:{line})" if file else ""
+            target.log(levels.get(level, logging.INFO), "%s%s", message, where)
+            return True
+
+        log_subscribe(forward)
+        _routed = True
+
+
+async def upload_missions(
+    missions: Mapping[str, Mission | Sequence[MissionItem]],
+    endpoints: Mapping[str, str],
+    autopilot: Autopilot | str | Mapping[str, Autopilot | str] = Autopilot.PX4,
+    *,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    discovery_timeout_s: float = DEFAULT_DISCOVERY_TIMEOUT_S,
+    transfer_timeout_s: float = DEFAULT_TRANSFER_TIMEOUT_S,
+    verify: bool = True,
+    strict_home: bool = False,
+    route_log: bool = True,
+) -> dict[str, UploadResult]:
+    """Upload every vehicle's mission concurrently and verify it by downloading it back.
+
+    Args:
+        missions: ``{vehicle_id: items}`` (a :class:`~mavlink_bridge.missions.Mission` or its
+            ``items``), exactly the MISSION_ITEM_INT list to send (ArduPilot: seq 0 = home).
+        endpoints: ``{vehicle_id: MAVSDK connection URL}``; see :func:`normalize_connection_url`.
+        autopilot: what the items are for, one for all or ``{vehicle_id: autopilot}`` (a
+            ``Mission`` not named there uses its own). A vehicle whose heartbeat reports the
+            other flight stack is refused; a generic/unknown autopilot gets a warning.
+        timeout_s: bound on each vehicle's discovery + upload + download-back; the vehicles
+            run concurrently, so the call returns within about ``timeout_s`` + teardown.
+        discovery_timeout_s: bound on waiting for the first autopilot heartbeat.
+        transfer_timeout_s: bound on one transfer attempt (retried on transient results).
+        verify: download the mission back and compare it.
+        strict_home: also compare ArduPilot's seq 0 beyond seq and command.
+        route_log: route MAVSDK's own log lines into Python logging (:func:`route_mavsdk_log`).
+
+    Returns:
+        ``{vehicle_id: UploadResult}`` in the order of ``missions``. Per-vehicle failures are
+        results (``ok`` False, ``error`` naming the vehicle), never exceptions.
+
+    Raises:
+        EndpointError: a vehicle without an endpoint, a malformed or duplicated endpoint.
+        ValueError: a non-positive timeout.
+    """
+    timeout_s = _check_positive("timeout_s", timeout_s)
+    discovery_timeout_s = _check_positive("discovery_timeout_s", discovery_timeout_s)
+    transfer_timeout_s = _check_positive("transfer_timeout_s", transfer_timeout_s)
+    urls: dict[str, str] = {}
+    seen: dict[str, str] = {}
+    for vid in missions:
+        if vid not in endpoints:
+            raise EndpointError(vid, "", "no endpoint given for this vehicle")
+        url = normalize_connection_url(endpoints[vid], vid)
+        if url in seen:
+            raise EndpointError(vid, url, f"already used by {seen[url]}")
+        seen[url] = vid
+        urls[vid] = url
+    extra = sorted(set(endpoints) - set(missions))
+    if extra:
+        log.warning("endpoints without a mission ignored: %s", ", ".join(extra))
+    if route_log:
+        route_mavsdk_log()
+
+    deadline = time.monotonic() + timeout_s
+    vehicles: list[_Vehicle] = []
+    early: dict[str, UploadResult] = {}
+    for vid, mission in missions.items():
+        try:
+            ap = _autopilot_of(autopilot, vid, mission)
+        except (UploadError, ValueError) as exc:
+            err = exc if isinstance(exc, UploadError) else UploadError(vid, str(exc))
+            early[vid] = UploadResult(vid, False, 0, 0, str(err), 0.0, exception=err)
+            continue
+        vehicles.append(_Vehicle(
+            vid, urls[vid], _items_of(mission), ap, deadline, discovery_timeout_s,
+            transfer_timeout_s, verify, strict_home,
+        ))
+    done = await asyncio.gather(*(_upload_one(v, timeout_s) for v in vehicles))
+    by_id = {r.vehicle_id: r for r in done} | early
+    return {vid: by_id[vid] for vid in missions}
+
+
+def upload_missions_sync(
+    missions: Mapping[str, Mission | Sequence[MissionItem]],
+    endpoints: Mapping[str, str],
+    autopilot: Autopilot | str | Mapping[str, Autopilot | str] = Autopilot.PX4,
+    **kwargs: Any,
+) -> dict[str, UploadResult]:
+    """:func:`upload_missions` for synchronous callers (the CLI); same arguments and results.
+
+    Runs its own event loop; called from inside a running loop, it runs in a helper thread.
+    """
+    coro_args = (missions, endpoints, autopilot)
+    try:
+        asyncio.get_running_loop()
+    except RuntimeError:
+        return asyncio.run(upload_missions(*coro_args, **kwargs))
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            box["result"] = asyncio.run(upload_missions(*coro_args, **kwargs))
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            box["error"] = exc
+
+    worker = threading.Thread(target=run, name="upload-missions", daemon=True)
+    worker.start()
+    worker.join()
+    if "error" in box:
+        raise box["error"]
+    return box["result"]
+
+
+def summarize(results: Mapping[str, UploadResult]) -> list[str]:
+    """One line per vehicle for the CLI: ``uav1: ok, 9/9 items verified in 1.2 s`` / the error."""
+    lines = []
+    for vid, r in results.items():
+        if r.ok:
+            lines.append(
+                f"{vid}: ok, {r.items_verified}/{r.items_sent} items verified in "
+                f"{r.elapsed_s:.1f} s (system {r.system_id})"
+            )
+        else:
+            lines.append(f"FAILED {r.error} [{r.elapsed_s:.1f} s]")
+    return lines
