@@ -17,11 +17,12 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from mavlink_bridge.errors import BridgeError
 from planner.errors import PlannerError
 from sim.errors import SimError
 
 #: Library errors that mean "bad input": reported in one line with exit code 2.
-USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError)
+USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError, BridgeError)
 
 app = typer.Typer(
     add_completion=False,
@@ -70,7 +71,11 @@ def _root(
 
 
 def _register() -> None:
-    from dcaswarm import commands_plan, commands_validate  # noqa: F401  (register commands)
+    from dcaswarm import (  # noqa: F401  (register commands)
+        commands_deliver,
+        commands_plan,
+        commands_validate,
+    )
 
 
 def main() -> None:

@@ -17,7 +17,7 @@ from planner import plan as run_plan
 def print_plan_summary(result: PlanResult, path: Path) -> None:
     """Status, iterations, objective, separation and time of a plan as a small table."""
     table = Table(show_header=False, box=None, pad_edge=False)
-    colour = "green" if result.feasible else "red"
+    colour = "green" if result.flyable else "red"
     table.add_row("status", f"[{colour}]{result.status.value}[/]")
     table.add_row("method", result.method.value)
     table.add_row("iterations", str(result.iterations))
@@ -62,7 +62,7 @@ def plan_command(
         )
     path = result.save(out_dir)
     print_plan_summary(result, path)
-    if not result.feasible:
+    if not result.flyable:
         raise typer.Exit(EXIT_FAILED)
 
 

@@ -9,9 +9,13 @@ import typer
 from rich.table import Table
 
 from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
+from dcaswarm.commands_deliver import run_export
 from dcaswarm.commands_plan import print_plan_summary
+from dcaswarm.delivery import MissionOptions
 from dcaswarm.pipeline import VALIDATION_FILE, ValidateOptions, run_pipeline, validate_plan
 from dcaswarm.progress import IterationPrinter
+from mavlink_bridge.export import ExportFormat
+from mavlink_bridge.missions import Autopilot
 from planner import PlanResult, load_scenario
 from planner.trajectory import sample_times
 from sim.disturbances import Disturbances
@@ -136,8 +140,11 @@ def run_command(
     ] = None,
     mode: ModeOpt = ReplayMode.TRACK,
     rate: RateOpt = 20.0,
+    autopilot: Annotated[
+        Autopilot, typer.Option("--autopilot", help="Firmware of the exported missions.")
+    ] = Autopilot.PX4,
 ) -> None:
-    """Plan → sample → validate a scenario, stopping at the first failed stage."""
+    """Plan → sample → validate → export a scenario, stopping at the first failed stage."""
     sc = load_scenario(scenario)
     out_dir = out if out is not None else default_out_dir(sc.name)
     options = ValidateOptions(mode=mode, rate_hz=rate)
@@ -148,6 +155,10 @@ def run_command(
     if outcome.report is None:
         raise typer.Exit(EXIT_FAILED)
     print_report(outcome.report, out_dir / VALIDATION_FILE)
-    console.print(f"outputs in {out_dir}/ (plan.json, validation.json, figures/)")
     if not outcome.report.passed:
         raise typer.Exit(EXIT_FAILED)
+    run_export(out_dir, list(ExportFormat), MissionOptions(autopilot=autopilot))
+    console.print(
+        f"outputs in {out_dir}/: plan.json, validation.json, figures/, missions/, setpoints/, "
+        "manifest.json"
+    )

@@ -92,7 +92,7 @@ def run_pipeline(
     """Plan, then validate if the plan is collision-free; stop at the first failed stage."""
     result = run_plan(scenario, progress=progress)
     plan_path = result.save(out_dir)
-    if not result.feasible:
+    if not result.flyable:
         log.warning("planning gave status %s; not validating", result.status.value)
         return RunOutcome(result, plan_path)
     return RunOutcome(result, plan_path, validate_plan(result, out_dir, options))

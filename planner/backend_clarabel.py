@@ -236,6 +236,7 @@ class ConicLayout:
         n_rows = self.n_fixed + n_blocks * self.m
         mat, where = _csc(rows, cols, (n_rows, self.n_x))
         mat.data[where[: len(self.vals)]] = self.vals
+        # Cut rows' right-hand sides −d are overwritten per solve from Linearisation.target_m.
         b = np.concatenate([self.b, np.full(n_blocks * self.m, -self.scenario.separation_m)])
         cones = list(self.cones)
         if n_blocks * self.m:
@@ -324,6 +325,7 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
         lay = self.layout
         if lay.m:
             self.a.data[self.cut_slots] = lay.cut_values(lins[-1])
+            self.b[lay.n_fixed:] = -lins[-1].target_m
         q = lay.q(tau)
         if (self.solver is None or not hasattr(self.solver, "update")
                 or not self.solver.is_data_update_allowed()):
@@ -331,7 +333,7 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
             self.solver = self._new_solver(self.a, q, self.b, self.cones)
         else:
             try:
-                self.solver.update(q=q, A=self.a.data)
+                self.solver.update(q=q, A=self.a.data, b=self.b)
             except Exception as err:
                 raise SolverError("CLARABEL", f"data update: {err}") from err
         return self._finish(self.solver, t0)
@@ -348,5 +350,6 @@ class AccumulateClarabelSubproblem(_ClarabelSubproblem):
         a, where, b, cones = lay.assemble(n_blocks)
         if n_blocks:
             a.data[where[len(lay.vals):]] = np.concatenate([lay.cut_values(lin) for lin in lins])
+            b[lay.n_fixed:] = -np.concatenate([lin.target_m for lin in lins])
         solver = self._new_solver(a, lay.q(tau), b, cones)
         return self._finish(solver, t0)

@@ -39,7 +39,7 @@ class _CvxpySubproblem:
         self._dv = cuts.diff @ self.model.V if cuts.uses_velocity else None
         self._df = cuts.diff_scaled @ self.model.F if cuts.uses_velocity else None
 
-    def _cut(self, a_p, a_v, a_f, index: np.ndarray | None = None) -> cp.Constraint:
+    def _cut(self, a_p, a_v, a_f, target, index: np.ndarray | None = None) -> cp.Constraint:
         def rows(expr: cp.Expression) -> cp.Expression:
             return expr if index is None else expr[index]
 
@@ -47,7 +47,7 @@ class _CvxpySubproblem:
         if self._dv is not None:
             lhs = lhs + cp.multiply(a_v, rows(self._dv)) + cp.multiply(a_f, rows(self._df))
         s = self.slack if index is None else self.slack[index]
-        return cp.sum(lhs, axis=1) >= self.scenario.separation_m - s
+        return cp.sum(lhs, axis=1) >= target - s
 
     def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
         raise NotImplementedError
@@ -80,7 +80,8 @@ class LatestCvxpySubproblem(_CvxpySubproblem):
             self.a_p = cp.Parameter((m, 3), name="a_p")
             self.a_v = cp.Parameter((m, 3), name="a_v")
             self.a_f = cp.Parameter((m, 3), name="a_f")
-            constraints.append(self._cut(self.a_p, self.a_v, self.a_f))
+            self.target = cp.Parameter(m, name="target")
+            constraints.append(self._cut(self.a_p, self.a_v, self.a_f, self.target))
             objective = objective + self.tau * cp.sum(self.slack)
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
 
@@ -90,6 +91,7 @@ class LatestCvxpySubproblem(_CvxpySubproblem):
             self.a_p.value = lins[-1].a_p
             self.a_v.value = lins[-1].a_v
             self.a_f.value = lins[-1].a_f
+            self.target.value = lins[-1].target_m
         return self._run(self.problem)
 
 
@@ -102,7 +104,7 @@ class AccumulateCvxpySubproblem(_CvxpySubproblem):
         if len(self.cuts):
             index = np.tile(np.arange(len(self.cuts)), len(lins))
             stacked = [np.concatenate([getattr(lin, a) for lin in lins]) for a in
-                       ("a_p", "a_v", "a_f")]
+                       ("a_p", "a_v", "a_f", "target_m")]
             constraints.append(self._cut(*stacked, index=index))
             objective = objective + tau * cp.sum(self.slack)
         problem = cp.Problem(cp.Minimize(objective), constraints)

@@ -14,7 +14,7 @@ Two families:
 * ``grid`` (``intersample: off``, the paper): ``σ = 0`` at the free plan points k = 1..K−2.
 * ``intervals`` (default): one row per pair and step k = 0..K−2, placed at the time ``σ*`` of
   the pair's closest approach on that step in the current iterate (exact, see
-  :func:`planner.trajectory.interval_closest_approach`). At a fixed point ``x̂ = x`` the cut
+  :func:`planner.trajectory.step_closest_approach`). At a fixed point ``x̂ = x`` the cut
   sits at the minimiser of the distance over the whole closed step, so meeting it means the
   continuous trajectories keep ``d`` at every instant, not only at the plan points.
 """
@@ -26,10 +26,14 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from planner.dynamics import pair_indices
 from planner.scenario import Discretization, Scenario
-from planner.trajectory import SwarmTrajectory, interval_closest_approach
+from planner.trajectory import PairSteps, SwarmTrajectory, closest_on_rows
 
+#: Extra separation [m] asked of cuts between plan points. The closest-approach time moves a
+#: little from one iterate to the next, so the limit meets its cut at a time a hair away from
+#: the true minimiser; 0.1 mm absorbs that (measured shortfalls ≤ 2e-5 m), costs nothing
+#: measurable in the objective, and makes the continuous minimum ≥ d.
+INTERSAMPLE_MARGIN_M = 1e-4
 #: Seed of the fixed directions used where the gradient of ‖Δ‖ is undefined (Δ = 0).
 _DEGENERATE_SEED = 20232
 
@@ -44,33 +48,49 @@ class Linearisation:
     """(M, 3) multiplies the velocity difference rows (σ n̂)."""
     a_f: np.ndarray
     """(M, 3) multiplies the mass-scaled force difference rows (c σ² n̂)."""
+    sigma_s: np.ndarray
+    """(M,) cut times into their steps [s] (0 for plan-point cuts)."""
+    target_m: np.ndarray
+    """(M,) right-hand sides: d + ``planner.margin_m`` at plan points, plus
+    :data:`INTERSAMPLE_MARGIN_M` between them."""
 
 
 class CutSet:
-    """Which pair-steps get a collision cut, and the sparse maps that build ``Δ_r``."""
+    """Which pair-steps get a collision cut, and the sparse maps that build ``Δ_r``.
 
-    def __init__(self, scenario: Scenario, intersample: bool) -> None:
+    Args:
+        scenario: the problem.
+        intersample: cuts between plan points (steps k = 0..K−2, σ = closest approach) or at
+            the free plan points only (k = 1..K−2, σ = 0).
+        rows: the pair-steps to cut; default every pair on every step (see :meth:`full_rows`).
+    """
+
+    def __init__(
+        self, scenario: Scenario, intersample: bool, rows: PairSteps | None = None
+    ) -> None:
         n, steps = scenario.n_vehicles, scenario.horizon.steps
         self.scenario = scenario
         self.intersample = intersample
-        pi, pj = pair_indices(n)
-        ks = np.arange(0, steps - 1) if intersample else np.arange(1, steps - 1)
-        self.i = np.repeat(pi, len(ks))
-        self.j = np.repeat(pj, len(ks))
-        self.k = np.tile(ks, len(pi))
-        self.pairs = (pi, pj)
+        self.rows = self.full_rows(scenario, intersample) if rows is None else rows
+        self.i, self.j, self.k = self.rows.i, self.rows.j, self.rows.k
         m = len(self.i)
-        rows = np.concatenate([np.arange(m), np.arange(m)])
+        idx = np.concatenate([np.arange(m), np.arange(m)])
         cols = np.concatenate([self.i * steps + self.k, self.j * steps + self.k])
         shape = (m, n * steps)
         self.diff = sp.csr_matrix(
-            (np.concatenate([np.ones(m), -np.ones(m)]), (rows, cols)), shape=shape
+            (np.concatenate([np.ones(m), -np.ones(m)]), (idx, cols)), shape=shape
         )
         inv_m = 1.0 / scenario.mass_kg
         self.diff_scaled = sp.csr_matrix(
-            (np.concatenate([inv_m[self.i], -inv_m[self.j]]), (rows, cols)), shape=shape
+            (np.concatenate([inv_m[self.i], -inv_m[self.j]]), (idx, cols)), shape=shape
         )
         self.force_coef = 0.5 if scenario.discretization is Discretization.ZOH else 0.0
+
+    @staticmethod
+    def full_rows(scenario: Scenario, intersample: bool) -> PairSteps:
+        """Every pair on every step (intersample) or at every free plan point (grid)."""
+        rows = PairSteps.all(scenario.n_vehicles, scenario.horizon.steps)
+        return rows if intersample else rows.subset(rows.k >= 1)
 
     def __len__(self) -> int:
         return len(self.i)
@@ -80,27 +100,37 @@ class CutSet:
         """True when cuts involve velocities and forces (intersample cuts)."""
         return self.intersample
 
-    def _trajectory(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> SwarmTrajectory:
+    def trajectory(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> SwarmTrajectory:
+        """The continuous trajectories of an iterate (p, v, f), each (N, K, 3)."""
         sc = self.scenario
-        return SwarmTrajectory(
-            sc.ids, sc.horizon.dt_s, sc.discretization, p, v, f, sc.mass_kg
-        )
+        return SwarmTrajectory(sc.ids, sc.horizon.dt_s, sc.discretization, p, v, f, sc.mass_kg)
 
     def times(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
         """(M,) cut times σ_r into their steps [s] for iterate (p, v, f), each (N, K, 3)."""
         if not self.intersample:
             return np.zeros(len(self))
-        ap = interval_closest_approach(self._trajectory(p, v, f), self.pairs)
-        return ap.sigma_s  # ordered pair-major, step-minor like self.i/self.j/self.k
+        return closest_on_rows(self.trajectory(p, v, f), self.rows)[0]
 
-    def linearise(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> Linearisation:
-        """Cut coefficients at iterate (p, v, f), each (N, K, 3)."""
-        sigma = self.times(p, v, f)
+    def separations(
+        self, p: np.ndarray, v: np.ndarray, f: np.ndarray, sigma: np.ndarray
+    ) -> np.ndarray:
+        """(M, 3) ``Δ_r`` of iterate (p, v, f) at the cut times ``sigma`` (M,) [m]."""
         a = f / self.scenario.mass_kg[:, None, None]
         i, j, k = self.i, self.j, self.k
         s = sigma[:, None]
         delta = (p[i, k] - p[j, k]) + s * (v[i, k] - v[j, k])
-        delta = delta + self.force_coef * s**2 * (a[i, k] - a[j, k])
+        return delta + self.force_coef * s**2 * (a[i, k] - a[j, k])
+
+    def linearise(
+        self, p: np.ndarray, v: np.ndarray, f: np.ndarray, sigma: np.ndarray | None = None
+    ) -> Linearisation:
+        """Cut coefficients at iterate (p, v, f), each (N, K, 3).
+
+        Args:
+            sigma: (M,) cut times if already known (else found with :meth:`times`).
+        """
+        sigma = self.times(p, v, f) if sigma is None else sigma
+        delta = self.separations(p, v, f, sigma)
         norm = np.linalg.norm(delta, axis=1)
         bad = norm < 1e-9
         if np.any(bad):
@@ -108,7 +138,20 @@ class CutSet:
             delta[bad] = fallback
             norm[bad] = np.linalg.norm(fallback, axis=1)
         n_hat = delta / norm[:, None]
-        return Linearisation(a_p=n_hat, a_v=s * n_hat, a_f=self.force_coef * s**2 * n_hat)
+        s = sigma[:, None]
+        d = self.scenario.separation_m + self.scenario.planner.margin_m
+        target = np.where(sigma > 0.0, d + INTERSAMPLE_MARGIN_M, d)
+        return Linearisation(
+            a_p=n_hat, a_v=s * n_hat, a_f=self.force_coef * s**2 * n_hat, sigma_s=sigma,
+            target_m=target,
+        )
+
+    def cut_values(
+        self, lin: Linearisation, p: np.ndarray, v: np.ndarray, f: np.ndarray
+    ) -> np.ndarray:
+        """(M,) left-hand sides ``n̂_r · Δ_r(x)`` of the cuts ``lin`` at a point x = (p, v, f)."""
+        delta = self.separations(p, v, f, lin.sigma_s)
+        return np.sum(delta * lin.a_p, axis=1)
 
 
 def straight_line_state(positions_m: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:

@@ -26,8 +26,9 @@ import numpy as np
 from planner.cuts import CutSet, Linearisation, straight_line_state
 from planner.dynamics import objective_terms
 from planner.errors import SolverError
+from planner.lazy import PairScreen, merge
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
-from planner.scenario import CutPolicy, Intersample, Scenario
+from planner.scenario import CutPolicy, Intersample, PairSelection, Scenario
 from planner.subproblem import SubproblemStatus, make_subproblem
 from planner.trajectory import SwarmTrajectory, continuous_min_separation
 
@@ -59,6 +60,64 @@ def initial_guess(scenario: Scenario) -> np.ndarray:
     return line + bump[None, :, None] * direction[:, None, :]
 
 
+class _AllPairs:
+    """Every pair-step in every subproblem (the paper; required for ``accumulate``)."""
+
+    def __init__(self, scenario: Scenario, intersample: bool) -> None:
+        self.cuts = CutSet(scenario, intersample=intersample)
+        self.sub = make_subproblem(scenario, self.cuts)
+        self.accumulate = scenario.planner.cuts is CutPolicy.ACCUMULATE
+        self.lins: list[Linearisation] = []
+        self.resolves = 0
+
+    def solve(self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float):
+        """Solve P^m_τ linearised at ``hat``; returns ``(solution, cut rows in the problem)``."""
+        if len(self.cuts):
+            self.lins.append(self.cuts.linearise(*hat))
+            if not self.accumulate:
+                self.lins = self.lins[-1:]
+        return self.sub.solve(self.lins, tau), len(self.cuts) * max(1, len(self.lins))
+
+
+class _ScreenedPairs:
+    """Cut rows chosen per iteration by a :class:`~planner.lazy.PairScreen`.
+
+    Lazy: only pair-steps within ``d + margin`` of each other, plus any found violated after a
+    solve, so the solution meets every cut of the all-pairs problem (see :mod:`planner.lazy`).
+    """
+
+    #: Constraint-generation rounds per iteration before giving up on exactness (never seen).
+    MAX_ROUNDS = 20
+
+    def __init__(self, scenario: Scenario, intersample: bool, lazy: bool) -> None:
+        self.scenario = scenario
+        self.intersample = intersample
+        self.screen = PairScreen(
+            scenario, intersample, margin_m=scenario.separation_m, all_pairs=not lazy
+        )
+        self.resolves = 0
+        self.max_active = 0
+
+    def solve(self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float):
+        """Solve P^m_τ linearised at ``hat``; returns ``(solution, active cut rows)``."""
+        chosen = self.screen.select(*hat)
+        for _ in range(self.MAX_ROUNDS):
+            cuts = CutSet(self.scenario, self.intersample, chosen.rows)
+            lin = cuts.linearise(*hat, sigma=chosen.sigma_s)
+            sol = make_subproblem(self.scenario, cuts).solve([lin], tau)
+            if not sol.usable:
+                break
+            extra = self.screen.violated(chosen.rows, hat, (sol.p, sol.v, sol.f))
+            if not len(extra.rows):
+                break
+            self.resolves += 1
+            chosen = merge(chosen, extra)
+        else:
+            raise SolverError("CLARABEL", "lazy pairs: violated rows kept appearing")
+        self.max_active = max(self.max_active, len(chosen.rows))
+        return sol, len(chosen.rows)
+
+
 def _continuous_gap(scenario: Scenario, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> float:
     """How far [m] the continuous trajectories of an iterate fall short of ``d`` (≤ 0: safe)."""
     traj = SwarmTrajectory(
@@ -87,12 +146,14 @@ def solve_dca(
     t0 = time.perf_counter()
     opts = scenario.planner
     intersample = opts.intersample is Intersample.ON
-    cuts = CutSet(scenario, intersample=intersample)
-    sub = make_subproblem(scenario, cuts)
+    lazy = opts.pairs is PairSelection.LAZY and opts.cuts is CutPolicy.LATEST
+    if opts.cuts is CutPolicy.ACCUMULATE:
+        manager: _AllPairs | _ScreenedPairs = _AllPairs(scenario, intersample)
+    else:
+        manager = _ScreenedPairs(scenario, intersample, lazy)
 
     p = initial_guess(scenario)
     v, f = straight_line_state(p, scenario.horizon.dt_s)
-    lins: list[Linearisation] = []
     history: list[IterationRecord] = []
     tau = opts.tau0
     prev_merit: float | None = None
@@ -101,15 +162,14 @@ def solve_dca(
     info: dict[str, object] = {
         "cuts_policy": opts.cuts.value,
         "intersample": opts.intersample.value,
-        "pair_steps": len(cuts),
+        "pairs": "lazy" if lazy else "all",
+        "pair_steps": len(CutSet.full_rows(scenario, intersample)),
     }
     max_slack = 0.0
 
     for m in range(opts.max_iterations):
-        if len(cuts):
-            lins.append(cuts.linearise(p, v, f))
         try:
-            sol = sub.solve(lins, tau)
+            sol, n_cuts = manager.solve((p, v, f), tau)
         except SolverError as err:
             raise SolverError(err.solver, err.status, m + 1) from err
         if not sol.usable:
@@ -139,7 +199,7 @@ def solve_dca(
             penalty=penalty,
             max_slack=max_slack,
             delta=delta,
-            cuts=len(cuts) * (len(lins) if opts.cuts is CutPolicy.ACCUMULATE else 1),
+            cuts=n_cuts,
             solve_time_s=sol.solve_time_s,
         )
         history.append(record)
@@ -158,6 +218,9 @@ def solve_dca(
             break
         tau = min(opts.mu * tau, opts.tau_max)
 
+    info["resolves"] = manager.resolves
+    if isinstance(manager, _ScreenedPairs):
+        info["max_cut_rows"] = manager.max_active
     if solution is not None and max_slack > SLACK_TOL_M:
         info["max_slack_m"] = max_slack
         if status is PlanStatus.CONVERGED or status is PlanStatus.MAX_ITERATIONS:

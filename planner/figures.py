@@ -163,6 +163,8 @@ def plot_convergence(
 
     ax_s.semilogy(it, _log_values([h.max_slack for h in history]), "o-", ms=3)
     ax_s.set_ylabel("max slack s [m]")
+    ax_s.text(0.99, 0.95, "values ≤ 1e-9 drawn at 1e-9", transform=ax_s.transAxes,
+              ha="right", va="top", fontsize=7, color="grey")
     ax_s.set_title("Penalty DCA convergence", fontsize=10)
 
     with_delta = [(h.iteration, h.delta) for h in history if h.delta is not None]

@@ -171,6 +171,12 @@ class PlanResult:
         sep = self.min_separation_m
         return sep is not None and sep >= self.scenario.separation_m - SEPARATION_TOL_M
 
+    @property
+    def flyable(self) -> bool:
+        """A plan planning stands behind: ``feasible``, and its status is not ``infeasible``
+        (positive final slack) or ``solver_error``. Later stages only accept these."""
+        return self.feasible and self.status not in (PlanStatus.INFEASIBLE, PlanStatus.SOLVER_ERROR)
+
     # -- file form --------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
         """The ``plan.json`` document."""

@@ -87,6 +87,15 @@ class Backend(str, Enum):
     CVXPY = "cvxpy"
 
 
+class PairSelection(str, Enum):
+    """Which pair-steps get collision cuts in each DCA subproblem."""
+
+    #: Only pairs that can come within reach, plus any found violated (exact; default).
+    LAZY = "lazy"
+    #: Every pair at every step, as in the paper (always used with ``cuts: accumulate``).
+    ALL = "all"
+
+
 class Horizon(_Model):
     """Time grid of the plan: K points k = 1..K spaced ``dt_s`` apart."""
 
@@ -179,6 +188,11 @@ class PlannerOptions(_Model):
     """Which linearisations each subproblem keeps."""
     intersample: Annotated[Intersample, BeforeValidator(_on_off)] = Intersample.ON
     """Continuous-time separation (``on``) or plan points only (``off``, paper-exact)."""
+    margin_m: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0)] = 0.0
+    """Extra clearance [m] the planner keeps beyond ``separation_m`` (room for tracking error
+    and for waypoint missions, which give up the plan's timing); checks still use d."""
+    pairs: PairSelection = PairSelection.LAZY
+    """Lazy collision pairs (same iterates, far fewer rows) or every pair."""
     backend: Backend = Backend.CLARABEL
     """Subproblem backend: direct Clarabel (default, fast) or the cvxpy reference."""
 

@@ -55,9 +55,7 @@ class SetpointStream:
 def sample_times(duration_s: float, rate_hz: float) -> np.ndarray:
     """(M,) times ``0, 1/rate, …`` up to and including ``duration_s`` [s]."""
     if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
-        raise OptionError(
-            "rate_hz", f"{rate_hz:g} Hz outside {MIN_RATE_HZ:g}–{MAX_RATE_HZ:g} Hz"
-        )
+        raise OptionError("rate_hz", f"{rate_hz:g} Hz outside {MIN_RATE_HZ:g}–{MAX_RATE_HZ:g} Hz")
     n = int(np.floor(duration_s * rate_hz + 1e-9))
     t = np.arange(n + 1) / rate_hz
     if duration_s - t[-1] > 1e-9:
@@ -145,79 +143,119 @@ class SwarmTrajectory:
             for i, vid in enumerate(self.ids)
         )
 
+    def max_speeds_m_s(self) -> np.ndarray:
+        """(N,) each vehicle's largest speed over continuous time [m/s].
+
+        On a step the velocity is affine in time, so its norm peaks at a step's end.
+        """
+        start = np.linalg.norm(self.v[:, :-1], axis=2)
+        end = np.linalg.norm(self.v[:, :-1] + self.dt_s * self.a[:, :-1], axis=2)
+        return np.maximum(start, end).max(axis=1)
+
     def step_coefficients(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(p_k, v_k, a_k/2)``, each ``(N, K−1, 3)``: position on step k is p + σv + σ²·a/2."""
         return self.p[:, :-1], self.v[:, :-1], 0.5 * self.a[:, :-1]
 
 
+def step_closest_approach(
+    dp: np.ndarray, dv: np.ndarray, dh: np.ndarray, dt_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact minimum of ``‖dp + σ dv + σ² dh‖`` over ``σ ∈ [0, dt_s]``, row by row.
+
+    The squared norm is a quartic in σ; it is bracketed on ``BRACKET_SAMPLES`` sub-samples and
+    the bracket refined by Newton steps on its derivative, which gives the true minimum to
+    ~1e-12 m — safe for setpoints sampled at any rate.
+
+    Args:
+        dp, dv, dh: (Q, 3) separation, its rate and half its second derivative at σ = 0.
+
+    Returns:
+        ``(sigma_s (Q,), distance_m (Q,))``.
+    """
+    grid = np.linspace(0.0, dt_s, BRACKET_SAMPLES + 1)
+    g = grid[None, :, None]
+    dist = np.linalg.norm(dp[:, None] + g * dv[:, None] + g**2 * dh[:, None], axis=-1)
+    best = np.argmin(dist, axis=1)
+    grid_best = dist[np.arange(len(best)), best]
+    sigma = grid[best]
+    lo = np.maximum(sigma - dt_s / BRACKET_SAMPLES, 0.0)
+    hi = np.minimum(sigma + dt_s / BRACKET_SAMPLES, dt_s)
+    for _ in range(8):
+        s = sigma[:, None]
+        delta = dp + s * dv + s**2 * dh
+        ddelta = dv + 2 * s * dh
+        grad = 2 * np.sum(delta * ddelta, axis=1)
+        hess = 2 * np.sum(ddelta * ddelta + delta * 2 * dh, axis=1)
+        safe = hess > 1e-15
+        sigma = np.clip(sigma - np.where(safe, grad / np.where(safe, hess, 1.0), 0.0), lo, hi)
+    s = sigma[:, None]
+    refined = np.linalg.norm(dp + s * dv + s**2 * dh, axis=1)
+    use_grid = grid_best < refined
+    return np.where(use_grid, grid[best], sigma), np.minimum(refined, grid_best)
+
+
 @dataclass(frozen=True)
-class IntervalApproach:
-    """Closest approach of each pair on each step, over continuous time."""
+class PairSteps:
+    """A set of (pair, step) rows: vehicles ``i < j`` on the step from plan point k to k+1."""
 
     i: np.ndarray
     """(Q,) first vehicle index."""
     j: np.ndarray
-    """(Q,) second vehicle index, ``j > i``."""
+    """(Q,) second vehicle index."""
     k: np.ndarray
-    """(Q,) step index 0..K−2 (the step from plan point k to k+1)."""
-    sigma_s: np.ndarray
-    """(Q,) time into the step of the closest approach [s]."""
-    distance_m: np.ndarray
-    """(Q,) the closest distance [m]."""
+    """(Q,) step index 0..K−2."""
+
+    @classmethod
+    def all(cls, n: int, steps: int) -> PairSteps:
+        """Every pair on every step, pair-major."""
+        pi, pj = pair_indices(n)
+        ks = np.arange(steps - 1)
+        return cls(np.repeat(pi, len(ks)), np.repeat(pj, len(ks)), np.tile(ks, len(pi)))
+
+    def __len__(self) -> int:
+        return len(self.i)
+
+    def subset(self, mask: np.ndarray) -> PairSteps:
+        """The rows where ``mask`` (Q,) is true (or at the given indices)."""
+        return PairSteps(self.i[mask], self.j[mask], self.k[mask])
 
 
-def interval_closest_approach(
-    traj: SwarmTrajectory,
-    pairs: tuple[np.ndarray, np.ndarray] | None = None,
-    chunk_pairs: int = 2048,
-) -> IntervalApproach:
-    """Exact minimum distance of every pair on every step of the continuous trajectories.
+def closest_on_rows(
+    traj: SwarmTrajectory, rows: PairSteps, chunk: int = 65536
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact closest approach of each row's pair on its step.
 
-    On a step the separation ``Δ(σ) = Δp + σ Δv + σ² Δa/2`` is a polynomial, so
-    ``‖Δ(σ)‖²`` is a quartic; it is bracketed on ``BRACKET_SAMPLES`` sub-samples and the
-    bracket refined by Newton steps on its derivative, which gives the true minimum to
-    ~1e-12 m — safe for setpoints sampled at any rate.
+    Returns:
+        ``(sigma_s (Q,), distance_m (Q,))``: time into the step and the distance there.
     """
-    n = traj.p.shape[0]
-    pi, pj = pair_indices(n) if pairs is None else pairs
     p, v, h = traj.step_coefficients()
-    steps = p.shape[1]
-    dt = traj.dt_s
-    grid = np.linspace(0.0, dt, BRACKET_SAMPLES + 1)
-    out_sigma, out_dist = [], []
-    for start in range(0, len(pi), chunk_pairs):
-        ii, jj = pi[start : start + chunk_pairs], pj[start : start + chunk_pairs]
-        dp, dv, dh = p[ii] - p[jj], v[ii] - v[jj], h[ii] - h[jj]  # (Q, K-1, 3)
-        g = grid[None, None, :, None]
-        dist = np.linalg.norm(dp[..., None, :] + g * dv[..., None, :] + g**2 * dh[..., None, :],
-                              axis=-1)
-        best = np.argmin(dist, axis=-1)
-        sigma = grid[best]
-        # Newton refinement of d/dσ ‖Δ‖² = 0 inside the bracket [σ−h, σ+h].
-        lo = np.maximum(sigma - dt / BRACKET_SAMPLES, 0.0)
-        hi = np.minimum(sigma + dt / BRACKET_SAMPLES, dt)
-        for _ in range(8):
-            s = sigma[..., None]
-            delta = dp + s * dv + s**2 * dh
-            ddelta = dv + 2 * s * dh
-            grad = 2 * np.sum(delta * ddelta, axis=-1)
-            hess = 2 * np.sum(ddelta * ddelta + delta * 2 * dh, axis=-1)
-            step = np.where(hess > 1e-15, grad / np.where(hess > 1e-15, hess, 1.0), 0.0)
-            sigma = np.clip(sigma - step, lo, hi)
-        s = sigma[..., None]
-        refined = np.linalg.norm(dp + s * dv + s**2 * dh, axis=-1)
-        grid_best = np.take_along_axis(dist, best[..., None], axis=-1)[..., 0]
-        use_grid = grid_best < refined
-        sigma = np.where(use_grid, grid[best], sigma)
-        out_sigma.append(sigma.reshape(-1))
-        out_dist.append(np.minimum(refined, grid_best).reshape(-1))
-    ks = np.arange(steps)
-    return IntervalApproach(
-        i=np.repeat(pi, steps),
-        j=np.repeat(pj, steps),
-        k=np.tile(ks, len(pi)),
-        sigma_s=np.concatenate(out_sigma) if out_sigma else np.zeros(0),
-        distance_m=np.concatenate(out_dist) if out_dist else np.zeros(0),
+    sig, dist = np.empty(len(rows)), np.empty(len(rows))
+    for a in range(0, len(rows), chunk):
+        i, j, k = rows.i[a : a + chunk], rows.j[a : a + chunk], rows.k[a : a + chunk]
+        sig[a : a + chunk], dist[a : a + chunk] = step_closest_approach(
+            p[i, k] - p[j, k], v[i, k] - v[j, k], h[i, k] - h[j, k], traj.dt_s
+        )
+    return sig, dist
+
+
+def distance_lower_bound(
+    traj: SwarmTrajectory, rows: PairSteps, speed_m_s: np.ndarray
+) -> np.ndarray:
+    """(Q,) a cheap lower bound on each row's closest approach [m].
+
+    Two vehicles with speed limits ``V_i``, ``V_j`` change their distance by at most
+    ``(V_i + V_j)`` per second, so on a step of length ΔT with end distances ``D0``, ``D1``
+    the distance is at least ``max(D0 − Vσ, D1 − V(ΔT − σ)) ≥ (D0 + D1 − V ΔT)/2``.
+
+    Args:
+        speed_m_s: (N,) bounds on each vehicle's speed over the steps [m/s].
+    """
+    i, j, k = rows.i, rows.j, rows.k
+    d0 = np.linalg.norm(traj.p[i, k] - traj.p[j, k], axis=1)
+    d1 = np.linalg.norm(traj.p[i, k + 1] - traj.p[j, k + 1], axis=1)
+    vsum = speed_m_s[i] + speed_m_s[j]
+    return np.maximum(
+        np.minimum(d0, d1) - 0.5 * vsum * traj.dt_s, 0.5 * (d0 + d1 - vsum * traj.dt_s)
     )
 
 
@@ -227,14 +265,29 @@ def continuous_min_separation(traj: SwarmTrajectory) -> tuple[float, tuple[int, 
     Returns:
         ``(distance [m], (i, j) or None, time [s])``; ``inf`` for a single vehicle.
     """
-    if traj.p.shape[0] < 2:
+    n = traj.p.shape[0]
+    if n < 2:
         return float("inf"), None, 0.0
-    ap = interval_closest_approach(traj)
-    q = int(np.argmin(ap.distance_m))
+    rows = PairSteps.all(n, traj.steps)
+    # Only pair-steps that can possibly beat the closest plan-point distance need the exact
+    # search; the rest are bounded below by a speed argument on their end points.
+    vmax = (
+        np.abs(traj.v).max(axis=1).max(axis=1) * np.sqrt(3.0)
+        + np.abs(traj.a).max(axis=(1, 2)) * np.sqrt(3.0) * traj.dt_s
+    )
+    ends = np.minimum(
+        np.linalg.norm(traj.p[rows.i, rows.k] - traj.p[rows.j, rows.k], axis=1),
+        np.linalg.norm(traj.p[rows.i, rows.k + 1] - traj.p[rows.j, rows.k + 1], axis=1),
+    )
+    bound = distance_lower_bound(traj, rows, vmax)
+    candidates = bound <= ends.min() + 1e-9
+    sub = rows.subset(candidates)
+    sigma, dist = closest_on_rows(traj, sub)
+    q = int(np.argmin(dist))
     return (
-        float(ap.distance_m[q]),
-        (int(ap.i[q]), int(ap.j[q])),
-        float(ap.k[q] * traj.dt_s + ap.sigma_s[q]),
+        float(dist[q]),
+        (int(sub.i[q]), int(sub.j[q])),
+        float(sub.k[q] * traj.dt_s + sigma[q]),
     )
 
 

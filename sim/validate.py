@@ -49,7 +49,8 @@ from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode, SimRun, replay
 log = logging.getLogger(__name__)
 
 VALIDATION_FORMAT = "dcaswarm-validation/1"
-FORCE_RTOL = 1e-9
+#: Relative tolerance on force and speed limits: the planner's contract is 1e-6 relative.
+FORCE_RTOL = 1e-6
 SPEED_RTOL = 1e-6
 GEOFENCE_TOL_M = 1e-6
 

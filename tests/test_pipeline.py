@@ -12,7 +12,7 @@ import pytest
 
 from dcaswarm.pipeline import ValidateOptions, plan_streams, validate_plan
 from planner import PlanResult, load_scenario, plan
-from planner.scenario import Intersample
+from planner.scenario import Discretization, Intersample
 from planner.trajectory import stream_sha256
 from sim.replay import ReplayMode
 
@@ -72,9 +72,12 @@ def test_paper_mode_plan_fails_validation_and_default_plan_passes(tmp_path) -> N
     report = validate_plan(paper, tmp_path / "paper", ValidateOptions(figures=False))
     assert not report.passed and "separation" in report.failed_checks  # … but not in flight
     assert report.pybullet_agrees
-    safe_sc = sc.model_copy(
-        update={"planner": sc.planner.model_copy(update={"intersample": Intersample.ON})}
-    )
+    # The default planner: continuous-time cuts and the exact (zoh) model. (An euler plan's
+    # velocity jumps at plan points cannot be tracked within the speed limit.)
+    safe_sc = sc.model_copy(update={
+        "planner": sc.planner.model_copy(update={"intersample": Intersample.ON}),
+        "discretization": Discretization.ZOH,
+    })
     safe = plan(safe_sc)
     report = validate_plan(safe, tmp_path / "safe", ValidateOptions(figures=False))
     assert report.passed, report.failed_checks

@@ -1,0 +1,138 @@
+"""``dcaswarm export`` and ``dcaswarm upload``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from dcaswarm.cli import EXIT_FAILED, app, console, err_console, user_errors
+from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
+from mavlink_bridge.errors import BridgeError
+from mavlink_bridge.export import ExportFormat
+from mavlink_bridge.missions import Autopilot, EndAction
+
+AutopilotOpt = Annotated[Autopilot, typer.Option("--autopilot", help="Target firmware.")]
+FormatsOpt = Annotated[
+    str, typer.Option("--formats", help="Comma-separated: plan,waypoints,csv.")
+]
+EveryOpt = Annotated[
+    float | None,
+    typer.Option("--waypoint-every", help="A waypoint every S seconds of the stream.", min=0.0),
+]
+DeviationOpt = Annotated[
+    float | None,
+    typer.Option("--max-deviation", help="Fewest waypoints within M metres of the plan.", min=0.0),
+]
+EndOpt = Annotated[EndAction, typer.Option("--end", help="Final item: hold or land.")]
+OriginsOpt = Annotated[
+    Path | None,
+    typer.Option("--origins", help="JSON/YAML file: per-vehicle local NED origins."),
+]
+
+
+def parse_formats(text: str) -> list[ExportFormat]:
+    """``plan,waypoints,csv`` → formats; a bad name is bad input."""
+    out = []
+    for name in (p.strip() for p in text.split(",") if p.strip()):
+        try:
+            out.append(ExportFormat(name))
+        except ValueError:
+            choices = ",".join(f.value for f in ExportFormat)
+            raise BridgeError(f"--formats: unknown format {name!r} (choose {choices})") from None
+    if not out:
+        raise BridgeError("--formats: no format given")
+    return out
+
+
+def load_origins_file(path: Path | None) -> dict | None:
+    """Read a per-vehicle origin mapping (``{id: {enu_offset_m: [..]} | {lat_deg,..}}``)."""
+    if path is None:
+        return None
+    import yaml
+
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise BridgeError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        raise BridgeError(f"{path}: not valid YAML/JSON") from None
+    if not isinstance(doc, dict):
+        raise BridgeError(f"{path}: expected a mapping of vehicle id → origin")
+    return doc
+
+
+def run_export(out: Path, formats: list[ExportFormat], options: MissionOptions) -> None:
+    """Export and print what was written; mission-mode failures exit 1 with the reason."""
+    try:
+        result, report = export_plan(out, formats, options)
+    except MissionValidationFailed as err:
+        err_console.print(f"[bold red]missions not exported:[/] {err}", highlight=False,
+                          soft_wrap=True)
+        if err.partial is not None:
+            for rel in sorted(err.partial.files):
+                console.print(f"  {out / rel}  (stream-validated)")
+        raise typer.Exit(EXIT_FAILED) from None
+    console.print(
+        f"mission-mode validation passed: min separation {report.min_separation_m:.3f} m "
+        f"(d = {report.required_separation_m:g} m)"
+    )
+    for rel in sorted(result.files):
+        console.print(f"  {out / rel}")
+    console.print(f"manifest {result.manifest}")
+
+
+@app.command("export")
+@user_errors
+def export_command(
+    out: Annotated[Path, typer.Argument(help="Folder with plan.json and a passed validation.")],
+    formats: FormatsOpt = "plan,waypoints,csv",
+    autopilot: AutopilotOpt = Autopilot.PX4,
+    waypoint_every: EveryOpt = None,
+    max_deviation: DeviationOpt = None,
+    end: EndOpt = EndAction.HOLD,
+    origins: OriginsOpt = None,
+) -> None:
+    """Write QGC .plan, WPL 110 .waypoints and NED setpoint CSV files for a validated plan."""
+    options = MissionOptions(
+        autopilot=autopilot, end=end, waypoint_every_s=waypoint_every,
+        max_deviation_m=max_deviation, origins=load_origins_file(origins),
+    )
+    run_export(out, parse_formats(formats), options)
+
+
+@app.command("upload")
+@user_errors
+def upload_command(
+    out: Annotated[Path, typer.Argument(help="Folder with an export (manifest.json).")],
+    vehicle: Annotated[
+        list[str],
+        typer.Option("--vehicle", help="ID=URL, e.g. uav1=udpin://0.0.0.0:14540 (repeat)."),
+    ],
+    autopilot: Annotated[
+        Autopilot | None, typer.Option("--autopilot", help="Firmware (default: as exported).")
+    ] = None,
+    timeout: Annotated[float, typer.Option("--timeout", help="Per-vehicle limit [s].")] = 60.0,
+) -> None:
+    """Upload each vehicle's exported mission with MAVSDK and verify it by downloading it back."""
+    from dcaswarm.delivery import missions_for_upload
+    from mavlink_bridge.upload import parse_endpoints, summarize, upload_missions_sync
+
+    endpoints = parse_endpoints(vehicle)
+    missions = missions_for_upload(out, autopilot)
+    unknown = sorted(set(endpoints) - set(missions))
+    if unknown:
+        raise BridgeError(f"--vehicle {unknown[0]}: not a vehicle of this plan")
+    chosen = {vid: missions[vid] for vid in endpoints}
+    fw = autopilot or next(iter(chosen.values())).autopilot
+    results = upload_missions_sync(chosen, endpoints, fw, timeout_s=timeout)
+    for line in summarize(results):
+        console.print(line, highlight=False)
+    doc = {vid: {"ok": r.ok, "items_sent": r.items_sent, "items_verified": r.items_verified,
+                 "error": r.error, "elapsed_s": r.elapsed_s} for vid, r in results.items()}
+    from planner.plan import write_json_atomic
+
+    write_json_atomic(out / "upload.json", {"format": "dcaswarm-upload/1", "vehicles": doc})
+    if not all(r.ok for r in results.values()):
+        raise typer.Exit(EXIT_FAILED)

@@ -1,0 +1,248 @@
+"""Deliver a validated plan: build missions, validate them in mission mode, export, upload.
+
+Composes ``mavlink_bridge`` (missions, files, gate, upload) with ``sim`` (mission-mode replay);
+neither of those imports the other.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge.errors import BridgeError
+from mavlink_bridge.export import ALL_FORMATS, ExportFormat, ExportResult, export_missions
+from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins
+from mavlink_bridge.gate import VALIDATION_FILE, require_validated
+from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_mission
+from planner import PlanResult
+from planner.errors import PlanFileError
+from planner.plan import write_json_atomic
+from planner.trajectory import SetpointStream
+from sim.mission_replay import WaypointRoute, routes_sha256, validate_missions
+from sim.validate import ValidationReport
+
+log = logging.getLogger(__name__)
+
+MISSION_VALIDATION_FILE = "mission_validation.json"
+
+
+class MissionValidationFailed(BridgeError):
+    """The waypoint missions, flown in mission mode, fail a check.
+
+    Attributes:
+        report: the mission-mode validation report.
+        max_deviation_m: the waypoint spacing bound that was used (None for ``--waypoint-every``).
+        partial: what was still exported (the setpoint CSVs, stream-validated), if anything.
+    """
+
+    def __init__(
+        self,
+        report: ValidationReport,
+        max_deviation_m: float | None,
+        partial: ExportResult | None = None,
+    ) -> None:
+        self.report = report
+        self.max_deviation_m = max_deviation_m
+        self.partial = partial
+        failed = ", ".join(report.failed_checks)
+        where = ""
+        if report.worst_pair is not None and "separation" in report.failed_checks:
+            a, b, t = report.worst_pair
+            where = (f": {a} and {b} come within {report.min_separation_m:.3f} m "
+                     f"(d = {report.required_separation_m:g} m) at t = {t:.2f} s")
+        hint = ""
+        if max_deviation_m is not None:
+            hint = f"; try a tighter --max-deviation than {max_deviation_m:g} m"
+        else:
+            hint = "; try --max-deviation (e.g. 0.25) instead of --waypoint-every"
+        super().__init__(f"mission-mode validation failed ({failed}){where}{hint}")
+
+
+@dataclass(frozen=True)
+class MissionOptions:
+    """How validated setpoint streams become waypoint missions."""
+
+    autopilot: Autopilot = Autopilot.PX4
+    """Target firmware (ArduPilot's seq 0 is home; PX4 has none)."""
+    end: EndAction = EndAction.HOLD
+    """Final item: hold at the goal, or land there."""
+    waypoint_every_s: float | None = None
+    """Place a waypoint every this many seconds of the stream (else use ``max_deviation_m``)."""
+    max_deviation_m: float | None = None
+    """Fewest waypoints whose legs stay within this distance of the plan (default 0.5 m)."""
+    origins: Mapping[str, Any] | None = None
+    """Per-vehicle local NED origins (delivery config, see ``mavlink_bridge.frames``)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON form recorded in the manifest, so upload rebuilds exactly the same missions."""
+        return {
+            "autopilot": self.autopilot.value,
+            "end": self.end.value,
+            "waypoint_every_s": self.waypoint_every_s,
+            "max_deviation_m": self.max_deviation_m,
+            "origins": None if self.origins is None else dict(self.origins),
+        }
+
+
+def route_from_mission(mission: Mission) -> WaypointRoute:
+    """The mission's waypoints, commanded speeds, acceptance radii and holds for the replay.
+
+    The speed of each leg is the last DO_CHANGE_SPEED before it, exactly as the autopilot
+    would fly it (not the plan's ideal leg speed).
+    """
+    speeds, radii, holds = [0.0], [0.5], [0.0]
+    speed = float(mission.leg_speeds_m_s[0]) if len(mission.leg_speeds_m_s) else 0.0
+    start = 1 if mission.autopilot is Autopilot.ARDUPILOT else 0
+    for item in mission.items[start + 1:]:
+        if item.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+            speed = float(item.param2)
+        elif item.command == mavlink.MAV_CMD_NAV_WAYPOINT:
+            speeds.append(speed)
+            radii.append(float(item.param2))
+            holds.append(float(item.param1))
+    if len(speeds) != len(mission.waypoint_enu_m):
+        raise BridgeError(f"{mission.vehicle_id}: mission items do not match its waypoints")
+    radii[0] = radii[1] if len(radii) > 1 else radii[0]
+    return WaypointRoute(
+        vehicle_id=mission.vehicle_id,
+        positions_m=np.asarray(mission.waypoint_enu_m, dtype=float),
+        speeds_m_s=np.asarray(speeds),
+        acceptance_radius_m=np.asarray(radii),
+        hold_s=np.asarray(holds),
+        final_hold=mission.end is EndAction.HOLD,
+    )
+
+
+def build_missions(
+    plan: PlanResult, streams: Iterable[SetpointStream], options: MissionOptions
+) -> dict[str, Mission]:
+    """One mission per vehicle from its validated stream."""
+    sc = plan.scenario
+    if sc.home is None:
+        from mavlink_bridge.errors import MissingHomeError
+
+        raise MissingHomeError(sc.name)
+    home = GeoPoint.from_home(sc.home)
+    origins = load_origins(options.origins, sc.ids, home) if options.origins else {}
+    return {
+        s.vehicle_id: build_mission(
+            s, home, origins.get(s.vehicle_id, VehicleOrigin.plan_origin()), options.autopilot,
+            options.end, waypoint_every_s=options.waypoint_every_s,
+            max_deviation_m=options.max_deviation_m,
+        )
+        for s in streams
+    }
+
+
+def validated_streams(plan: PlanResult, out_dir: Path) -> tuple[SetpointStream, ...]:
+    """The plan's streams at the rate of ``OUT/validation.json`` (the gate checks the hash)."""
+    from dcaswarm.pipeline import plan_streams
+
+    path = out_dir / VALIDATION_FILE
+    try:
+        rate = float(json.loads(path.read_text())["rate_hz"])
+    except FileNotFoundError:
+        raise PlanFileError(str(path), "no validation: run `dcaswarm validate` first") from None
+    except (OSError, ValueError, KeyError, TypeError):
+        raise PlanFileError(str(path), "unreadable or without rate_hz") from None
+    streams = plan_streams(plan, rate)
+    require_validated(out_dir, streams)
+    return streams
+
+
+def export_plan(
+    out_dir: Path,
+    formats: Iterable[ExportFormat | str] = ALL_FORMATS,
+    options: MissionOptions | None = None,
+) -> tuple[ExportResult, ValidationReport]:
+    """Gate → missions → mission-mode validation → files, for the plan in ``out_dir``.
+
+    Raises:
+        ValidationGateError: ``validation.json`` did not pass for exactly these streams.
+        MissionValidationFailed: the missions fail in mission mode: no mission file is written
+            (the setpoint CSVs still are, if asked for: they rest on the stream validation).
+    """
+    options = options or MissionOptions()
+    plan = PlanResult.load(out_dir)
+    streams = validated_streams(plan, out_dir)
+    missions = build_missions(plan, streams, options)
+    routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
+    report = validate_missions(plan, streams, routes)
+    doc = report.to_dict()
+    write_json_atomic(out_dir / MISSION_VALIDATION_FILE, doc)
+    formats = frozenset(ExportFormat(f) for f in formats)
+    if not report.passed:
+        # The setpoint CSVs stand on the stream validation alone; mission files need this one.
+        formats = formats & {ExportFormat.CSV}
+    result = export_missions(
+        out_dir, plan, streams, formats=formats, autopilot=options.autopilot,
+        origins=options.origins, end=options.end, waypoint_every_s=options.waypoint_every_s,
+        max_deviation_m=options.max_deviation_m,
+    ) if formats else None
+    if result is not None:
+        _annotate_manifest(result.manifest, out_dir, doc, options)
+    if not report.passed:
+        bound = options.max_deviation_m
+        if bound is None and options.waypoint_every_s is None:
+            bound = 0.5
+        raise MissionValidationFailed(report, bound, result)
+    assert result is not None
+    return result, report
+
+
+def _annotate_manifest(path: Path, out_dir: Path, doc: dict[str, Any],
+                       options: MissionOptions) -> None:
+    import hashlib
+
+    manifest = json.loads(path.read_text())
+    raw = (out_dir / MISSION_VALIDATION_FILE).read_bytes()
+    manifest["mission_validation"] = {
+        "file": MISSION_VALIDATION_FILE,
+        "sha256": hashlib.sha256(raw).hexdigest(),
+        "routes_sha256": doc.get("routes_sha256"),
+        "passed": doc["passed"],
+        "min_separation_m": doc["min_separation_m"],
+    }
+    manifest["mission_options"] = options.to_dict()
+    write_json_atomic(path, manifest)
+
+
+def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str, Mission]:
+    """Rebuild the exported missions and check them against the mission-mode validation.
+
+    Raises:
+        PlanFileError / ValidationGateError / BridgeError: something does not match.
+    """
+    manifest_path = out_dir / "manifest.json"
+    try:
+        manifest = json.loads(manifest_path.read_text())
+        mopts = manifest["mission_options"]
+        recorded = manifest["mission_validation"]
+    except FileNotFoundError:
+        raise PlanFileError(str(manifest_path), "no export: run `dcaswarm export` first") from None
+    except (OSError, ValueError, KeyError, TypeError):
+        raise PlanFileError(str(manifest_path), "unreadable or not a dcaswarm manifest") from None
+    plan = PlanResult.load(out_dir)
+    streams = validated_streams(plan, out_dir)
+    options = MissionOptions(
+        autopilot=autopilot or Autopilot(mopts["autopilot"]),
+        end=EndAction(mopts["end"]),
+        waypoint_every_s=mopts["waypoint_every_s"],
+        max_deviation_m=mopts["max_deviation_m"],
+        origins=mopts["origins"],
+    )
+    missions = build_missions(plan, streams, options)
+    routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
+    if not recorded.get("passed") or recorded.get("routes_sha256") != routes_sha256(routes):
+        raise BridgeError(
+            f"{out_dir / MISSION_VALIDATION_FILE}: no passed mission-mode validation for these "
+            "missions; run `dcaswarm export` again"
+        )
+    return missions

@@ -1,0 +1,200 @@
+"""Lazy collision pairs: cut only the pair-steps that can matter, prove the rest are met.
+
+Each DCA subproblem of the paper has a cut for every pair at every step — ``N(N−1)/2·K`` rows,
+almost all far from binding. Here a subproblem starts with the *active* rows: pair-steps whose
+distance in the linearisation point ``x̂`` is below ``d + margin``. After the solve every other
+row of the full problem is checked at the new point ``x``; any violated row is added and the
+subproblem solved again. The full problem's constraints therefore all hold at the returned
+point, and since the lazy problem is a relaxation of the full one (a missing row is a row whose
+slack is zero), its optimum is the full subproblem's optimum: the DCA iterates are those of the
+all-pairs algorithm, with far fewer rows in each solve.
+
+The check is cheap for far rows. With ``LB_r(x̂)`` a lower bound on row r's distance at x̂
+(:func:`planner.trajectory.distance_lower_bound`) and ``E_i`` the largest displacement of
+vehicle i between x̂ and x on the step, the cut value obeys
+
+    n̂_r · Δ_r(x) = ‖Δ_r(x̂)‖ + n̂_r · (Δ_r(x) − Δ_r(x̂)) ≥ LB_r(x̂) − E_i − E_j,
+
+so a row with ``LB_r(x̂) − E_i − E_j ≥ d`` is met without computing its linearisation; only
+the remaining rows are linearised at x̂ and evaluated exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.cuts import INTERSAMPLE_MARGIN_M, CutSet, Linearisation
+from planner.scenario import Scenario
+from planner.trajectory import PairSteps, closest_on_rows, distance_lower_bound
+
+#: Cut value shortfall [m] tolerated before a row counts as violated (solver accuracy).
+VIOLATION_TOL_M = 1e-7
+
+
+@dataclass(frozen=True)
+class Screened:
+    """The rows chosen at a linearisation point, with their cut times."""
+
+    rows: PairSteps
+    """Active pair-steps."""
+    sigma_s: np.ndarray
+    """(M,) their cut times [s]."""
+
+
+class PairScreen:
+    """Chooses the cut rows at x̂ and finds rows of the full problem violated at x.
+
+    With intersample cuts a close pair-step keeps a *bank* of cut times: the closest-approach
+    time σ* of every iterate in which it was close (distinct to ΔT/64, at most
+    :data:`MAX_SAMPLES_PER_STEP`), plus σ = 0 (its plan point). Each subproblem cuts the pair at
+    all of them, linearised at the current x̂. The constraint "distance ≥ d at every instant"
+    is semi-infinite; cutting only at the latest σ* lets the iterates cycle as the minimiser
+    moves, while the bank (an exchange method) keeps every time that has mattered, so the
+    iterates settle and the limit is safe at every instant.
+
+    Args:
+        scenario: the problem.
+        intersample: cuts between plan points, or at plan points only.
+        margin_m: a pair-step is *close* when its distance at x̂ is below ``d + margin_m``.
+        all_pairs: cut every pair-step (far ones at their σ* only) instead of the close ones.
+    """
+
+    #: Cap on the cut times banked per pair-step.
+    MAX_SAMPLES_PER_STEP = 24
+
+    def __init__(
+        self, scenario: Scenario, intersample: bool, margin_m: float, all_pairs: bool = False
+    ) -> None:
+        self.scenario = scenario
+        self.intersample = intersample
+        self.margin_m = float(margin_m)
+        self.all_pairs = all_pairs
+        self.full = CutSet.full_rows(scenario, intersample)
+        self._probe = CutSet(scenario, intersample, PairSteps(*(np.zeros(0, int),) * 3))
+        self._bank: dict[int, list[float]] = {}
+        self._min_gap_s = scenario.horizon.dt_s / 64.0
+
+    def _lower_bound(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """(Q,) lower bounds on every full row's distance at (p, v, f) [m]."""
+        full = self.full
+        if not self.intersample:
+            return np.linalg.norm(p[full.i, full.k] - p[full.j, full.k], axis=1)
+        traj = self._probe.trajectory(p, v, f)
+        return distance_lower_bound(traj, full, traj.max_speeds_m_s())
+
+    def _exact(self, rows: PairSteps, p: np.ndarray, v: np.ndarray, f: np.ndarray):
+        """(sigma (Q,), distance (Q,)) of ``rows`` at (p, v, f)."""
+        if not self.intersample:
+            dist = np.linalg.norm(p[rows.i, rows.k] - p[rows.j, rows.k], axis=1)
+            return np.zeros(len(rows)), dist
+        return closest_on_rows(self._probe.trajectory(p, v, f), rows)
+
+    def _key(self, rows: PairSteps) -> np.ndarray:
+        n, steps = self.scenario.n_vehicles, self.scenario.horizon.steps
+        return (rows.i * n + rows.j) * steps + rows.k
+
+    def bank(self, rows: PairSteps, sigma: np.ndarray) -> Screened:
+        """Record ``sigma`` for close ``rows`` and expand each into its banked cut times."""
+        if not self.intersample:
+            return Screened(rows, sigma)
+        out_i, out_j, out_k, out_s = [], [], [], []
+        for q, key in enumerate(self._key(rows).tolist()):
+            times = self._bank.get(key)
+            if times is None:
+                times = self._bank[key] = [0.0] if rows.k[q] > 0 else []
+            s = float(sigma[q])
+            distinct = all(abs(s - t) > self._min_gap_s for t in times)
+            if distinct and len(times) < self.MAX_SAMPLES_PER_STEP:
+                times.append(s)
+            # The current σ* is always cut, banked or not: at a fixed point that is the cut
+            # at the exact minimiser, which makes the limit safe at every instant.
+            cut = times if s in times else [*times, s]
+            out_i += [rows.i[q]] * len(cut)
+            out_j += [rows.j[q]] * len(cut)
+            out_k += [rows.k[q]] * len(cut)
+            out_s += cut
+        as_int = lambda x: np.asarray(x, dtype=np.intp)  # noqa: E731
+        return Screened(
+            PairSteps(as_int(out_i), as_int(out_j), as_int(out_k)), np.asarray(out_s, float)
+        )
+
+    def select(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> Screened:
+        """The cut rows at the linearisation point (p, v, f)."""
+        limit = self.scenario.separation_m + self.scenario.planner.margin_m + self.margin_m
+        if self.all_pairs:
+            candidates = self.full
+        else:
+            candidates = self.full.subset(self._lower_bound(p, v, f) < limit)
+        sigma, dist = self._exact(candidates, p, v, f)
+        close = dist < limit
+        chosen = self.bank(candidates.subset(close), sigma[close])
+        if self.all_pairs:
+            chosen = merge(chosen, Screened(candidates.subset(~close), sigma[~close]))
+        return chosen
+
+    def violated(
+        self,
+        active: PairSteps,
+        hat: tuple[np.ndarray, np.ndarray, np.ndarray],
+        new: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> Screened:
+        """Rows of the full problem, not in ``active``, whose cut at ``hat`` fails at ``new``.
+
+        Args:
+            active: rows already in the subproblem.
+            hat: (p, v, f) of the linearisation point x̂, each (N, K, 3).
+            new: (p, v, f) of the subproblem's solution x.
+        """
+        d = self.scenario.separation_m + self.scenario.planner.margin_m + INTERSAMPLE_MARGIN_M
+        p0, v0, f0 = hat
+        p1, v1, f1 = new
+        full = self.full
+        lb = self._lower_bound(p0, v0, f0)
+        disp = self._displacement(hat, new)  # (N, K-1) or (N, K)
+        safe = lb - disp[full.i, full.k] - disp[full.j, full.k] >= d + VIOLATION_TOL_M
+        suspect = ~safe & ~self._membership(active)
+        rows = full.subset(suspect)
+        if not len(rows):
+            return Screened(rows, np.zeros(0))
+        sigma, _ = self._exact(rows, p0, v0, f0)
+        cuts = CutSet(self.scenario, self.intersample, rows)
+        lin: Linearisation = cuts.linearise(p0, v0, f0, sigma)
+        bad = cuts.cut_values(lin, p1, v1, f1) < lin.target_m - VIOLATION_TOL_M
+        return self.bank(rows.subset(bad), sigma[bad])
+
+    def _displacement(self, hat, new) -> np.ndarray:
+        """Largest displacement of each vehicle between x̂ and x on each step/point [m]."""
+        dp = new[0] - hat[0]
+        if not self.intersample:
+            return np.linalg.norm(dp, axis=2)
+        dt = self.scenario.horizon.dt_s
+        dv = new[1] - hat[1]
+        da = (new[2] - hat[2]) / self.scenario.mass_kg[:, None, None]
+        coef = self._probe.force_coef
+        return (
+            np.linalg.norm(dp[:, :-1], axis=2)
+            + dt * np.linalg.norm(dv[:, :-1], axis=2)
+            + coef * dt**2 * np.linalg.norm(da[:, :-1], axis=2)
+        )
+
+    def _membership(self, rows: PairSteps) -> np.ndarray:
+        """(Q,) bool: which full rows are in ``rows``."""
+        steps = self.scenario.horizon.steps
+        n = self.scenario.n_vehicles
+        key_full = (self.full.i * n + self.full.j) * steps + self.full.k
+        key = (rows.i * n + rows.j) * steps + rows.k
+        return np.isin(key_full, key)
+
+
+def merge(a: Screened, b: Screened) -> Screened:
+    """The union of two disjoint row sets."""
+    return Screened(
+        PairSteps(
+            np.concatenate([a.rows.i, b.rows.i]),
+            np.concatenate([a.rows.j, b.rows.j]),
+            np.concatenate([a.rows.k, b.rows.k]),
+        ),
+        np.concatenate([a.sigma_s, b.sigma_s]),
+    )
