@@ -1,0 +1,626 @@
+"""One simulated PX4-like multicopter: its MAVLink 2 state machine and position controller.
+
+A :class:`Vehicle` is transport-free: :mod:`sim.mavlink_swarm` hands it the datagrams it
+received (:meth:`Vehicle.handle_datagram`), asks it for telemetry every physics step
+(:meth:`Vehicle.tick`) and for the force it applies (:meth:`Vehicle.force`); everything the
+vehicle sends goes through the ``send`` callable it was built with.
+
+PX4 behaviour modelled (numbers from PX4 sources/docs, see the module constants)
+    * HEARTBEAT: ``MAV_TYPE_QUADROTOR``, ``MAV_AUTOPILOT_PX4``, base_mode
+      ``CUSTOM_MODE_ENABLED`` (+ ``SAFETY_ARMED``), custom_mode from ``px4_custom_mode.h``
+      (``main_mode << 16 | sub_mode << 24``), system_status STANDBY (disarmed) / ACTIVE.
+    * Boots disarmed in AUTO.LOITER (HOLD). Manual modes (MANUAL, ALTCTL, POSCTL, ACRO,
+      STABILIZED) are DENIED: there is no manual control input.
+    * OFFBOARD is TEMPORARILY_REJECTED unless SET_POSITION_TARGET_LOCAL_NED has been arriving
+      with gaps ≤ 0.5 s (≥ 2 Hz) for more than 1 s; in OFFBOARD, 1 s (``COM_OF_LOSS_T``)
+      without a setpoint switches to AUTO.LOITER at the current position.
+    * NAV_TAKEOFF climbs (≤ 1.5 m/s, ``MPC_TKO_SPEED``) to param7 (AMSL; NaN → 2.5 m above
+      home, ``MIS_TAKEOFF_ALT``) and then holds; NAV_LAND / AUTO.LAND descends at 0.7 m/s
+      (``MPC_LAND_SPEED``) to the ground (the start altitude) and disarms; AUTO.RTL flies to
+      above home at the current altitude (at least 2.5 m above home), then lands.
+    * Missions (type mission/fence/rally) are uploaded, downloaded and cleared with the MAVLink
+      mission protocol (item re-request after 250 ms, 5 retries, as the protocol recommends);
+      AUTO.MISSION flies NAV_WAYPOINT / NAV_TAKEOFF / NAV_LAND items in global frames.
+
+Frames
+    The world is ENU [m]. Each vehicle has a local origin (its EKF origin, ``origin_enu`` in
+    the world) whose geodetic position is ``home`` (lat°, lon°, alt m AMSL); LOCAL_POSITION_NED
+    and setpoints are relative to it (``x = north, y = east, z = -up``); GLOBAL_POSITION_INT
+    comes from ``pymap3d.enu2geodetic`` around ``home`` (its altitude is treated as AMSL).
+    HOME_POSITION is the local origin.
+
+Signing
+    With a secret key the vehicle signs what it sends and drops COMMAND_LONG, COMMAND_INT and
+    SET_POSITION_TARGET_LOCAL_NED that are unsigned or wrongly signed (counted in
+    ``rejected_unsigned``); other messages are accepted unsigned.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pymap3d
+from pymavlink.dialects.v20 import common as mavlink2
+
+from sim.controller import ControllerGains, saturate
+
+log = logging.getLogger(__name__)
+
+# --- px4_custom_mode.h (PX4-Autopilot src/modules/commander/px4_custom_mode.h) ---
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
+    1, 2, 3, 4, 5, 6, 7)
+SUB_AUTO_READY, SUB_AUTO_TAKEOFF, SUB_AUTO_LOITER, SUB_AUTO_MISSION, SUB_AUTO_RTL, SUB_AUTO_LAND = (
+    1, 2, 3, 4, 5, 6)
+MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+              7: "STABILIZED"}
+AUTO_SUB_NAMES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+
+#: Offboard loss timeout [s] (PX4 parameter COM_OF_LOSS_T, default 1 s).
+COM_OF_LOSS_T_S = 1.0
+#: Largest setpoint gap [s] that still counts as a live ≥ 2 Hz stream.
+OFFBOARD_MAX_GAP_S = 0.5
+#: How long the stream must have been live before OFFBOARD is accepted [s].
+OFFBOARD_PREFLIGHT_S = 1.0
+MIS_TAKEOFF_ALT_M = 2.5
+MPC_TKO_SPEED_M_S = 1.5
+MPC_LAND_SPEED_M_S = 0.7
+#: Magic param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
+FORCE_DISARM_MAGIC = 21196
+#: Mission protocol: re-request an item after this long [s], at most this many times.
+MISSION_ITEM_TIMEOUT_S = 0.25
+MISSION_MAX_RETRIES = 5
+#: Within this height [m] of the ground (and slower than 0.3 m/s) the vehicle counts as landed.
+LANDED_HEIGHT_M = 0.1
+WAYPOINT_ACCEPT_M = 0.5
+
+M = mavlink2
+PROTECTED_MSG_IDS = frozenset({M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT,
+                               M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED})
+#: Default telemetry rates [Hz] by message id (0 = only on request).
+DEFAULT_RATES_HZ = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 5.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+}
+_GLOBAL_FRAMES = {M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                  M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+_RELATIVE_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """HEARTBEAT.custom_mode for a PX4 main/sub mode (``union px4_custom_mode``)."""
+    return (main << 16) | (sub << 24)
+
+
+def decode_px4_custom_mode(custom_mode: int) -> tuple[int, int]:
+    """``(main_mode, sub_mode)`` of a PX4 HEARTBEAT.custom_mode."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def mode_name(main: int, sub: int) -> str:
+    if main == MAIN_AUTO:
+        return f"AUTO.{AUTO_SUB_NAMES.get(sub, str(sub))}"
+    return MAIN_NAMES.get(main, str(main))
+
+
+@dataclass
+class VehicleConfig:
+    """Static description of one vehicle (ENU metres in the world frame)."""
+
+    sysid: int
+    start_enu: np.ndarray
+    origin_enu: np.ndarray
+    home: tuple[float, float, float]
+    mass_kg: float = 1.0
+    max_force_n: float = 2.0
+    max_speed_m_s: float = 5.0
+    rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+
+
+@dataclass
+class _Setpoint:
+    t_s: float
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    use_pos: np.ndarray
+    use_vel: np.ndarray
+    use_acc: np.ndarray
+
+
+@dataclass
+class _Upload:
+    mission_type: int
+    count: int
+    items: list = field(default_factory=list)
+    peer: tuple[int, int] = (0, 0)
+    last_request_s: float = 0.0
+    retries: int = 0
+
+
+class _Sink:
+    """The file-like object pymavlink writes packed messages to."""
+
+    def __init__(self, send: Callable[[bytes], None]) -> None:
+        self._send = send
+
+    def write(self, buf: bytes | bytearray) -> None:
+        self._send(bytes(buf))
+
+
+class Vehicle:
+    """One vehicle's MAVLink endpoint, flight modes and position loop."""
+
+    def __init__(self, cfg: VehicleConfig, send: Callable[[bytes], None],
+                 gains: ControllerGains, signing_key: bytes | None = None) -> None:
+        self.cfg = cfg
+        self.sysid = cfg.sysid
+        self.gains = gains
+        self.mav = mavlink2.MAVLink(_Sink(send), srcSystem=cfg.sysid, srcComponent=1)
+        self.mav.robust_parsing = True
+        self.rejected_unsigned = 0
+        if signing_key is not None:
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.link_id = 0
+            # pymavlink's signing timestamp: 10 µs units since 2015-01-01 (mavutil.setup_signing)
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+            self.mav.signing.allow_unsigned_callback = self._allow_unsigned
+        self.ground_z = float(cfg.start_enu[2])
+        self.armed = False
+        self.main, self.sub = MAIN_AUTO, SUB_AUTO_LOITER
+        self.pos = np.array(cfg.start_enu, dtype=float)
+        self.vel = np.zeros(3)
+        self.target = self.pos.copy()  # hold / takeoff / land / waypoint point
+        self.setpoint: _Setpoint | None = None
+        self._sp_last_s = -math.inf
+        self._sp_stream_start_s = -math.inf
+        self.missions: dict[int, list] = {0: [], 1: [], 2: []}
+        self._upload: _Upload | None = None
+        self._mission_seq = 0
+        self._mission_hold_until: float | None = None
+        self._next_due: dict[int, float] = {}
+        self._pending: list[int] = []
+        self.counters = {"setpoints_received": 0, "setpoints_ignored": 0, "commands": 0,
+                         "messages_in": 0, "messages_out": 0}
+
+    # ------------------------------------------------------------------ input
+    def _allow_unsigned(self, _mav: object, msg_id: int) -> bool:
+        if msg_id in PROTECTED_MSG_IDS:
+            self.rejected_unsigned += 1
+            return False
+        return True
+
+    def handle_datagram(self, data: bytes, now_s: float) -> None:
+        msgs = self.mav.parse_buffer(data) or []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                continue
+            self.counters["messages_in"] += 1
+            handler = getattr(self, "_on_" + m.get_type().lower(), None)
+            if handler is not None:
+                handler(m, now_s)
+
+    def _for_me(self, m: object) -> bool:
+        return getattr(m, "target_system", 0) in (0, self.sysid) and \
+            getattr(m, "target_component", 0) in (0, 1)
+
+    def _on_set_position_target_local_ned(self, m, now_s: float) -> None:
+        if not self._for_me(m) or m.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+            self.counters["setpoints_ignored"] += 1
+            return
+        tm = m.type_mask
+
+        def used(x_bit: int) -> np.ndarray:
+            # ENU axis order (east, north, up) from the NED ignore bits (x = north, y = east)
+            return np.array([not tm & (x_bit << k) for k in (1, 0, 2)])
+
+        use_pos = used(M.POSITION_TARGET_TYPEMASK_X_IGNORE)
+        use_vel = used(M.POSITION_TARGET_TYPEMASK_VX_IGNORE)
+        use_acc = used(M.POSITION_TARGET_TYPEMASK_AX_IGNORE)
+        if tm & M.POSITION_TARGET_TYPEMASK_FORCE_SET:
+            use_acc[:] = False
+        o = self.cfg.origin_enu
+        self.setpoint = _Setpoint(
+            now_s,
+            np.array([m.y, m.x, -m.z]) + o,
+            np.array([m.vy, m.vx, -m.vz]),
+            np.array([m.afy, m.afx, -m.afz]),
+            use_pos, use_vel, use_acc)
+        self.setpoint.pos = np.where(use_pos & np.isfinite(self.setpoint.pos),
+                                     self.setpoint.pos, 0.0)
+        self.setpoint.vel = np.where(use_vel & np.isfinite(self.setpoint.vel),
+                                     self.setpoint.vel, 0.0)
+        self.setpoint.acc = np.where(use_acc & np.isfinite(self.setpoint.acc),
+                                     self.setpoint.acc, 0.0)
+        if now_s - self._sp_last_s > OFFBOARD_MAX_GAP_S:
+            self._sp_stream_start_s = now_s
+        self._sp_last_s = now_s
+        self.counters["setpoints_received"] += 1
+
+    def offboard_stream_ok(self, now_s: float) -> bool:
+        return (now_s - self._sp_last_s <= OFFBOARD_MAX_GAP_S
+                and now_s - self._sp_stream_start_s > OFFBOARD_PREFLIGHT_S)
+
+    def _on_command_int(self, m, now_s: float) -> None:
+        if self._for_me(m):
+            self.mav.command_ack_send(m.command, M.MAV_RESULT_UNSUPPORTED, 0, 0,
+                                      m.get_srcSystem(), m.get_srcComponent())
+
+    def _on_command_long(self, m, now_s: float) -> None:
+        if not self._for_me(m):
+            return
+        self.counters["commands"] += 1
+        handlers = {
+            M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
+            M.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            M.MAV_CMD_NAV_LAND: lambda m, t: self._set_mode(MAIN_AUTO, SUB_AUTO_LAND, t),
+            M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+                lambda m, t: self._set_mode(MAIN_AUTO, SUB_AUTO_RTL, t),
+            M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            M.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_message_interval,
+        }
+        handler = handlers.get(m.command)
+        result = handler(m, now_s) if handler else M.MAV_RESULT_UNSUPPORTED
+        self.mav.command_ack_send(m.command, result, 0, 0, m.get_srcSystem(),
+                                  m.get_srcComponent())
+        for msg_id in self._pending:
+            self._send_message(msg_id, now_s)
+        self._pending.clear()
+
+    def _cmd_arm(self, m, now_s: float) -> int:
+        if m.param1 == 1.0:
+            if not self.armed:
+                if self.main == MAIN_OFFBOARD and not self.offboard_stream_ok(now_s):
+                    return M.MAV_RESULT_DENIED
+                self.armed = True
+                self.target = self.pos.copy()
+                log.info("vehicle %d armed", self.sysid)
+            return M.MAV_RESULT_ACCEPTED
+        if m.param1 == 0.0:
+            if self.armed and not self.landed() and int(m.param2) != FORCE_DISARM_MAGIC:
+                return M.MAV_RESULT_DENIED
+            self._disarm()
+            return M.MAV_RESULT_ACCEPTED
+        return M.MAV_RESULT_DENIED
+
+    def _disarm(self) -> None:
+        if self.armed:
+            log.info("vehicle %d disarmed", self.sysid)
+        self.armed = False
+        self.vel = np.zeros(3)
+
+    def _cmd_set_mode(self, m, now_s: float) -> int:
+        if not int(m.param1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return M.MAV_RESULT_UNSUPPORTED
+        return self._set_mode(int(m.param2), int(m.param3), now_s)
+
+    def _set_mode(self, main: int, sub: int, now_s: float) -> int:
+        if main == MAIN_OFFBOARD:
+            if not self.offboard_stream_ok(now_s):
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+        elif main != MAIN_AUTO:
+            return M.MAV_RESULT_DENIED  # no manual control input in the simulator
+        elif sub in (SUB_AUTO_LOITER, SUB_AUTO_READY):
+            sub = SUB_AUTO_LOITER
+            self.target = self.pos.copy()
+        elif sub == SUB_AUTO_TAKEOFF:
+            if not self.armed:
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+            self.target = self._takeoff_target(math.nan)
+        elif sub == SUB_AUTO_LAND:
+            self.target = np.array([self.pos[0], self.pos[1], self.ground_z])
+        elif sub == SUB_AUTO_RTL:
+            o = self.cfg.origin_enu
+            self.target = np.array([o[0], o[1], max(self.pos[2], o[2] + MIS_TAKEOFF_ALT_M)])
+        elif sub == SUB_AUTO_MISSION:
+            if not self.missions[0]:
+                return M.MAV_RESULT_DENIED
+            self._mission_seq = 0
+            self._mission_hold_until = None
+            self._mission_load_target()
+        else:
+            return M.MAV_RESULT_UNSUPPORTED
+        if (main, sub) != (self.main, self.sub):
+            log.info("vehicle %d mode %s -> %s", self.sysid, mode_name(self.main, self.sub),
+                     mode_name(main, sub))
+        self.main, self.sub = main, (0 if main == MAIN_OFFBOARD else sub)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _takeoff_target(self, alt_amsl: float) -> np.ndarray:
+        rel = alt_amsl - self.cfg.home[2] if math.isfinite(alt_amsl) else MIS_TAKEOFF_ALT_M
+        return np.array([self.pos[0], self.pos[1], self.cfg.origin_enu[2] + rel])
+
+    def _cmd_takeoff(self, m, now_s: float) -> int:
+        if not self.armed:
+            return M.MAV_RESULT_TEMPORARILY_REJECTED
+        self._set_mode(MAIN_AUTO, SUB_AUTO_TAKEOFF, now_s)
+        self.target = self._takeoff_target(float(m.param7))
+        return M.MAV_RESULT_ACCEPTED
+
+    def _cmd_request_message(self, m, now_s: float) -> int:
+        msg_id = int(m.param1)
+        if msg_id not in DEFAULT_RATES_HZ and msg_id != M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return M.MAV_RESULT_UNSUPPORTED
+        self._pending.append(msg_id)
+        return M.MAV_RESULT_ACCEPTED
+
+    def _cmd_message_interval(self, m, now_s: float) -> int:
+        msg_id, interval_us = int(m.param1), float(m.param2)
+        if msg_id not in DEFAULT_RATES_HZ:
+            return M.MAV_RESULT_UNSUPPORTED
+        if interval_us == 0:
+            self.cfg.rates_hz[msg_id] = DEFAULT_RATES_HZ[msg_id]
+        elif interval_us < 0:
+            self.cfg.rates_hz[msg_id] = 0.0
+        else:
+            self.cfg.rates_hz[msg_id] = 1e6 / interval_us
+        self._next_due.pop(msg_id, None)
+        return M.MAV_RESULT_ACCEPTED
+
+    # -------------------------------------------------------------- missions
+    def _on_mission_count(self, m, now_s: float) -> None:
+        if not self._for_me(m):
+            return
+        mt = getattr(m, "mission_type", 0)
+        peer = (m.get_srcSystem(), m.get_srcComponent())
+        if mt not in self.missions:
+            self.mav.mission_ack_send(*peer, M.MAV_MISSION_UNSUPPORTED, mt)
+            return
+        if m.count == 0:
+            self.missions[mt] = []
+            self.mav.mission_ack_send(*peer, M.MAV_MISSION_ACCEPTED, mt)
+            return
+        self._upload = _Upload(mt, m.count, [], peer, now_s, 0)
+        self.mav.mission_request_int_send(*peer, 0, mt)
+
+    def _on_mission_item_int(self, m, now_s: float, scale: float = 1.0) -> None:
+        up = self._upload
+        if up is None or not self._for_me(m) or getattr(m, "mission_type", 0) != up.mission_type:
+            return
+        if m.seq != len(up.items):  # out of sequence: drop it, re-request the expected one
+            self.mav.mission_request_int_send(*up.peer, len(up.items), up.mission_type)
+            up.last_request_s = now_s
+            return
+        x, y = m.x, m.y
+        if scale != 1.0 and m.frame in _GLOBAL_FRAMES:
+            x, y = int(round(x * scale)), int(round(y * scale))
+        up.items.append((m.seq, m.frame, m.command, m.current, m.autocontinue, m.param1,
+                         m.param2, m.param3, m.param4, int(x), int(y), float(m.z)))
+        if len(up.items) == up.count:
+            self.missions[up.mission_type] = up.items
+            self._upload = None
+            self.mav.mission_ack_send(*up.peer, M.MAV_MISSION_ACCEPTED, up.mission_type)
+            log.info("vehicle %d: mission type %d with %d items uploaded", self.sysid,
+                     up.mission_type, up.count)
+        else:
+            up.retries = 0
+            up.last_request_s = now_s
+            self.mav.mission_request_int_send(*up.peer, len(up.items), up.mission_type)
+
+    def _on_mission_item(self, m, now_s: float) -> None:  # deprecated float variant
+        self._on_mission_item_int(m, now_s, scale=1e7)
+
+    def _on_mission_request_list(self, m, now_s: float) -> None:
+        if self._for_me(m):
+            mt = getattr(m, "mission_type", 0)
+            count = len(self.missions.get(mt, []))
+            self.mav.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), count, mt)
+
+    def _on_mission_request_int(self, m, now_s: float) -> None:
+        if not self._for_me(m):
+            return
+        mt = getattr(m, "mission_type", 0)
+        items = self.missions.get(mt, [])
+        peer = (m.get_srcSystem(), m.get_srcComponent())
+        if not 0 <= m.seq < len(items):
+            self.mav.mission_ack_send(*peer, M.MAV_MISSION_INVALID_SEQUENCE, mt)
+            return
+        seq, frame, cmd, current, autocontinue, p1, p2, p3, p4, x, y, z = items[m.seq]
+        self.mav.mission_item_int_send(*peer, seq, frame, cmd, current, autocontinue,
+                                       p1, p2, p3, p4, x, y, z, mt)
+
+    _on_mission_request = _on_mission_request_int  # deprecated: answer with MISSION_ITEM_INT
+
+    def _on_mission_clear_all(self, m, now_s: float) -> None:
+        if self._for_me(m):
+            mt = getattr(m, "mission_type", 0)
+            for k in (self.missions if mt == M.MAV_MISSION_TYPE_ALL else [mt]):
+                if k in self.missions:
+                    self.missions[k] = []
+            self.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
+                                      M.MAV_MISSION_ACCEPTED, mt)
+
+    def _service_upload(self, now_s: float) -> None:
+        up = self._upload
+        if up is None or now_s - up.last_request_s < MISSION_ITEM_TIMEOUT_S:
+            return
+        if up.retries >= MISSION_MAX_RETRIES:
+            log.warning("vehicle %d: mission upload timed out at item %d", self.sysid,
+                        len(up.items))
+            self.mav.mission_ack_send(*up.peer, M.MAV_MISSION_OPERATION_CANCELLED,
+                                      up.mission_type)
+            self._upload = None
+            return
+        up.retries += 1
+        up.last_request_s = now_s
+        self.mav.mission_request_int_send(*up.peer, len(up.items), up.mission_type)
+
+    def _item_target(self, item: tuple) -> np.ndarray | None:
+        _, frame, _, _, _, _, _, _, _, x, y, z = item
+        if frame not in _GLOBAL_FRAMES:
+            return None
+        lat0, lon0, alt0 = self.cfg.home
+        lat, lon = (x, y) if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT) \
+            else (x * 1e-7, y * 1e-7)
+        alt = alt0 + z if frame in _RELATIVE_FRAMES else z
+        if lat == 0 and lon == 0:
+            e, n = self.pos[0] - self.cfg.origin_enu[0], self.pos[1] - self.cfg.origin_enu[1]
+        else:
+            e, n, _ = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, alt0)
+        return self.cfg.origin_enu + np.array([e, n, alt - alt0])
+
+    def _mission_load_target(self) -> None:
+        items = self.missions[0]
+        while self._mission_seq < len(items):
+            item = items[self._mission_seq]
+            cmd = item[2]
+            tgt = self._item_target(item)
+            if cmd == M.MAV_CMD_NAV_LAND:
+                base = tgt if tgt is not None else self.pos
+                self.target = np.array([base[0], base[1], self.ground_z])
+                return
+            if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF) and tgt is not None:
+                if cmd == M.MAV_CMD_NAV_TAKEOFF:
+                    tgt[:2] = self.pos[:2]
+                self.target = tgt
+                return
+            self._mission_seq += 1  # unsupported item: skipped
+        self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, 0.0)
+
+    def _service_mission(self, now_s: float) -> None:
+        items = self.missions[0]
+        if self._mission_seq >= len(items):
+            self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
+            return
+        item = items[self._mission_seq]
+        if item[2] == M.MAV_CMD_NAV_LAND:
+            if self.landed():
+                self._disarm()
+                self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
+            return
+        accept = item[6] if item[2] == M.MAV_CMD_NAV_WAYPOINT and item[6] > 0 else \
+            WAYPOINT_ACCEPT_M
+        if np.linalg.norm(self.target - self.pos) > accept:
+            return
+        hold = item[5] if item[2] == M.MAV_CMD_NAV_WAYPOINT else 0.0
+        if self._mission_hold_until is None:
+            self._mission_hold_until = now_s + max(hold, 0.0)
+        if now_s < self._mission_hold_until:
+            return
+        self.mav.mission_item_reached_send(self._mission_seq)
+        self._mission_hold_until = None
+        self._mission_seq += 1
+        self._mission_load_target()
+
+    # ------------------------------------------------------------ state/tick
+    def landed(self) -> bool:
+        return self.pos[2] - self.ground_z < LANDED_HEIGHT_M and np.linalg.norm(self.vel) < 0.3
+
+    def tick(self, now_s: float, pos: np.ndarray, vel: np.ndarray) -> None:
+        """Advance timers and modes to ``now_s`` and send the telemetry that is due."""
+        self.pos, self.vel = pos, vel
+        self._service_upload(now_s)
+        if self.main == MAIN_OFFBOARD and now_s - self._sp_last_s > COM_OF_LOSS_T_S:
+            log.warning("vehicle %d: offboard setpoints lost, holding", self.sysid)
+            self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
+        if self.armed and self.main == MAIN_AUTO:
+            if self.sub == SUB_AUTO_TAKEOFF and np.linalg.norm(self.target - pos) < 0.1:
+                self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
+            elif self.sub == SUB_AUTO_LAND and self.landed():
+                self._disarm()
+            elif self.sub == SUB_AUTO_RTL and np.linalg.norm(self.target - pos) < 0.2:
+                self._set_mode(MAIN_AUTO, SUB_AUTO_LAND, now_s)
+            elif self.sub == SUB_AUTO_MISSION:
+                self._service_mission(now_s)
+        for msg_id, hz in self.cfg.rates_hz.items():
+            if hz <= 0.0:
+                continue
+            due = self._next_due.get(msg_id, now_s)
+            if now_s >= due:
+                self._send_message(msg_id, now_s)
+                period = 1.0 / hz
+                self._next_due[msg_id] = due + period if now_s - due < period else now_s + period
+
+    def _send_message(self, msg_id: int, now_s: float) -> None:
+        self.counters["messages_out"] += 1
+        mav, t_ms = self.mav, int(now_s * 1000) & 0xFFFFFFFF
+        o, (lat0, lon0, alt0) = self.cfg.origin_enu, self.cfg.home
+        e, n, u = (self.pos - o).tolist()
+        ve, vn, vu = self.vel.tolist()
+        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED
+                                                          if self.armed else 0)
+            mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
+                               px4_custom_mode(self.main, self.sub),
+                               M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY)
+        elif msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            mav.local_position_ned_send(t_ms, n, e, -u, vn, ve, -vu)
+        elif msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = pymap3d.enu2geodetic(e, n, u, lat0, lon0, alt0)
+
+            def cm_s(v: float) -> int:
+                return int(max(-32767, min(32767, round(v * 100))))
+
+            mav.global_position_int_send(t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                         int(round(alt * 1000)), int(round(u * 1000)),
+                                         cm_s(vn), cm_s(ve), cm_s(-vu), 0)
+        elif msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
+            mav.attitude_send(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        elif msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
+            mav.home_position_send(int(round(lat0 * 1e7)), int(round(lon0 * 1e7)),
+                                   int(round(alt0 * 1000)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                   0.0, 0.0, 0.0, int(now_s * 1e6))
+        elif msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
+            mav.sys_status_send(0, 0, 0, 0, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
+        elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            if not self.armed or self.landed():
+                landed = M.MAV_LANDED_STATE_ON_GROUND
+            elif self.main == MAIN_AUTO and self.sub == SUB_AUTO_LAND:
+                landed = M.MAV_LANDED_STATE_LANDING
+            else:
+                landed = M.MAV_LANDED_STATE_IN_AIR
+            mav.extended_sys_state_send(M.MAV_VTOL_STATE_UNDEFINED, landed)
+        elif msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+            # flight_sw_version: major<<24 | minor<<16 | patch<<8 | type (255 = release)
+            mav.autopilot_version_send(caps, (1 << 24) | (14 << 16) | 255, 0, 0, 0, [0] * 8,
+                                       [0] * 8, [0] * 8, 0, 0, self.sysid)
+
+    # ------------------------------------------------------------- control
+    def force(self, now_s: float) -> np.ndarray:
+        """Thrust [N] (ENU, no gravity) for the current mode; zero when disarmed."""
+        if not self.armed:
+            return np.zeros(3)
+        g, limit = self.gains, self.cfg.max_speed_m_s
+        if self.main == MAIN_OFFBOARD and self.setpoint is not None:
+            sp = self.setpoint
+            tau = min(max(now_s - sp.t_s, 0.0), g.max_extrapolation_s) if g.extrapolate else 0.0
+            moving = now_s - sp.t_s <= g.max_extrapolation_s or not g.extrapolate
+            p_ref = sp.pos + tau * sp.vel + 0.5 * tau**2 * sp.acc
+            v_ref = np.where(moving, sp.vel + tau * sp.acc, 0.0)
+            a_ref = np.where(moving, sp.acc, 0.0)
+            e_p = np.where(sp.use_pos, p_ref - self.pos, 0.0)
+            damp = sp.use_pos | sp.use_vel
+        else:
+            if self.main == MAIN_AUTO and self.sub == SUB_AUTO_TAKEOFF:
+                limit = min(limit, MPC_TKO_SPEED_M_S)
+            elif self.main == MAIN_AUTO and self.sub == SUB_AUTO_LAND:
+                limit = min(limit, MPC_LAND_SPEED_M_S)
+            v_ref, a_ref = np.zeros(3), np.zeros(3)
+            e_p = self.target - self.pos
+            damp = np.ones(3, dtype=bool)
+        # PD in cascaded form so the speed can be limited: v_cmd = v_ref + (kp/kd) e_p,
+        # a = a_ref + kd (v_cmd - v)  ==  a_ref + kp e_p + kd (v_ref - v) when not limited.
+        v_cmd = v_ref + (g.kp / g.kd) * e_p
+        speed = float(np.linalg.norm(v_cmd))
+        if speed > limit:
+            v_cmd *= limit / speed
+        acc = a_ref + np.where(damp, g.kd * (v_cmd - self.vel), 0.0)
+        return saturate(self.cfg.mass_kg * acc, np.array(self.cfg.max_force_n))
+
+    def stats(self) -> dict:
+        return {"sysid": self.sysid, "mode": mode_name(self.main, self.sub),
+                "armed": self.armed, "rejected_unsigned": self.rejected_unsigned,
+                "mission_items": len(self.missions[0]), **self.counters}
