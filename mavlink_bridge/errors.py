@@ -251,3 +251,72 @@ class MissionMismatchError(UploadError):
             f"downloaded mission differs at seq {seq}, field {field}: "
             f"sent {sent!r}, received {received!r}",
         )
+
+
+class StreamError(BridgeError):
+    """Streaming setpoints to the swarm (``mavlink_bridge.stream``) failed or was refused.
+
+    Attributes:
+        vehicle_id: the vehicle concerned, or "" when not vehicle-specific.
+        reason: what went wrong (one line).
+    """
+
+    def __init__(self, vehicle_id: str, reason: str) -> None:
+        self.vehicle_id = vehicle_id
+        self.reason = reason
+        prefix = f"{vehicle_id}: " if vehicle_id else ""
+        super().__init__(_one_line(prefix + reason))
+
+
+class VehicleNotFoundError(StreamError):
+    """No autopilot heartbeat arrived from a vehicle before streaming could start.
+
+    Attributes:
+        endpoint: the connection string listened/sent on.
+        timeout_s: how long discovery waited [s].
+    """
+
+    def __init__(self, vehicle_id: str, endpoint: str, timeout_s: float) -> None:
+        self.endpoint = endpoint
+        self.timeout_s = timeout_s
+        super().__init__(
+            vehicle_id, f"no autopilot heartbeat on {endpoint} within {timeout_s:.1f} s"
+        )
+
+
+class CommandFailedError(StreamError):
+    """A vehicle refused a command (COMMAND_ACK not ACCEPTED) or never acknowledged it.
+
+    Attributes:
+        command: the command's name, e.g. ``MAV_CMD_DO_SET_MODE(OFFBOARD)``.
+        result: the ``MAV_RESULT`` name (``DENIED``, ``FAILED``…) or ``NO_ACK``.
+        attempts: how many times it was sent.
+    """
+
+    def __init__(self, vehicle_id: str, command: str, result: str, attempts: int) -> None:
+        self.command = command
+        self.result = result
+        self.attempts = attempts
+        super().__init__(vehicle_id, f"{command} failed: {result} after {attempts} attempt(s)")
+
+
+class StartHoldTimeoutError(StreamError):
+    """A vehicle did not reach and hold its start point in time.
+
+    Attributes:
+        distance_m: its last distance from the start point (inf without telemetry) [m].
+        speed_m_s: its last speed (inf without telemetry) [m/s].
+        timeout_s: how long was waited [s].
+    """
+
+    def __init__(
+        self, vehicle_id: str, distance_m: float, speed_m_s: float, timeout_s: float
+    ) -> None:
+        self.distance_m = distance_m
+        self.speed_m_s = speed_m_s
+        self.timeout_s = timeout_s
+        super().__init__(
+            vehicle_id,
+            f"not holding at its start point after {timeout_s:.1f} s "
+            f"(distance {distance_m:.2f} m, speed {speed_m_s:.2f} m/s)",
+        )

@@ -1,0 +1,449 @@
+"""Fly validated setpoint streams on N vehicles over MAVLink (pymavlink), all in step.
+
+One pymavlink connection per vehicle (MAVLink 2; system 255, component 190 MISSIONPLANNER or 191
+ONBOARD_COMPUTER), all driven by ONE scheduler on the monotonic clock: tick ``n`` is due at
+``t0 + n/rate`` (absolute: no drift accumulates) and between deadlines the loop waits in
+``select()`` on every socket, handling telemetry as it arrives. Our HEARTBEAT goes out at 1 Hz.
+
+Sequence: every autopilot's HEARTBEAT (→ target system/component); the start setpoint (sample 0,
+zero velocity/acceleration) streamed for ``start_stream_s`` (> 1 s: PX4 enables offboard only
+after more than a second of ≥ 2 Hz setpoints); PX4: ARM, DO_SET_MODE(1, 6) OFFBOARD; ArduCopter:
+DO_SET_MODE(1, 4) GUIDED, ARM, NAV_TAKEOFF (Copter ignores position targets on the ground); every
+COMMAND_ACK checked (:class:`~mavlink_bridge.px4_modes.CommandQueue`); start setpoints continue
+until every vehicle holds its start (within ``max(0.3 m, d/10)``, speed < 0.3 m/s); then all
+streams begin on the same tick. End: hold (PX4 AUTO.LOITER 4/3, Copter LOITER 5) or land
+(AUTO.LAND 4/6, Copter LAND 9), the last sample streamed until the ACK.
+
+Setpoints: SET_POSITION_TARGET_LOCAL_NED, MAV_FRAME_LOCAL_NED (1), type_mask 3072 =
+YAW_IGNORE (bit 10, 1024) | YAW_RATE_IGNORE (bit 11, 2048): position, velocity and acceleration
+used; positions in each vehicle's own local NED (:func:`~mavlink_bridge.frames.to_local_ned`
+with its origin); ``time_boot_ms`` = ms on the stream clock.
+
+Monitoring while streaming: tracking error = distance of each LOCAL_POSITION_NED from the
+*latest setpoint sent* to that vehicle when it arrives (a real vehicle's lag counts as error);
+separation = smallest distance between the latest telemetry of all pairs, in the common ENU
+frame. Abort — every vehicle commanded to hold, streaming stopped — when a heartbeat or the
+telemetry is missing > ``heartbeat_timeout_s``, a tracking error exceeds ``max_tracking_error_m``
+(default d/4) or the separation falls below d; Ctrl-C aborts the same way.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import select
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge import px4_modes as modes
+from mavlink_bridge.errors import (
+    StartHoldTimeoutError,
+    StreamError,
+    VehicleNotFoundError,
+)
+from mavlink_bridge.flight_log import (
+    AbortReason,
+    FlightReport,
+    VehicleLog,
+    finish_report,
+    update_separation,
+    write_flight_json,
+)
+from mavlink_bridge.frames import VehicleOrigin, enu_to_ned, from_local_ned, to_local_ned
+from mavlink_bridge.gate import require_validated
+from mavlink_bridge.missions import Autopilot, EndAction
+from planner.trajectory import SetpointStream, stream_sha256
+
+log = logging.getLogger(__name__)
+
+#: Position + velocity + acceleration, yaw and yaw rate ignored (bits 10 and 11).
+TYPE_MASK = int(
+    mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+FRAME = int(mavlink.MAV_FRAME_LOCAL_NED)
+
+Monitor = Callable[[dict[str, Any]], None]
+pymavlink_url = modes.pymavlink_url
+__all__ = ["FlightReport", "StreamOptions", "pymavlink_url", "stream_swarm", "write_flight_json"]
+
+
+@dataclass(frozen=True)
+class StreamOptions:
+    """Tolerances and timeouts of :func:`stream_swarm`."""
+
+    separation_m: float
+    """d: the plan's minimum separation; abort when telemetry separation falls below [m]."""
+    max_tracking_error_m: float | None = None
+    """Abort when a vehicle is farther from its latest setpoint (default d/4) [m]."""
+    heartbeat_timeout_s: float = 1.5
+    discovery_timeout_s: float = 10.0
+    start_stream_s: float = 1.5
+    """Start setpoints streamed before arming / mode switch (> 1 s for PX4) [s]."""
+    start_tolerance_m: float | None = None
+    """Start reached within this distance (default max(0.3 m, d/10)) [m]."""
+    start_speed_m_s: float = 0.3
+    start_timeout_s: float = 60.0
+    ack_timeout_s: float = 0.5
+    command_attempts: int = 4
+    end: EndAction = EndAction.HOLD
+    source_component: int = int(mavlink.MAV_COMP_ID_MISSIONPLANNER)
+    monitor_hz: float = 5.0
+    ardupilot_brake_on_abort: bool = False
+
+    @property
+    def tracking_limit_m(self) -> float:
+        return self.max_tracking_error_m or self.separation_m / 4.0
+
+    @property
+    def start_tol_m(self) -> float:
+        return self.start_tolerance_m or max(0.3, self.separation_m / 10.0)
+
+
+class _Abort(Exception):  # noqa: N818 - internal control flow, not an error
+    def __init__(self, reason: AbortReason) -> None:
+        self.reason = reason
+        super().__init__(reason.reason)
+
+
+class _Link:
+    """One vehicle: its connection, stream (local NED) and live state."""
+
+    def __init__(self, stream: SetpointStream, endpoint: str, origin: VehicleOrigin,
+                 opts: StreamOptions) -> None:
+        self.vid = stream.vehicle_id
+        self.origin = origin
+        self.pos = to_local_ned(stream.position_m, origin)
+        self.vel = enu_to_ned(stream.velocity_m_s)
+        self.acc = enu_to_ned(stream.acceleration_m_s2)
+        self.goal_enu = np.asarray(stream.position_m[-1], dtype=float)
+        self.log = VehicleLog(self.vid, endpoint)
+        self.queue = modes.CommandQueue(self.vid, opts.ack_timeout_s, opts.command_attempts,
+                                        self.log.commands)
+        self.conn: Any = None
+        self.target: tuple[int, int] | None = None
+        self.tel_pos: np.ndarray | None = None
+        self.tel_speed, self.tel_t = math.inf, -math.inf
+        self.last_sp: np.ndarray = self.pos[0]
+
+
+class _Swarm:
+    def __init__(self, links: list[_Link], autopilot: Autopilot, rate_hz: float,
+                 opts: StreamOptions, monitor: Monitor | None, report: FlightReport) -> None:
+        self.links, self.ap, self.rate, self.opts = links, autopilot, rate_hz, opts
+        self.monitor, self.report = monitor, report
+        self.t0 = self.tick_origin = self.hb_next = self.mon_next = time.monotonic()
+        self.n = self.k = 0  # scheduler tick, stream sample
+        self.phase = "discover"
+        self.sender: Callable[[_Link], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+        self.jitter: list[float] = []  # actual - scheduled send time of each streamed message
+        self.stream_ticks: list[float] = []
+        self.commanded = False  # arm/mode commands have been sent: hold on abort
+
+    def now(self) -> float:
+        return time.monotonic() - self.t0
+
+    # -- sending ---------------------------------------------------------------------------
+    def _heartbeats(self, mono: float) -> None:
+        if mono < self.hb_next:
+            return
+        gcs = self.opts.source_component == mavlink.MAV_COMP_ID_MISSIONPLANNER
+        kind = mavlink.MAV_TYPE_GCS if gcs else mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+        for ln in self.links:
+            ln.conn.mav.heartbeat_send(kind, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                       mavlink.MAV_STATE_ACTIVE)
+        self.hb_next += math.floor(mono - self.hb_next) + 1.0  # next whole second of the grid
+
+    def _tick(self, mono: float) -> None:
+        due = self.tick_origin + self.n / self.rate
+        while self.sender is not None and mono >= due:
+            streaming = self.phase == "stream"
+            for ln in self.links:
+                pos, vel, acc = self.sender(ln)
+                ms = int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
+                ln.conn.mav.set_position_target_local_ned_send(
+                    ms, ln.target[0], ln.target[1], FRAME, TYPE_MASK, *map(float, pos),
+                    *map(float, vel), *map(float, acc), 0.0, 0.0)
+                ln.last_sp = pos
+                sent = time.monotonic()
+                if streaming:
+                    self.jitter.append(sent - due)
+                    ln.log.setpoints_sent += 1
+                    if ln.log.first_stream_send_t_s is None:
+                        ln.log.first_stream_send_t_s = sent - self.t0
+                elif self.phase == "start":
+                    ln.log.start_setpoints_sent += 1
+            self.n += 1
+            due = self.tick_origin + self.n / self.rate
+            if streaming:
+                self.stream_ticks.append(time.monotonic())
+                self.k += 1
+                if self.k >= len(self.links[0].pos):
+                    break
+
+    def _service_commands(self) -> bool:
+        """Send/resend queued commands; True when every queue is empty."""
+        t = self.now()
+        for ln in self.links:
+            ln.queue.service(t, lambda cmd, conf, p, ln=ln: ln.conn.mav.command_long_send(
+                ln.target[0], ln.target[1], cmd, conf, *p))
+        return all(ln.queue.done for ln in self.links)
+
+    # -- receiving ---------------------------------------------------------------------------
+    def _poll(self) -> None:
+        for ln in self.links:
+            while (msg := ln.conn.recv_match(blocking=False)) is not None:
+                self._handle(ln, msg)
+
+    def _handle(self, ln: _Link, msg: Any) -> None:
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "HEARTBEAT" and ln.target is None:
+            if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS:
+                return
+            ln.target = src
+            ln.log.system_id, ln.log.component_id = src
+            ln.log.autopilot = modes.mav_autopilot_name(msg.autopilot)
+            if msg.autopilot != self.ap.mav_autopilot:
+                raise StreamError(ln.vid, f"streaming for {self.ap.value} but the vehicle "
+                                          f"reports {ln.log.autopilot}")
+            log.info("%s: autopilot %s system %d component %d", ln.vid, ln.log.autopilot, *src)
+        if src != ln.target:
+            return
+        ln.log.on_seq(msg.get_seq())
+        t = self.now()
+        if kind == "HEARTBEAT":
+            ln.log.on_heartbeat(t)
+        elif kind == "LOCAL_POSITION_NED":
+            ln.log.telemetry_received += 1
+            ln.tel_pos = np.array([msg.x, msg.y, msg.z], dtype=float)
+            ln.tel_speed = float(math.sqrt(msg.vx**2 + msg.vy**2 + msg.vz**2))
+            ln.tel_t = t
+            if self.phase == "stream":
+                self._check_tracking(ln, t)
+        elif kind == "COMMAND_ACK":
+            ln.queue.on_ack(msg.command, msg.result, t)
+
+    # -- safety ------------------------------------------------------------------------------
+    def _check_tracking(self, ln: _Link, t: float) -> None:
+        err = float(np.linalg.norm(ln.tel_pos - ln.last_sp))
+        ln.log.max_tracking_error_m = max(ln.log.max_tracking_error_m, err)
+        if err > self.opts.tracking_limit_m:
+            raise _Abort(AbortReason(ln.vid, "tracking error", t,
+                                     f"{err:.2f} m > {self.opts.tracking_limit_m:.2f} m"))
+        if any(x.tel_pos is None for x in self.links) or len(self.links) < 2:
+            return
+        enu = np.array([from_local_ned(x.tel_pos, x.origin) for x in self.links])
+        d, a, b = update_separation(self.report, [x.vid for x in self.links], enu, t)
+        if d < self.opts.separation_m:
+            raise _Abort(AbortReason(a, "separation", t,
+                                     f"{a}-{b} {d:.2f} m < d = {self.opts.separation_m:g} m"))
+
+    def _check_alive(self) -> None:
+        t, lim = self.now(), self.opts.heartbeat_timeout_s
+        for ln in self.links:
+            if ln.log.last_heartbeat_t_s is not None and t - ln.log.last_heartbeat_t_s > lim:
+                raise _Abort(AbortReason(ln.vid, "heartbeat lost", t,
+                                         f"none for {t - ln.log.last_heartbeat_t_s:.2f} s"))
+            if self.phase == "stream" and t - max(ln.tel_t, self.report.stream_start_t_s) > lim:
+                raise _Abort(AbortReason(ln.vid, "telemetry lost", t,
+                                         f"no LOCAL_POSITION_NED for more than {lim:g} s"))
+
+    # -- loop --------------------------------------------------------------------------------
+    def run(self, done: Callable[[], bool], safety: bool = True) -> None:
+        while True:
+            mono = time.monotonic()
+            self._heartbeats(mono)
+            self._tick(mono)
+            self._poll()
+            if safety:
+                self._check_alive()
+            if self.monitor is not None and mono >= self.mon_next:
+                self.mon_next = mono + 1.0 / self.opts.monitor_hz
+                self._notify()
+            if done():
+                return
+            nxt = min(self.hb_next, self.mon_next if self.monitor else math.inf,
+                      self.tick_origin + self.n / self.rate if self.sender else math.inf,
+                      time.monotonic() + 0.05)
+            wait = max(0.0, nxt - time.monotonic())
+            fds = [ln.conn.fd for ln in self.links if ln.conn.fd is not None]
+            if wait > 0:  # sleep until the next deadline or a datagram, whichever comes first
+                select.select(fds, [], [], wait) if fds else time.sleep(min(wait, 0.001))
+
+    def _notify(self) -> None:
+        t = self.now()
+        rows = {ln.vid: {"system_id": ln.log.system_id, "setpoints_sent": ln.log.setpoints_sent,
+                         "telemetry_received": ln.log.telemetry_received,
+                         "max_tracking_error_m": ln.log.max_tracking_error_m,
+                         "heartbeat_age_s": t - (ln.log.last_heartbeat_t_s or 0.0),
+                         "position_enu": None if ln.tel_pos is None else
+                         from_local_ned(ln.tel_pos, ln.origin).tolist()} for ln in self.links}
+        try:
+            self.monitor({"phase": self.phase, "t_s": t, "sample": self.k, "vehicles": rows,
+                          "samples": len(self.links[0].pos),
+                          "min_separation_m": self.report.min_separation_m})
+        except Exception:  # a broken display must not break the flight
+            log.exception("monitor callback failed; disabled")
+            self.monitor = None
+
+    def command_all(self, mode: modes.FlightMode, strict: bool, safety: bool = True) -> None:
+        for ln in self.links:
+            ln.queue.set([modes.set_mode_command(mode)] if ln.target else [], strict)
+        self.run(self._service_commands, safety=safety)
+
+
+def _check_inputs(streams: Sequence[SetpointStream], endpoints: Mapping[str, str]) -> None:
+    ids = [s.vehicle_id for s in streams]
+    if not streams or len(set(ids)) != len(ids):
+        raise StreamError("", "need at least one stream and unique vehicle ids")
+    for s in streams:
+        if s.vehicle_id not in endpoints or s.rate_hz != streams[0].rate_hz or len(s.t_s) != len(
+                streams[0].t_s):
+            raise StreamError(s.vehicle_id, "no endpoint, or another rate/length than the first")
+    urls = [modes.pymavlink_url(endpoints[i], i) for i in ids]
+    if len(set(urls)) != len(urls):
+        raise StreamError("", "two vehicles share one endpoint")
+
+
+def stream_swarm(
+    streams: Sequence[SetpointStream],
+    endpoints: Mapping[str, str],
+    autopilot: Autopilot = Autopilot.PX4,
+    rate_hz: float | None = None,
+    origins: Mapping[str, VehicleOrigin] | None = None,
+    options: StreamOptions | None = None,
+    monitor: Monitor | None = None,
+    signing_key: bytes | None = None,
+    out_dir: str | Path | None = None,
+) -> FlightReport:
+    """Fly ``streams`` on the vehicles at ``endpoints`` (see the module docstring).
+
+    Returns the :class:`FlightReport` (also written to ``out_dir/flight.json`` when given); an
+    abort (or Ctrl-C) returns a report with ``aborted`` and ``abort_reason`` set.
+
+    Raises:
+        ValidationGateError: ``out_dir`` given and its validation does not cover ``streams``.
+        VehicleNotFoundError / CommandFailedError / StartHoldTimeoutError / StreamError: the
+            flight could not start (every vehicle found is commanded to hold first).
+    """
+    if options is None:
+        raise StreamError("", "StreamOptions(separation_m=...) are required")
+    if out_dir is not None:
+        require_validated(out_dir, list(streams))
+    if signing_key is not None and len(signing_key) != 32:
+        raise StreamError("", "signing_key must be 32 bytes")
+    _check_inputs(streams, endpoints)
+    sha = stream_sha256(list(streams))
+    rate = float(streams[0].rate_hz)
+    if rate_hz is not None and float(rate_hz) != rate:
+        raise StreamError("", f"rate {rate_hz:g} Hz differs from the validated streams' "
+                              f"{rate:g} Hz; sample and validate at that rate")
+    links = [_Link(s, endpoints[s.vehicle_id], (origins or {}).get(s.vehicle_id) or VehicleOrigin(),
+                   options) for s in streams]
+    report = FlightReport(autopilot.value, sha, rate, len(streams[0].t_s), options.separation_m,
+                          options.tracking_limit_m,
+                          datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                          vehicles={ln.vid: ln.log for ln in links}, end_action=options.end.value)
+    hold = modes.hold_mode(autopilot, options.ardupilot_brake_on_abort)
+    sw: _Swarm | None = None
+    try:
+        for ln in links:
+            ln.conn = modes.open_connection(ln.vid, ln.log.endpoint, options.source_component,
+                                            signing_key)
+        sw = _Swarm(links, autopilot, rate, options, monitor, report)
+        _fly(sw, links, autopilot, options)
+        report.completed = True
+        sw.phase = "end"
+        end = modes.land_mode(autopilot) if options.end is EndAction.LAND else hold
+        sw.command_all(end, strict=False, safety=False)
+    except (_Abort, KeyboardInterrupt, StreamError) as exc:
+        t = sw.now() if sw else 0.0
+        reason = exc.reason if isinstance(exc, _Abort) else (
+            AbortReason(None, "interrupted", t, "Ctrl-C") if isinstance(exc, KeyboardInterrupt)
+            else AbortReason(exc.vehicle_id or None, type(exc).__name__, t, str(exc)))
+        report.aborted, report.abort_reason = True, reason
+        log.error("abort: %s %s at t=%.2f s (%s)", reason.vehicle, reason.reason, reason.t_s,
+                  reason.detail)
+        if sw is not None and sw.commanded:
+            sw.sender, sw.phase = None, "abort"
+            try:
+                sw.command_all(hold, strict=False, safety=False)
+            except KeyboardInterrupt:
+                log.error("interrupted again while commanding hold")
+        if isinstance(exc, StreamError):
+            _finish_report(report, links, sw, out_dir)
+            raise
+    finally:
+        for ln in links:
+            if ln.conn is not None:
+                ln.conn.close()
+    _finish_report(report, links, sw, out_dir)
+    return report
+
+
+def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions) -> None:
+    deadline = sw.now() + o.discovery_timeout_s
+
+    def found() -> bool:
+        missing = [ln for ln in links if ln.target is None]
+        if missing and sw.now() > deadline:
+            raise VehicleNotFoundError(missing[0].vid, missing[0].log.endpoint,
+                                       o.discovery_timeout_s)
+        return not missing
+
+    sw.run(found, safety=False)
+    sw.phase, sw.tick_origin, sw.n = "start", time.monotonic(), 0
+    sw.sender = lambda ln: (ln.pos[0], np.zeros(3), np.zeros(3))
+    t_cmd = sw.now() + o.start_stream_s
+    arm, set_mode = modes.arm_command(), modes.set_mode_command(modes.offboard_mode(autopilot))
+    queued = False
+    t_hold = sw.now() + o.start_stream_s + o.start_timeout_s
+
+    def at_start() -> bool:
+        nonlocal queued
+        if not queued and sw.now() >= t_cmd:
+            for ln in links:
+                if autopilot is Autopilot.PX4:
+                    specs = [arm, set_mode]
+                else:  # ArduCopter: GUIDED, arm, take off (to the start's height above home)
+                    specs = [set_mode, arm, modes.takeoff_command(float(-ln.pos[0][2]))]
+                ln.queue.set(specs)
+            queued = sw.commanded = True
+        if not queued or not sw._service_commands():
+            return False
+        off = [(float(np.linalg.norm(ln.tel_pos - ln.pos[0])) if ln.tel_pos is not None
+                else math.inf, ln.tel_speed, ln) for ln in links]
+        if all(d <= o.start_tol_m and v < o.start_speed_m_s for d, v, _ in off):
+            return True
+        if sw.now() > t_hold:
+            d, v, ln = max(off, key=lambda x: (x[0] / o.start_tol_m, x[1]))
+            raise StartHoldTimeoutError(ln.vid, d, v, o.start_stream_s + o.start_timeout_s)
+        return False
+
+    sw.run(at_start)
+    # The common start: the next tick of the one scheduler, for every vehicle at once.
+    sw.tick_origin += sw.n / sw.rate
+    sw.n, sw.k, sw.phase = 0, 0, "stream"
+    sw.report.stream_start_t_s = sw.tick_origin - sw.t0
+    sw.sender = lambda ln: (ln.pos[sw.k], ln.vel[sw.k], ln.acc[sw.k])
+    m = len(links[0].pos)
+    log.info("streaming %d samples at %g Hz to %d vehicle(s)", m, sw.rate, len(links))
+    sw.run(lambda: sw.k >= m)
+    sw.sender = lambda ln: (ln.pos[m - 1], np.zeros(3), np.zeros(3))
+
+
+def _finish_report(report: FlightReport, links: list[_Link], sw: _Swarm | None,
+                   out_dir: str | Path | None) -> None:
+    errors = {ln.vid: float(np.linalg.norm(from_local_ned(ln.tel_pos, ln.origin) - ln.goal_enu))
+              for ln in links if ln.tel_pos is not None}
+    finish_report(report, sw.now() if sw else 0.0, sw.jitter if sw else [],
+                  sw.stream_ticks if sw else [], errors)
+    if out_dir is not None:
+        log.info("flight report written to %s", write_flight_json(report, out_dir))

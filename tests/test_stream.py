@@ -1,0 +1,449 @@
+"""mavlink_bridge.stream: setpoint streaming to N vehicles over real UDP on 127.0.0.1.
+
+The vehicles here are :class:`FakeVehicle`, a minimal MAVLink peer written with pymavlink in this
+module (a fake peer, allowed because no simulated vehicle exists yet; the end-to-end tests
+against ``sim/mavlink_vehicles.py`` replace it later). It behaves like a PX4 quadrotor at the
+protocol level: HEARTBEAT (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4) at 4 Hz, COMMAND_ACK for arm
+and mode commands (OFFBOARD temporarily rejected until it has seen > 1 s of setpoints), a
+perfect follower (position := last position setpoint) and LOCAL_POSITION_NED at 30 Hz. It
+records every SET_POSITION_TARGET_LOCAL_NED and COMMAND_LONG it receives.
+"""
+
+from __future__ import annotations
+
+import json
+import select
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge.errors import CommandFailedError, ValidationMissingError, VehicleNotFoundError
+from mavlink_bridge.flight_log import FLIGHT_FORMAT
+from mavlink_bridge.frames import VehicleOrigin
+from mavlink_bridge.gate import VALIDATION_FORMAT
+from mavlink_bridge.px4_modes import px4_custom_mode
+from mavlink_bridge.stream import (
+    TYPE_MASK,
+    StreamOptions,
+    pymavlink_url,
+    stream_swarm,
+    write_flight_json,
+)
+from planner.scenario import Discretization
+from planner.trajectory import SwarmTrajectory, stream_sha256
+
+RATE_HZ = 20.0
+BASE_PORT = 17540
+
+
+def make_streams(n: int, rate_hz: float = RATE_HZ):
+    """n vehicles 4 m apart (north), each flies 2 m east in 3 s (ZOH, 1 kg, ΔT = 1 s)."""
+    forces = np.array([[1.0, 0, 0], [0, 0, 0], [-1.0, 0, 0], [0, 0, 0]])
+    p = np.zeros((n, 4, 3))
+    v = np.zeros((n, 4, 3))
+    for i in range(n):
+        p[i, 0] = [0.0, 4.0 * i, 5.0]
+        for k in range(3):
+            p[i, k + 1] = p[i, k] + v[i, k] + 0.5 * forces[k]
+            v[i, k + 1] = v[i, k] + forces[k]
+    f = np.broadcast_to(forces, (n, 4, 3))
+    traj = SwarmTrajectory([f"uav{i + 1}" for i in range(n)], 1.0, Discretization.ZOH, p, v, f,
+                           np.ones(n))
+    return traj.sample(rate_hz)
+
+
+class FakeVehicle(threading.Thread):
+    """A PX4-like MAVLink peer on ``udpout:127.0.0.1:port`` (see the module docstring)."""
+
+    def __init__(self, port: int, sysid: int, *, deny_arm: bool = False,
+                 stop_heartbeat_after_offboard_s: float | None = None,
+                 offset_after_offboard_s: float | None = None, signing_key: bytes | None = None):
+        super().__init__(daemon=True)
+        self.port, self.sysid, self.deny_arm = port, sysid, deny_arm
+        self.stop_hb_s, self.offset_s = stop_heartbeat_after_offboard_s, offset_after_offboard_s
+        self.signing_key = signing_key
+        self.stop_event = threading.Event()
+        self.setpoints: list[tuple[float, object]] = []  # (receive time, message)
+        self.commands: list[tuple[float, object]] = []
+        self.pos = np.array([0.0, 0.0, 0.0])
+        self.vel = np.zeros(3)
+        self.armed = False
+        self.mode = (0, 0)
+        self.offboard_t: float | None = None
+        self.hb_stopped_t: float | None = None
+
+    def run(self) -> None:
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.port}",
+                                          source_system=self.sysid, source_component=1)
+        conn.mav = mavlink.MAVLink(conn, srcSystem=self.sysid, srcComponent=1)
+        conn.WIRE_PROTOCOL_VERSION = "2.0"
+        if self.signing_key:
+            conn.setup_signing(self.signing_key, sign_outgoing=True)
+        self.conn = conn
+        next_hb = next_tel = time.monotonic()
+        try:
+            while not self.stop_event.is_set():
+                now = time.monotonic()
+                if now >= next_hb:
+                    next_hb += 0.25
+                    if self._heartbeat_on(now):
+                        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+                        conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR,
+                                                mavlink.MAV_AUTOPILOT_PX4, base,
+                                                px4_custom_mode(*self.mode),
+                                                mavlink.MAV_STATE_ACTIVE)
+                if now >= next_tel:
+                    next_tel += 1 / 30
+                    pos = self.pos + (self._offset(now))
+                    conn.mav.local_position_ned_send(int(now * 1000) & 0xFFFFFFFF, *pos, *self.vel)
+                select.select([conn.fd], [], [], max(0.0, min(next_hb, next_tel) - now))
+                while (msg := conn.recv_match(blocking=False)) is not None:
+                    self._handle(msg)
+        finally:
+            conn.close()
+
+    def _heartbeat_on(self, now: float) -> bool:
+        if self.stop_hb_s is not None and self.offboard_t is not None:
+            if now - self.offboard_t > self.stop_hb_s:
+                self.hb_stopped_t = self.hb_stopped_t or now
+                return False
+        return True
+
+    def _offset(self, now: float) -> np.ndarray:
+        if self.offset_s is not None and self.offboard_t and now - self.offboard_t > self.offset_s:
+            return np.array([10.0, 0.0, 0.0])
+        return np.zeros(3)
+
+    def _handle(self, msg) -> None:
+        now = time.monotonic()
+        kind = msg.get_type()
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self.setpoints.append((now, msg))
+            if msg.target_system == self.sysid:
+                self.pos = np.array([msg.x, msg.y, msg.z])
+        elif kind == "COMMAND_LONG" and msg.target_system == self.sysid:
+            self.commands.append((now, msg))
+            result = mavlink.MAV_RESULT_ACCEPTED
+            if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+                if self.deny_arm:
+                    result = mavlink.MAV_RESULT_DENIED
+                else:
+                    self.armed = msg.param1 == 1
+            elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
+                main, sub = int(msg.param2), int(msg.param3)
+                if main == 6:
+                    seen = [t for t, _ in self.setpoints]
+                    fresh = bool(seen) and now - seen[-1] < 0.5
+                    if not (self.armed and fresh and seen[-1] - seen[0] > 1.0):
+                        result = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+                if result == mavlink.MAV_RESULT_ACCEPTED:
+                    self.mode = (main, sub)
+                    if main == 6 and self.offboard_t is None:
+                        self.offboard_t = now
+            self.conn.mav.command_ack_send(msg.command, result)
+
+    def mode_commands(self, main: int, sub: int = 0) -> list[float]:
+        return [t for t, m in self.commands if m.command == mavlink.MAV_CMD_DO_SET_MODE
+                and int(m.param2) == main and int(m.param3) == sub]
+
+
+@contextmanager
+def fleet(*vehicles: FakeVehicle):
+    for v in vehicles:
+        v.start()
+    try:
+        yield vehicles
+    finally:
+        for v in vehicles:
+            v.stop_event.set()
+        for v in vehicles:
+            v.join(timeout=2.0)
+
+
+def write_validation(out: Path, streams) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "validation.json").write_text(json.dumps(
+        {"format": VALIDATION_FORMAT, "passed": True, "stream_sha256": stream_sha256(streams)}))
+
+
+ORIGIN2 = VehicleOrigin.from_enu_offset([1.0, -2.0, 0.5])
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    """One 2-vehicle flight: vehicle 2 with an origin offset; MAVSDK- and pymavlink-style URLs."""
+    streams = make_streams(2)
+    out = tmp_path_factory.mktemp("flight")
+    write_validation(out, streams)
+    endpoints = {"uav1": f"udpin://127.0.0.1:{BASE_PORT}",
+                 "uav2": f"udpin:127.0.0.1:{BASE_PORT + 1}"}
+    with fleet(FakeVehicle(BASE_PORT, 11), FakeVehicle(BASE_PORT + 1, 12)) as fakes:
+        report = stream_swarm(streams, endpoints, origins={"uav2": ORIGIN2},
+                              options=StreamOptions(separation_m=1.0), out_dir=out)
+        time.sleep(0.1)
+    doc = json.loads((out / "flight.json").read_text())
+    return streams, fakes, report, doc
+
+
+def streamed(fake: FakeVehicle, report, n: int):
+    """The setpoints of the streamed part (stream clock ms ≥ the common start)."""
+    t0_ms = int(report.stream_start_t_s * 1000)
+    msgs = [(t, m) for t, m in fake.setpoints if m.time_boot_ms >= t0_ms]
+    return msgs[:n]
+
+
+def test_wire_format(flight):
+    streams, fakes, report, _ = flight
+    for fake, s, origin in zip(fakes, streams, (VehicleOrigin(), ORIGIN2), strict=True):
+        assert fake.setpoints, "no setpoints received"
+        for _, m in fake.setpoints:
+            assert m.get_msgId() == mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED == 84
+            assert m.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED == 1
+            assert m.type_mask == TYPE_MASK == 3072 == 0b110000000000
+            assert (m.target_system, m.target_component) == (fake.sysid, 1)
+        ms = [m.time_boot_ms for _, m in fake.setpoints]
+        assert all(b >= a for a, b in zip(ms, ms[1:], strict=False))
+        sp = streamed(fake, report, len(s.t_s))
+        assert len(sp) == len(s.t_s)
+        got = np.array([[m.x, m.y, m.z] for _, m in sp])
+        rel = s.position_m - origin.offset
+        want = np.column_stack([rel[:, 1], rel[:, 0], -rel[:, 2]])  # N = y, E = x, D = −z
+        np.testing.assert_allclose(got, want, atol=1e-5)
+        vel = np.array([[m.vx, m.vy, m.vz] for _, m in sp])
+        np.testing.assert_allclose(vel, s.velocity_m_s[:, [1, 0, 2]] * [1, 1, -1], atol=1e-5)
+        acc = np.array([[m.afx, m.afy, m.afz] for _, m in sp])
+        np.testing.assert_allclose(acc, s.acceleration_m_s2[:, [1, 0, 2]] * [1, 1, -1],
+                                   atol=1e-5)
+        times = [t for t, _ in sp]
+        rate = (len(times) - 1) / (times[-1] - times[0])
+        assert abs(rate - RATE_HZ) / RATE_HZ < 0.05
+
+
+def test_sequence_and_common_start(flight):
+    streams, fakes, report, _ = flight
+    firsts = []
+    for fake in fakes:
+        names = [(m.command, m.param1, m.param2) for _, m in fake.commands]
+        assert names[0] == (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
+        assert (mavlink.MAV_CMD_DO_SET_MODE, 1.0, 6.0) in names
+        assert fake.offboard_t is not None
+        assert fake.mode == (4, 3)  # held (AUTO.LOITER) at the end
+        start = streamed(fake, report, 1)[0][0]
+        assert fake.offboard_t < start
+        firsts.append(start)
+    assert abs(firsts[0] - firsts[1]) < 1.0 / RATE_HZ
+    for log in report.vehicles.values():
+        results = {c["command"]: c["result"] for c in log.commands}
+        assert results["MAV_CMD_COMPONENT_ARM_DISARM(arm)"] == "ACCEPTED"
+        assert results["MAV_CMD_DO_SET_MODE(OFFBOARD)"] == "ACCEPTED"
+        assert results["MAV_CMD_DO_SET_MODE(AUTO.LOITER)"] == "ACCEPTED"
+
+
+def test_flight_json(flight):
+    streams, fakes, report, doc = flight
+    assert doc["format"] == FLIGHT_FORMAT
+    assert doc["completed"] is True and doc["aborted"] is False and doc["abort_reason"] is None
+    assert doc["stream_sha256"] == stream_sha256(streams)
+    assert doc["rate_hz"] == RATE_HZ and doc["samples"] == len(streams[0].t_s)
+    assert abs(doc["send_rate_hz"]["achieved"] - RATE_HZ) / RATE_HZ < 0.05
+    for key in ("p50", "p99", "max"):
+        assert doc["send_jitter_ms"][key] is not None
+    assert doc["min_separation"]["pair"] == ["uav1", "uav2"]
+    assert doc["min_separation"]["m"] == pytest.approx(4.0, abs=0.3)
+    assert doc["datagram_loss"]["lost"] == 0
+    for vid, fake in zip(("uav1", "uav2"), fakes, strict=True):
+        v = doc["vehicles"][vid]
+        assert v["system_id"] == fake.sysid
+        assert v["setpoints_sent"] == len(streams[0].t_s)
+        assert v["start_setpoints_sent"] >= 1.5 * RATE_HZ - 1
+        assert v["setpoints_sent"] + v["start_setpoints_sent"] <= len(fake.setpoints)
+        assert v["telemetry_received"] > 0
+        assert v["max_tracking_error_m"] < 0.25
+        assert v["final_error_to_goal_m"] < 0.05
+        assert v["heartbeat_gaps_max_s"] < 1.0
+        assert v["min_separation_m"] == pytest.approx(4.0, abs=0.3)
+    assert doc["started_utc"] and doc["ended_utc"]
+
+
+def test_heartbeat_loss_aborts_all(tmp_path):
+    streams = make_streams(2)
+    port = BASE_PORT + 10
+    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
+    bad = FakeVehicle(port + 1, 2, stop_heartbeat_after_offboard_s=0.3)
+    with fleet(FakeVehicle(port, 1), bad) as fakes:
+        report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=1.0))
+        write_flight_json(report, tmp_path)
+        time.sleep(0.1)
+    assert bad.hb_stopped_t is not None
+    for fake in fakes:
+        holds = fake.mode_commands(4, 3)
+        assert holds and holds[0] - bad.hb_stopped_t < 2.0
+    doc = json.loads((tmp_path / "flight.json").read_text())
+    assert doc["aborted"] is True and doc["completed"] is False
+    assert doc["abort_reason"]["vehicle"] == "uav2"
+    assert doc["abort_reason"]["reason"] == "heartbeat lost"
+    assert doc["vehicles"]["uav1"]["setpoints_sent"] < len(streams[0].t_s)
+
+
+def test_tracking_error_aborts(tmp_path):
+    streams = make_streams(2)
+    port = BASE_PORT + 20
+    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
+    with fleet(FakeVehicle(port, 1, offset_after_offboard_s=0.5), FakeVehicle(port + 1, 2)) as f:
+        report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=1.0))
+        time.sleep(0.1)
+    assert report.aborted
+    assert report.abort_reason.vehicle == "uav1"
+    assert report.abort_reason.reason == "tracking error"
+    assert report.vehicles["uav1"].max_tracking_error_m > 9.0
+    assert all(fake.mode_commands(4, 3) for fake in f)
+
+
+def test_missing_vehicle(tmp_path):
+    streams = make_streams(2)
+    port = BASE_PORT + 30
+    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
+    with fleet(FakeVehicle(port, 1)) as (only,):
+        t = time.monotonic()
+        with pytest.raises(VehicleNotFoundError) as err:
+            stream_swarm(streams, endpoints,
+                         options=StreamOptions(separation_m=1.0, discovery_timeout_s=1.0))
+        elapsed = time.monotonic() - t
+    assert err.value.vehicle_id == "uav2" and "uav2" in str(err.value)
+    assert err.value.endpoint == endpoints["uav2"]
+    assert 1.0 <= elapsed < 2.0
+    assert only.commands == []  # nothing was armed, so nothing to hold
+
+
+def test_denied_arm_names_vehicle_and_command():
+    streams = make_streams(1)
+    port = BASE_PORT + 40
+    with fleet(FakeVehicle(port, 7, deny_arm=True)):
+        with pytest.raises(CommandFailedError) as err:
+            stream_swarm(streams, {"uav1": f"udpin://127.0.0.1:{port}"},
+                         options=StreamOptions(separation_m=1.0, start_stream_s=1.1))
+    assert err.value.vehicle_id == "uav1"
+    assert "ARM" in err.value.command and err.value.result == "DENIED"
+
+
+def test_jitter_three_vehicles():
+    streams = make_streams(3)
+    port = BASE_PORT + 50
+    endpoints = {f"uav{i + 1}": f"udpin://127.0.0.1:{port + i}" for i in range(3)}
+    # A bare absolute-deadline sleep loop in another process over the same window: how late the
+    # host itself schedules (shared 2-vCPU CI machines are late by tens of ms at times).
+    probe = subprocess.Popen([sys.executable, "-c", _SLEEP_PROBE, "5.0"], stdout=subprocess.PIPE,
+                             text=True)
+    try:
+        with fleet(*(FakeVehicle(port + i, i + 1) for i in range(3))):
+            report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=1.0))
+    finally:
+        host = float(probe.communicate(timeout=15)[0])
+    assert report.completed and not report.aborted
+    assert report.send_jitter_ms["count"] == 3 * len(streams[0].t_s)
+    assert abs(report.achieved_rate_hz - RATE_HZ) / RATE_HZ < 0.05
+    p99 = report.send_jitter_ms["p99"]
+    if p99 >= 20.0 and host >= 10.0:  # loopback sanity bound, not a benchmark
+        pytest.skip(f"host scheduling is late by itself (bare sleep p99 {host:.1f} ms over the "
+                    f"same window); stream p99 {p99:.1f} ms")
+    assert p99 < 20.0, f"stream send jitter p99 {p99:.1f} ms (bare sleep p99 {host:.1f} ms)"
+
+
+_SLEEP_PROBE = """
+import sys, time
+t0, late, n = time.monotonic(), [], 0
+while time.monotonic() - t0 < float(sys.argv[1]):
+    n += 1
+    due = t0 + n / 20.0
+    while (wait := due - time.monotonic()) > 0:
+        time.sleep(wait)
+    late.append(time.monotonic() - due)
+late.sort()
+print(late[min(len(late) - 1, int(0.99 * len(late)))] * 1e3)
+"""
+
+
+def test_offboard_retried_until_accepted():
+    """Arming after only 0.5 s of setpoints: OFFBOARD is TEMPORARILY_REJECTED, then retried."""
+    streams = make_streams(1)
+    port = BASE_PORT + 80
+    with fleet(FakeVehicle(port, 1)) as (fake,):
+        report = stream_swarm(streams, {"uav1": f"udpin://127.0.0.1:{port}"},
+                              options=StreamOptions(separation_m=1.0, start_stream_s=0.5))
+    assert report.completed
+    offboard = [c for c in report.vehicles["uav1"].commands if "OFFBOARD" in c["command"]]
+    assert offboard[0]["result"] == "ACCEPTED" and offboard[0]["attempts"] > 1
+    assert len(fake.mode_commands(6)) == offboard[0]["attempts"]
+
+
+def test_ctrl_c_holds_all_and_reports():
+    streams = make_streams(2)
+    port = BASE_PORT + 90
+    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
+    seen = []
+
+    def monitor(snapshot):
+        seen.append(snapshot)
+        if snapshot["phase"] == "stream" and snapshot["sample"] > 10:
+            raise KeyboardInterrupt
+
+    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2)) as fakes:
+        report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=1.0),
+                              monitor=monitor)
+        time.sleep(0.1)
+    assert report.aborted and report.abort_reason.reason == "interrupted"
+    assert all(fake.mode_commands(4, 3) for fake in fakes)
+    assert {"discover", "start", "stream"} <= {s["phase"] for s in seen}
+    assert set(seen[-1]["vehicles"]) == {"uav1", "uav2"}
+
+
+def test_separation_abort():
+    """Vehicles 4 m apart flown with d = 5 m: the telemetry separation aborts the flight."""
+    streams = make_streams(2)
+    port = BASE_PORT + 100
+    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
+    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2)):
+        report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=5.0))
+    assert report.aborted and report.abort_reason.reason == "separation"
+    assert report.min_separation_pair == ("uav1", "uav2")
+    assert report.min_separation_m == pytest.approx(4.0, abs=0.1)
+
+
+def test_signing():
+    key = bytes(range(32))
+    streams = make_streams(1)
+    port = BASE_PORT + 60
+    with fleet(FakeVehicle(port, 1, signing_key=key)) as (fake,):
+        report = stream_swarm(streams, {"uav1": f"udpin://127.0.0.1:{port}"}, signing_key=key,
+                              options=StreamOptions(separation_m=1.0))
+    assert report.completed
+    assert fake.setpoints and all(m.get_signed() for _, m in fake.setpoints)
+
+
+def test_gate_refuses(tmp_path):
+    with pytest.raises(ValidationMissingError):
+        stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{BASE_PORT + 70}"},
+                     options=StreamOptions(separation_m=1.0), out_dir=tmp_path)
+
+
+@pytest.mark.parametrize(("given", "want"), [
+    ("udpin://0.0.0.0:14540", "udpin:0.0.0.0:14540"),
+    ("udpin:0.0.0.0:14540", "udpin:0.0.0.0:14540"),
+    ("udpin://:14540", "udpin:0.0.0.0:14540"),
+    ("udp://:14540", "udpin:0.0.0.0:14540"),
+    ("udp://10.0.0.2:14540", "udpout:10.0.0.2:14540"),
+    ("udpout://127.0.0.1:14580", "udpout:127.0.0.1:14580"),
+    ("tcp://127.0.0.1:5760", "tcp:127.0.0.1:5760"),
+    ("tcpout://127.0.0.1:5760", "tcp:127.0.0.1:5760"),
+])
+def test_endpoint_translation(given, want):
+    assert pymavlink_url(given) == want
