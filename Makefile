@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/dcaswarm run missions/demo_3.yaml -o out/demo_3
+	$(BIN)/dcaswarm fly missions/demo_3.yaml -o out/demo_3 --sim
 
 test: $(STAMP)
 	$(BIN)/ruff check planner sim mavlink_bridge dcaswarm tests benchmarks

@@ -73,6 +73,7 @@ def _root(
 def _register() -> None:
     from dcaswarm import (  # noqa: F401  (register commands)
         commands_deliver,
+        commands_fly,
         commands_plan,
         commands_validate,
     )

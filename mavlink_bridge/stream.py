@@ -22,9 +22,10 @@ with its origin); ``time_boot_ms`` = ms on the stream clock.
 Monitoring while streaming: tracking error = distance of each LOCAL_POSITION_NED from the
 *latest setpoint sent* to that vehicle when it arrives (a real vehicle's lag counts as error);
 separation = smallest distance between the latest telemetry of all pairs, in the common ENU
-frame. Abort — every vehicle commanded to hold, streaming stopped — when a heartbeat or the
-telemetry is missing > ``heartbeat_timeout_s``, a tracking error exceeds ``max_tracking_error_m``
-(default d/4) or the separation falls below d; Ctrl-C aborts the same way.
+frame. Abort — every vehicle commanded to hold, streaming stopped — when nothing (heartbeat or
+any other message) arrives from a vehicle, or its telemetry is missing, for longer than
+``heartbeat_timeout_s``, a tracking error exceeds ``max_tracking_error_m`` (default d/4) or the
+separation falls below d; Ctrl-C aborts the same way.
 """
 
 from __future__ import annotations
@@ -130,6 +131,8 @@ class _Link:
         self.target: tuple[int, int] | None = None
         self.tel_pos: np.ndarray | None = None
         self.tel_speed, self.tel_t = math.inf, -math.inf
+        self.last_rx_t = -math.inf
+        """Stream-clock time of the last message of any kind from the target [s]."""
         self.last_sp: np.ndarray = self.pos[0]
 
 
@@ -218,6 +221,7 @@ class _Swarm:
             return
         ln.log.on_seq(msg.get_seq())
         t = self.now()
+        ln.last_rx_t = t
         if kind == "HEARTBEAT":
             ln.log.on_heartbeat(t)
         elif kind == "LOCAL_POSITION_NED":
@@ -248,9 +252,12 @@ class _Swarm:
     def _check_alive(self) -> None:
         t, lim = self.now(), self.opts.heartbeat_timeout_s
         for ln in self.links:
-            if ln.log.last_heartbeat_t_s is not None and t - ln.log.last_heartbeat_t_s > lim:
+            # Alive = a heartbeat *or any other message* from the vehicle within the limit: a
+            # 1 Hz heartbeat alone would trip a 1.5 s limit on two lost datagrams in a row.
+            seen = max(ln.log.last_heartbeat_t_s or -math.inf, ln.last_rx_t)
+            if ln.log.last_heartbeat_t_s is not None and t - seen > lim:
                 raise _Abort(AbortReason(ln.vid, "heartbeat lost", t,
-                                         f"none for {t - ln.log.last_heartbeat_t_s:.2f} s"))
+                                         f"no heartbeat or telemetry for {t - seen:.2f} s"))
             if self.phase == "stream" and t - max(ln.tel_t, self.report.stream_start_t_s) > lim:
                 raise _Abort(AbortReason(ln.vid, "telemetry lost", t,
                                          f"no LOCAL_POSITION_NED for more than {lim:g} s"))

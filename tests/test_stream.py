@@ -104,7 +104,9 @@ class FakeVehicle(threading.Thread):
                 if now >= next_tel:
                     next_tel += 1 / 30
                     pos = self.pos + (self._offset(now))
-                    conn.mav.local_position_ned_send(int(now * 1000) & 0xFFFFFFFF, *pos, *self.vel)
+                    if self._heartbeat_on(now):  # a vehicle that stops heartbeats goes silent
+                        conn.mav.local_position_ned_send(int(now * 1000) & 0xFFFFFFFF, *pos,
+                                                         *self.vel)
                 select.select([conn.fd], [], [], max(0.0, min(next_hb, next_tel) - now))
                 while (msg := conn.recv_match(blocking=False)) is not None:
                     self._handle(msg)

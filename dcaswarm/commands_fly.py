@@ -1,0 +1,231 @@
+"""``dcaswarm stream``, ``dcaswarm fly`` and ``dcaswarm sim-vehicles``."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.live import Live
+from rich.table import Table
+
+from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
+from dcaswarm.commands_deliver import load_origins_file, run_export
+from dcaswarm.delivery import MissionOptions, validated_streams
+from dcaswarm.flight import SIM_BASE_PORT, fly_plan, sim_layout
+from dcaswarm.pipeline import ValidateOptions, run_pipeline
+from dcaswarm.progress import IterationPrinter
+from mavlink_bridge.export import ExportFormat
+from mavlink_bridge.flight_log import FlightReport
+from mavlink_bridge.missions import Autopilot, EndAction
+from planner import PlanResult, load_scenario
+
+VehicleOpt = Annotated[
+    list[str] | None,
+    typer.Option("--vehicle", help="ID=URL, e.g. uav1=udpin://0.0.0.0:14540 (repeat)."),
+]
+AutopilotOpt = Annotated[Autopilot, typer.Option("--autopilot", help="Target firmware.")]
+EndOpt = Annotated[EndAction, typer.Option("--end", help="After the stream: hold or land.")]
+KeyOpt = Annotated[
+    Path | None,
+    typer.Option("--signing-key-file", help="MAVLink 2 signing key (64 hex chars or 32 bytes)."),
+]
+OriginsOpt = Annotated[
+    Path | None, typer.Option("--origins", help="Per-vehicle local NED origins (YAML/JSON).")
+]
+
+
+class LiveMonitor:
+    """A rich live table of tracking error and telemetry separation while streaming."""
+
+    def __init__(self, separation_m: float) -> None:
+        self.d = separation_m
+        self.live: Live | None = None
+
+    def __enter__(self) -> LiveMonitor:
+        if console.is_terminal:
+            self.live = Live(Table(), console=console, refresh_per_second=4, transient=False)
+            self.live.__enter__()
+        return self
+
+    def __call__(self, snap: dict[str, Any]) -> None:
+        if self.live is None:
+            return
+        sep = snap.get("min_separation_m", math.inf)
+        table = Table(title=f"{snap['phase']}  t = {snap['t_s']:.1f} s  sample "
+                            f"{snap['sample']}/{snap['samples']}  min separation "
+                            f"{sep:.2f} m (d = {self.d:g} m)")
+        for col in ("vehicle", "sysid", "setpoints", "telemetry", "max track err [m]", "hb age"):
+            table.add_column(col)
+        for vid, row in snap["vehicles"].items():
+            table.add_row(vid, str(row["system_id"]), str(row["setpoints_sent"]),
+                          str(row["telemetry_received"]), f"{row['max_tracking_error_m']:.3f}",
+                          f"{row['heartbeat_age_s']:.1f} s")
+        self.live.update(table)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.live is not None:
+            self.live.__exit__(None, None, None)
+
+
+def print_flight(report: FlightReport, out_dir: Path) -> None:
+    """The flight summary: separation from telemetry vs d, tracking errors, jitter, abort."""
+    table = Table(title="flight")
+    for col in ("vehicle", "setpoints", "telemetry", "max tracking error [m]",
+                "final error to goal [m]", "lost datagrams"):
+        table.add_column(col)
+    for vid, v in report.vehicles.items():
+        goal = "—" if v.final_error_to_goal_m is None else f"{v.final_error_to_goal_m:.3f}"
+        table.add_row(vid, str(v.setpoints_sent), str(v.telemetry_received),
+                      f"{v.max_tracking_error_m:.3f}", goal, f"{v.seq_lost}/{v.seq_received}")
+    console.print(table)
+    sep = report.min_separation_m
+    ok = sep >= report.separation_m
+    colour = "green" if ok else "red"
+    console.print(f"min separation from telemetry [{colour}]{sep:.3f} m[/] "
+                  f"(d = {report.separation_m:g} m); send jitter p50/p99/max "
+                  + "/".join(_ms(report.send_jitter_ms.get(k)) for k in ("p50", "p99", "max"))
+                  + " ms")
+    if report.aborted and report.abort_reason is not None:
+        r = report.abort_reason
+        console.print(f"[bold red]ABORTED[/] at t = {r.t_s:.2f} s: {r.vehicle} {r.reason}")
+    verdict = "[green]completed[/]" if report.completed and not report.aborted else \
+        "[bold red]not completed[/]"
+    console.print(f"{verdict}  {out_dir / 'flight.json'}")
+
+
+def _ms(value: object) -> str:
+    return f"{value:.2f}" if isinstance(value, float) else str(value)
+
+
+def _key(path: Path | None) -> bytes | None:
+    if path is None:
+        return None
+    from sim.mavlink_swarm import load_signing_key
+
+    return load_signing_key(path)
+
+
+@app.command("stream")
+@user_errors
+def stream_command(
+    out: Annotated[Path, typer.Argument(help="Folder with plan.json and a passed validation.")],
+    vehicle: VehicleOpt = None,
+    autopilot: AutopilotOpt = Autopilot.PX4,
+    rate: Annotated[
+        float | None, typer.Option("--rate", help="Must equal the validated rate [Hz].")
+    ] = None,
+    end: EndOpt = EndAction.HOLD,
+    origins: OriginsOpt = None,
+    signing_key_file: KeyOpt = None,
+) -> None:
+    """Fly OUT's validated setpoint streams on MAVLink vehicles (PX4 OFFBOARD, ArduPilot GUIDED)."""
+    from mavlink_bridge.upload import parse_endpoints
+
+    if not vehicle:
+        raise typer.BadParameter("give at least one --vehicle ID=URL", param_hint="--vehicle")
+    endpoints = parse_endpoints(vehicle)
+    plan = PlanResult.load(out)
+    streams = validated_streams(plan, out)
+    report = fly_plan(plan, streams, endpoints, out, autopilot=autopilot, end=end,
+                      origins=load_origins_file(origins), signing_key=_key(signing_key_file),
+                      rate_hz=rate, monitor_factory=LiveMonitor)
+    print_flight(report, out)
+    if report.aborted or not report.completed:
+        raise typer.Exit(EXIT_FAILED)
+
+
+@app.command("fly")
+@user_errors
+def fly_command(
+    scenario: Annotated[Path, typer.Argument(help="Scenario file (YAML or JSON).")],
+    out: Annotated[Path | None, typer.Option("-o", "--out", help="Output folder.")] = None,
+    vehicle: VehicleOpt = None,
+    sim: Annotated[
+        bool, typer.Option("--sim", help="Fly on embedded simulated vehicles (no --vehicle).")
+    ] = False,
+    autopilot: AutopilotOpt = Autopilot.PX4,
+    end: EndOpt = EndAction.HOLD,
+    origins: OriginsOpt = None,
+    signing_key_file: KeyOpt = None,
+    sim_base_port: Annotated[
+        int, typer.Option("--sim-base-port", help="First UDP port of the --sim vehicles.")
+    ] = SIM_BASE_PORT,
+) -> None:
+    """Plan → validate → export → stream, stopping at the first failed stage."""
+    from mavlink_bridge.upload import parse_endpoints
+
+    if sim == bool(vehicle):
+        raise typer.BadParameter("give either --sim or --vehicle ID=URL", param_hint="--vehicle")
+    sc = load_scenario(scenario)
+    out_dir = out if out is not None else default_out_dir(sc.name)
+    endpoints = parse_endpoints(vehicle or [])
+    origin_cfg = load_origins_file(origins)
+    if sim:
+        layout = sim_layout(sc, sim_base_port)
+        endpoints, origin_cfg = layout.endpoints, layout.origins
+    with IterationPrinter(console) as printer:
+        outcome = run_pipeline(sc, out_dir, ValidateOptions(), progress=printer.update)
+    from dcaswarm.commands_plan import print_plan_summary
+    from dcaswarm.commands_validate import print_report
+
+    print_plan_summary(outcome.plan, outcome.plan_path)
+    if outcome.report is None or not outcome.report.passed:
+        if outcome.report is not None:
+            print_report(outcome.report, out_dir / "validation.json")
+        raise typer.Exit(EXIT_FAILED)
+    console.print(f"validation passed: min separation {outcome.report.min_separation_m:.4f} m")
+    options = MissionOptions(autopilot=autopilot, end=end, origins=origin_cfg)
+    try:
+        run_export(out_dir, list(ExportFormat), options)
+    except typer.Exit:
+        console.print("continuing with the stream: it rests on the stream validation")
+    streams = validated_streams(outcome.plan, out_dir)
+    report = fly_plan(outcome.plan, streams, endpoints, out_dir, autopilot=autopilot, end=end,
+                      origins=origin_cfg, signing_key=_key(signing_key_file),
+                      simulate=sim, base_port=sim_base_port, monitor_factory=LiveMonitor)
+    print_flight(report, out_dir)
+    if report.aborted or not report.completed:
+        raise typer.Exit(EXIT_FAILED)
+
+
+@app.command("sim-vehicles")
+@user_errors
+def sim_vehicles_command(
+    count: Annotated[int, typer.Option("--count", help="Number of vehicles.", min=1)],
+    base_port: Annotated[
+        int, typer.Option("--base-port", help="Vehicle i sends to this + i (PX4 SITL: 14540).")
+    ] = SIM_BASE_PORT,
+    speed_factor: Annotated[
+        float, typer.Option("--speed-factor", help="Simulated seconds per second.")
+    ] = 1.0,
+    scenario: Annotated[
+        Path | None,
+        typer.Option("--scenario", help="Place vehicle i on the ground below its plan start."),
+    ] = None,
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="Stop after this many seconds.")
+    ] = None,
+    signing_key_file: KeyOpt = None,
+) -> None:
+    """Run N simulated PX4-like MAVLink vehicles (pybullet) until Ctrl-C."""
+    from sim.mavlink_swarm import run_swarm_until_interrupted
+
+    kwargs: dict[str, Any] = {}
+    if scenario is not None:
+        layout = sim_layout(load_scenario(scenario), base_port)
+        if len(layout.starts_enu) != count:
+            raise typer.BadParameter(f"the scenario has {len(layout.starts_enu)} vehicles",
+                                     param_hint="--count")
+        kwargs.update(layout.swarm_kwargs())
+    if signing_key_file is not None:
+        kwargs["signing_key"] = signing_key_file
+    console.print(f"{count} simulated vehicles: system ids 1..{count}, sending to UDP "
+                  f"{base_port}..{base_port + count - 1} from {base_port + 40}.."
+                  f"{base_port + 40 + count - 1}; Ctrl-C stops")
+    stats = run_swarm_until_interrupted(count, base_port=base_port, speed_factor=speed_factor,
+                                        duration_s=duration, **kwargs)
+    for s in stats:
+        console.print(f"vehicle {s['sysid']}: {s['mode']}, armed={s['armed']}, "
+                      f"setpoints {s['setpoints_received']}")

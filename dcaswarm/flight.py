@@ -1,0 +1,133 @@
+"""Fly a validated plan: stream it to MAVLink endpoints, optionally on embedded simulated vehicles.
+
+The embedded simulator (``sim.mavlink_swarm.SimSwarm``) is laid out like PX4 SITL: vehicle i
+has system id i + 1 and sends to UDP ``base_port + i``. Each simulated vehicle stands on the
+ground below its plan start, with its EKF (local NED) origin there, so the stream exercises the
+per-vehicle origins exactly as a real swarm does.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mavlink_bridge.flight_log import FlightReport
+from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins
+from mavlink_bridge.missions import Autopilot, EndAction
+from mavlink_bridge.stream import StreamOptions, stream_swarm
+from planner import PlanResult, Scenario
+from planner.trajectory import SetpointStream
+
+log = logging.getLogger(__name__)
+
+#: First UDP port of the simulated vehicles (PX4 SITL's offboard port for instance 0).
+SIM_BASE_PORT = 14540
+#: Home used when a scenario has none (PX4 SITL's default, Zurich).
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)
+
+
+@dataclass(frozen=True)
+class SimLayout:
+    """Where the embedded simulated vehicles stand and how to reach them."""
+
+    endpoints: dict[str, str]
+    """Vehicle id → connection URL."""
+    origins: dict[str, dict[str, list[float]]]
+    """Delivery-config origins: each vehicle's EKF origin as an ENU offset [m]."""
+    starts_enu: np.ndarray
+    """(N, 3) ground positions below the plan starts [m, ENU]."""
+    home: tuple[float, float, float]
+    """Geodetic plan origin (lat°, lon°, alt m AMSL)."""
+    limits: dict[str, np.ndarray]
+    """Per-vehicle ``mass_kg``, ``max_force_n``, ``max_speed_m_s``."""
+    base_port: int
+
+    def swarm_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :class:`sim.mavlink_swarm.SimSwarm` for this layout."""
+        return {
+            "starts_enu": self.starts_enu,
+            "origins_enu": self.starts_enu,
+            "home": self.home,
+            **{k: v.tolist() for k, v in self.limits.items()},
+        }
+
+
+def sim_layout(scenario: Scenario, base_port: int = SIM_BASE_PORT) -> SimLayout:
+    """One simulated vehicle per scenario vehicle, on the ground below its start."""
+    starts = scenario.starts_m.copy()
+    starts[:, 2] = scenario.bounds_m.min[2]
+    home = scenario.home
+    geo = DEFAULT_HOME if home is None else (home.lat_deg, home.lon_deg, home.alt_m)
+    endpoints = {vid: f"udpin://127.0.0.1:{base_port + i}" for i, vid in enumerate(scenario.ids)}
+    origins = {vid: {"enu_offset_m": starts[i].tolist()} for i, vid in enumerate(scenario.ids)}
+    limits = {
+        "mass_kg": scenario.mass_kg,
+        "max_force_n": scenario.max_force_n,
+        "max_speed_m_s": scenario.max_speed_m_s,
+    }
+    return SimLayout(endpoints, origins, starts, geo, limits, base_port)
+
+
+def resolve_origins(plan: PlanResult, config: Mapping[str, Any] | None) -> dict[str, VehicleOrigin]:
+    """Per-vehicle origins from a delivery config (the plan origin where none is given)."""
+    sc = plan.scenario
+    if sc.home is None:
+        home = GeoPoint(*DEFAULT_HOME)
+    else:
+        home = GeoPoint.from_home(sc.home)
+    return load_origins(config, sc.ids, home)
+
+
+def fly_plan(
+    plan: PlanResult,
+    streams: tuple[SetpointStream, ...],
+    endpoints: Mapping[str, str],
+    out_dir: Path,
+    *,
+    autopilot: Autopilot = Autopilot.PX4,
+    end: EndAction = EndAction.HOLD,
+    origins: Mapping[str, Any] | None = None,
+    signing_key: bytes | None = None,
+    rate_hz: float | None = None,
+    simulate: bool = False,
+    base_port: int = SIM_BASE_PORT,
+    sim_options: Mapping[str, Any] | None = None,
+    monitor_factory: Callable[[float], Any] | None = None,
+) -> FlightReport:
+    """Stream ``streams`` (validated; the gate re-checks) and write ``OUT/flight.json``.
+
+    Args:
+        simulate: start the embedded simulated swarm (laid out by :func:`sim_layout`) first and
+            stop it afterwards; ``endpoints`` and ``origins`` should then come from the layout.
+        base_port: first UDP port of the simulated vehicles.
+        sim_options: extra :class:`sim.mavlink_swarm.SimSwarm` arguments (faults, speed_factor).
+        monitor_factory: called with d, returns a context manager that is also the monitor
+            callback (the CLI's live table).
+    """
+    sc = plan.scenario
+    opts = StreamOptions(separation_m=sc.separation_m, end=end)
+    vorigins = resolve_origins(plan, origins)
+    swarm = None
+    if simulate:
+        from sim.mavlink_swarm import SimSwarm
+
+        layout = sim_layout(sc, base_port)
+        swarm = SimSwarm(sc.n_vehicles, base_port=base_port, signing_key=signing_key,
+                         **{**layout.swarm_kwargs(), **(sim_options or {})})
+        swarm.start()
+    try:
+        if monitor_factory is None:
+            return stream_swarm(streams, endpoints, autopilot, rate_hz=rate_hz, origins=vorigins,
+                                options=opts, signing_key=signing_key, out_dir=out_dir)
+        with monitor_factory(sc.separation_m) as monitor:
+            return stream_swarm(streams, endpoints, autopilot, rate_hz=rate_hz,
+                                origins=vorigins, options=opts, monitor=monitor,
+                                signing_key=signing_key, out_dir=out_dir)
+    finally:
+        if swarm is not None:
+            swarm.stop()
