@@ -138,3 +138,23 @@ def test_monte_carlo_is_reproducible(mission_plans, tmp_path) -> None:
     seps = [r["min_separation_m"] for r in a["monte_carlo"]["per_run"]]
     assert a["min_separation_m"] == pytest.approx(min(seps))
     assert np.isfinite(seps).all()
+
+
+def test_cli_plot_draws_the_paper_figures(mission_plans, tmp_path) -> None:
+    _, saved = mission_plans["paper_5"]
+    out = tmp_path / "p5"
+    out.mkdir()
+    (out / "plan.json").write_bytes(saved.read_bytes())
+    proc = dcaswarm("plot", str(out))
+    assert proc.returncode == 0, proc.stderr
+    for name in ("distance", "convergence", "trajectories_3d", "trajectories_top"):
+        assert (out / "figures" / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_sim_vehicles_runs_and_stops(tmp_path) -> None:
+    proc = dcaswarm("sim-vehicles", "--count", "2", "--base-port", "18740", "--duration", "2",
+                    "--scenario", "missions/demo_3.yaml", cwd=Path(__file__).parents[1])
+    assert proc.returncode == 2 and "3 vehicles" in proc.stderr  # count must match the scenario
+    proc = dcaswarm("sim-vehicles", "--count", "2", "--base-port", "18740", "--duration", "2")
+    assert proc.returncode == 0, proc.stderr
+    assert "vehicle 1:" in proc.stdout and "vehicle 2:" in proc.stdout
