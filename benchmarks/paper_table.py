@@ -27,7 +27,7 @@ if str(REPO) not in sys.path:
 from planner import PlanResult, Scenario, load_scenario, plan  # noqa: E402
 from planner.figures import plot_plan  # noqa: E402
 from planner.plan import IterationRecord, write_text_atomic  # noqa: E402
-from planner.scenario import CutPolicy  # noqa: E402
+from planner.scenario import CutPolicy, Intersample  # noqa: E402
 
 log = logging.getLogger("paper_table")
 
@@ -65,9 +65,13 @@ class MissionRuns:
 
 
 def with_cuts(scenario: Scenario, cuts: CutPolicy) -> Scenario:
-    """The scenario with ``planner.cuts`` replaced (Scenario is frozen)."""
+    """The paper's problem (separation at the plan points only, no margin) with ``cuts``.
+
+    That is the problem the MICP solves too, so the costs compare like the paper's Table I.
+    """
+    update = {"cuts": cuts, "intersample": Intersample.OFF, "margin_m": 0.0}
     return scenario.model_copy(
-        update={"planner": scenario.planner.model_copy(update={"cuts": cuts})}
+        update={"planner": scenario.planner.model_copy(update=update)}
     )
 
 
@@ -171,8 +175,10 @@ def render(missions: Sequence[MissionRuns], micp_time_limit_s: float) -> str:
         "Costs are the paper's objective f0 (eq. 6: force + step-weighted distance to goal),",
         "recomputed from each plan's trajectories. MICP uses the cubic (L = 2) polyhedral",
         f"collision approximation with a {micp_time_limit_s:g} s time limit; {DASH} = no plan.",
+        "Both solve the paper's problem: separation at the plan points only, no planning margin",
+        "(`intersample: off`, `margin_m: 0`), i.e. exactly what the MICP constrains.",
         "",
-        "## DCA (cuts `latest`, default) vs. MICP",
+        "## DCA (cuts `latest`) vs. MICP, on the paper's problem",
         "",
         "| mission | vehicles | MICP cost | DCP cost | Δ (MICP − DCP) | MICP status | MICP gap "
         "| MICP bound | DCA status | DCA min sep. [m] | DCA iterations | DCA time [s] "
