@@ -190,11 +190,6 @@ def test_unknown_method_refused(tmp_path: Path, missions_dir: Path) -> None:
     assert not out.exists()
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="CLI prints the message as rich markup: '[/x]' in a path raises MarkupError, "
-    "'[red]' vanishes (needs rich.markup.escape in dcaswarm.cli.fail_bad_input)",
-)
 @pytest.mark.parametrize("folder", ["[", "[red]"])
 def test_path_with_markup_characters(tmp_path: Path, folder: str) -> None:
     (tmp_path / folder).mkdir()
