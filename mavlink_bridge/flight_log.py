@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from planner.plan import write_text_atomic
 
 FLIGHT_FORMAT = "dcaswarm-flight/1"
 FLIGHT_FILE = "flight.json"
@@ -216,18 +216,6 @@ def finish_report(
 
 def write_flight_json(report: FlightReport, out_dir: str | Path) -> Path:
     """Write ``OUT/flight.json`` atomically; returns its path."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / FLIGHT_FILE
-    text = json.dumps(report.to_dict(), indent=2, allow_nan=False) + "\n"
-    fd, tmp = tempfile.mkstemp(prefix=".flight.", suffix=".tmp", dir=out)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    path = Path(out_dir) / FLIGHT_FILE
+    write_text_atomic(path, json.dumps(report.to_dict(), indent=2, allow_nan=False) + "\n")
     return path

@@ -7,8 +7,7 @@ folder, then renamed over the destination, so readers never see a half-written P
 
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
 
 from planner.dynamics import pair_indices
-from planner.plan import IterationRecord, PlanResult
+from planner.plan import IterationRecord, PlanResult, write_bytes_atomic
 from planner.scenario import Bounds
 
 #: Pairs drawn individually only below this count, or when they come within ``near_factor·d``.
@@ -29,27 +28,19 @@ _LOG_FLOOR = 1e-9
 _DPI = 120
 
 
-def _new_figure(width_in: float, height_in: float) -> Figure:
+def new_figure(width_in: float, height_in: float) -> Figure:
+    """A figure on the Agg canvas (no pyplot, headless)."""
     fig = Figure(figsize=(width_in, height_in), dpi=_DPI)
     FigureCanvasAgg(fig)
     return fig
 
 
-def _save_atomic(fig: Figure, path: str | Path) -> Path:
-    """Render ``fig`` as PNG to ``path`` via a temp file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=_DPI)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+def save_png(fig: Figure, path: str | Path) -> Path:
+    """Render ``fig`` as PNG to ``path`` atomically (temp file in the same folder + rename)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=_DPI)
+    write_bytes_atomic(Path(path), buf.getvalue())
+    return Path(path)
 
 
 def _check_positions(positions_m: np.ndarray, n_samples: int | None = None) -> np.ndarray:
@@ -111,7 +102,7 @@ def plot_pairwise_distance(
     else:
         shown = np.flatnonzero(dist.min(axis=1) < near_factor * separation_m)
 
-    fig = _new_figure(7.0, 4.2)
+    fig = new_figure(7.0, 4.2)
     ax = fig.add_subplot()
     label_pairs = ids is not None and len(shown) <= 10
     for q in shown:
@@ -128,7 +119,7 @@ def plot_pairwise_distance(
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="upper right", ncol=2 if label_pairs else 1)
     fig.tight_layout()
-    return _save_atomic(fig, path)
+    return save_png(fig, path)
 
 
 def _log_values(values: Sequence[float]) -> np.ndarray:
@@ -158,7 +149,7 @@ def plot_convergence(
     if len(history) == 0:
         raise ValueError("convergence plot needs at least one iteration record")
     it = np.array([h.iteration for h in history], dtype=float)
-    fig = _new_figure(7.0, 7.0)
+    fig = new_figure(7.0, 7.0)
     ax_s, ax_d, ax_t = fig.subplots(3, 1, sharex=True)
 
     ax_s.semilogy(it, _log_values([h.max_slack for h in history]), "o-", ms=3)
@@ -186,7 +177,7 @@ def plot_convergence(
     for ax in (ax_s, ax_d, ax_t):
         ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
-    return _save_atomic(fig, path)
+    return save_png(fig, path)
 
 
 def _bounds_arrays(bounds: Bounds | tuple[Sequence[float], Sequence[float]]) -> tuple:
@@ -236,7 +227,7 @@ def plot_trajectories(
     lo, hi = _bounds_arrays(bounds)
     colours = [f"C{i % 10}" if n <= 10 else _tab20(i) for i in range(n)]
 
-    fig = _new_figure(7.5, 6.0)
+    fig = new_figure(7.5, 6.0)
     ax = fig.add_subplot(projection="3d")
     for i in range(n):
         ax.plot(p[i, :, 0], p[i, :, 1], p[i, :, 2], color=colours[i], lw=1.2, label=ids[i])
@@ -250,9 +241,9 @@ def plot_trajectories(
     ax.set_zlabel("z up [m]")
     ax.set_title("Trajectories (o start, * goal)", fontsize=10)
     ax.legend(fontsize=6, loc="upper left", ncol=1 + n // 8)
-    out_3d = _save_atomic(fig, path_3d)
+    out_3d = save_png(fig, path_3d)
 
-    fig = _new_figure(6.5, 6.0)
+    fig = new_figure(6.5, 6.0)
     ax = fig.add_subplot()
     for i in range(n):
         ax.plot(p[i, :, 0], p[i, :, 1], color=colours[i], lw=1.2, label=ids[i])
@@ -267,7 +258,7 @@ def plot_trajectories(
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=6, loc="best", ncol=1 + n // 8)
     fig.tight_layout()
-    out_top = _save_atomic(fig, path_top)
+    out_top = save_png(fig, path_top)
     return out_3d, out_top
 
 

@@ -9,10 +9,7 @@ matplotlib is used headless (object API, Agg canvas) and imported only when draw
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -46,26 +43,11 @@ def subsample(n_samples: int, keep: int | None = None) -> np.ndarray:
     return idx
 
 
-def _save_png(fig: Any, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=110)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def _ratio_figure(t: np.ndarray, ratio: np.ndarray, ids: list[str], ylabel: str, title: str,
                   path: Path) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from planner.figures import new_figure, save_png
 
-    fig = Figure(figsize=(7.0, 4.2), dpi=110)
-    FigureCanvasAgg(fig)
+    fig = new_figure(7.0, 4.2)
     ax = fig.add_subplot()
     for i, vid in enumerate(ids):
         ax.plot(t, ratio[i], lw=0.9, label=vid)
@@ -77,7 +59,7 @@ def _ratio_figure(t: np.ndarray, ratio: np.ndarray, ids: list[str], ylabel: str,
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=6, loc="upper right", ncol=1 + len(ids) // 8)
     fig.tight_layout()
-    return _save_png(fig, path)
+    return save_png(fig, path)
 
 
 def write_figures(source: ValidationReport | SimRun, out_dir: str | Path) -> list[Path]:
