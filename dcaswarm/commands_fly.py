@@ -210,7 +210,7 @@ def sim_vehicles_command(
     signing_key_file: KeyOpt = None,
 ) -> None:
     """Run N simulated PX4-like MAVLink vehicles (pybullet) until Ctrl-C."""
-    from sim.mavlink_swarm import run_swarm_until_interrupted
+    from sim.mavlink_swarm import run_swarm_until_interrupted, source_offset
 
     kwargs: dict[str, Any] = {}
     if scenario is not None:
@@ -222,8 +222,8 @@ def sim_vehicles_command(
     if signing_key_file is not None:
         kwargs["signing_key"] = signing_key_file
     console.print(f"{count} simulated vehicles: system ids 1..{count}, sending to UDP "
-                  f"{base_port}..{base_port + count - 1} from {base_port + 40}.."
-                  f"{base_port + 40 + count - 1}; Ctrl-C stops")
+                  f"{base_port}..{base_port + count - 1} from {base_port + source_offset(count)}.."
+                  f"{base_port + source_offset(count) + count - 1}; Ctrl-C stops")
     stats = run_swarm_until_interrupted(count, base_port=base_port, speed_factor=speed_factor,
                                         duration_s=duration, **kwargs)
     for s in stats:

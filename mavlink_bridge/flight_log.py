@@ -177,20 +177,34 @@ class FlightReport:
 
 
 def update_separation(
-    report: FlightReport, ids: list[str], enu_m: np.ndarray, t_s: float
+    report: FlightReport, ids: list[str], enu_m: np.ndarray, t_s: float, moved: int | None = None
 ) -> tuple[float, str, str]:
     """Record the separation of the latest telemetry ``enu_m`` (n, 3) of ``ids`` at ``t_s``.
 
-    Returns ``(smallest distance [m], vehicle a, vehicle b)`` (a < b).
+    Args:
+        moved: index of the one vehicle whose position just changed: only its n − 1 pairs are
+            evaluated (the others were when their own vehicles last moved). None: all pairs.
+
+    Returns ``(smallest distance among the pairs evaluated [m], vehicle a, vehicle b)``.
     """
-    dist = np.linalg.norm(enu_m[:, None] - enu_m[None, :], axis=-1)
-    np.fill_diagonal(dist, np.inf)
-    for i, vid in enumerate(ids):
-        log = report.vehicles[vid]
-        log.min_separation_m = min(log.min_separation_m, float(dist[i].min()))
-    i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    if moved is None:
+        dist = np.linalg.norm(enu_m[:, None] - enu_m[None, :], axis=-1)
+        np.fill_diagonal(dist, np.inf)
+        for i, vid in enumerate(ids):
+            log = report.vehicles[vid]
+            log.min_separation_m = min(log.min_separation_m, float(dist[i].min()))
+        i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        d = float(dist[i, j])
+    else:
+        row = np.linalg.norm(enu_m - enu_m[moved], axis=1)
+        row[moved] = np.inf
+        i, j = moved, int(np.argmin(row))
+        d = float(row[j])
+        logs = [report.vehicles[vid] for vid in ids]
+        logs[i].min_separation_m = min(logs[i].min_separation_m, d)
+        for q in np.flatnonzero(row < [log.min_separation_m for log in logs]):
+            logs[q].min_separation_m = float(row[q])  # its pair with the moved vehicle
     a, b = sorted((ids[i], ids[j]))
-    d = float(dist[i, j])
     if d < report.min_separation_m:
         report.min_separation_m, report.min_separation_pair, report.min_separation_t_s = (
             d, (a, b), t_s)

@@ -141,6 +141,9 @@ class _Swarm:
                  opts: StreamOptions, monitor: Monitor | None, report: FlightReport) -> None:
         self.links, self.ap, self.rate, self.opts = links, autopilot, rate_hz, opts
         self.monitor, self.report = monitor, report
+        self.ids = [ln.vid for ln in links]
+        self.index = {vid: i for i, vid in enumerate(self.ids)}
+        self.enu = np.full((len(links), 3), np.nan)  # latest telemetry, common ENU frame [m]
         self.t0 = self.tick_origin = self.hb_next = self.mon_next = time.monotonic()
         self.n = self.k = 0  # scheduler tick, stream sample
         self.phase = "discover"
@@ -241,10 +244,12 @@ class _Swarm:
         if err > self.opts.tracking_limit_m:
             raise _Abort(AbortReason(ln.vid, "tracking error", t,
                                      f"{err:.2f} m > {self.opts.tracking_limit_m:.2f} m"))
-        if any(x.tel_pos is None for x in self.links) or len(self.links) < 2:
+        q = self.index[ln.vid]
+        self.enu[q] = from_local_ned(ln.tel_pos, ln.origin)
+        if len(self.links) < 2 or np.isnan(self.enu).any():
             return
-        enu = np.array([from_local_ned(x.tel_pos, x.origin) for x in self.links])
-        d, a, b = update_separation(self.report, [x.vid for x in self.links], enu, t)
+        # Only pairs with the vehicle that just reported changed: O(N) per message, not O(N²).
+        d, a, b = update_separation(self.report, self.ids, self.enu, t, moved=q)
         if d < self.opts.separation_m:
             raise _Abort(AbortReason(a, "separation", t,
                                      f"{a}-{b} {d:.2f} m < d = {self.opts.separation_m:g} m"))

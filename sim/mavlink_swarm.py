@@ -44,11 +44,18 @@ log = logging.getLogger(__name__)
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL default home (Zurich)
 SOURCE_PORT_OFFSET = 40
+"""Vehicle i is bound to base + offset + i (PX4 SITL: 14580 + i for 14540 + i). Above 40
+vehicles the offset grows to the count, so no vehicle binds another's client port."""
 DEFAULT_SPACING_M = 5.0
 SPHERE_RADIUS_M = 0.25
 MAX_DATAGRAMS_PER_STEP = 256
 MAX_LAG_S = 0.25
 JOIN_TIMEOUT_S = 5.0
+
+
+def source_offset(count: int) -> int:
+    """Port offset of the vehicles' own sockets: PX4 SITL's 40, or ``count`` above 40."""
+    return max(SOURCE_PORT_OFFSET, count)
 
 
 class SwarmConfigError(SimError):
@@ -137,7 +144,7 @@ class SimSwarm:
         if not (isinstance(count, int) and 1 <= count <= 250):
             raise SwarmConfigError("count", f"{count!r} must be an int in [1, 250]")
         if not (isinstance(base_port, int) and 1024 <= base_port
-                and base_port + SOURCE_PORT_OFFSET + count <= 65535):
+                and base_port + source_offset(count) + count <= 65535):
             raise SwarmConfigError("base_port", f"{base_port!r} leaves no room for {count} "
                                                 "vehicles")
         if not (np.isfinite(speed_factor) and 0.01 <= speed_factor <= 100):
@@ -204,17 +211,17 @@ class SimSwarm:
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 self._socks.append(s)
                 s.setblocking(False)
-                s.bind(("127.0.0.1", self.base_port + SOURCE_PORT_OFFSET + i))
+                s.bind(("127.0.0.1", self.base_port + source_offset(self.count) + i))
         except OSError as err:
             self._close_sockets()
-            port = self.base_port + SOURCE_PORT_OFFSET + len(self._socks) - 1
+            port = self.base_port + source_offset(self.count) + len(self._socks) - 1
             raise SwarmConfigError("base_port", f"cannot bind 127.0.0.1:{port}: {err}") from err
         self._world = World(self._masses, SPHERE_RADIUS_M, self.starts,
                             np.zeros((self.count, 3)), self.physics_hz, gravity=False)
         self._thread = threading.Thread(target=self._run, name="sim-swarm", daemon=True)
         self._thread.start()
         log.info("simulated swarm of %d vehicles started (ports %d.., sending to %d..)",
-                 self.count, self.base_port + SOURCE_PORT_OFFSET, self.base_port)
+                 self.count, self.base_port + source_offset(self.count), self.base_port)
         return self
 
     def stop(self) -> None:
