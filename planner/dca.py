@@ -97,6 +97,7 @@ class _ScreenedPairs:
         )
         self.resolves = 0
         self.max_active = 0
+        self.max_pair_steps = 0
 
     def solve(self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float):
         """Solve P^m_τ linearised at ``hat``; returns ``(solution, active cut rows)``."""
@@ -115,6 +116,9 @@ class _ScreenedPairs:
         else:
             raise SolverError("CLARABEL", "lazy pairs: violated rows kept appearing")
         self.max_active = max(self.max_active, len(chosen.rows))
+        keys = (chosen.rows.i * self.scenario.n_vehicles + chosen.rows.j) * \
+            self.scenario.horizon.steps + chosen.rows.k
+        self.max_pair_steps = max(self.max_pair_steps, len(np.unique(keys)))
         return sol, len(chosen.rows)
 
 
@@ -220,7 +224,8 @@ def solve_dca(
 
     info["resolves"] = manager.resolves
     if isinstance(manager, _ScreenedPairs):
-        info["max_cut_rows"] = manager.max_active
+        info["max_cut_rows"] = manager.max_active  # rows: a pair-step may have several cut times
+        info["max_active_pair_steps"] = manager.max_pair_steps
     if solution is not None and max_slack > SLACK_TOL_M:
         info["max_slack_m"] = max_slack
         if status is PlanStatus.CONVERGED or status is PlanStatus.MAX_ITERATIONS:

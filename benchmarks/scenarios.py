@@ -1,0 +1,201 @@
+"""Seeded generators of congested swarm scenarios for the scaling benchmark.
+
+Both return scenario dicts in dcaswarm's schema (:func:`planner.scenario_from_dict`), with the
+paper's parameters: d = 5 m, K = 30 (K = 40 from 100 UAVs on), m = 1 kg, v_max = 5 m/s,
+F_max = 2 N, ρ^f = 1, a = 0.01. ``model`` picks the planner model:
+
+* ``paper``: forward-Euler dynamics, separation at plan points only, no margin (the paper's
+  problem, comparable with the naive DCA and dccp);
+* ``default``: dcaswarm's defaults (zero-order hold, intersample cuts: continuous-time safe).
+
+Families:
+
+* :func:`circle_swap`: antipodal swap through a shared centre (every straight line meets every
+  other at the centre at the same time);
+* :func:`random_box`: random starts and goals in a box, each goal 15–40 m from its start and
+  aimed roughly through the box centre, so many straight lines collide.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+SEPARATION_M = 5.0
+MAX_SPEED_M_S = 5.0
+MAX_FORCE_N = 2.0
+#: Clearance beyond d kept between any two starts (and any two goals) [m].
+START_GAP_M = 1.0
+#: Reachability margin: v_max·ΔT·(K − 1) ≥ this × the longest start–goal distance.
+REACH_FACTOR = 1.3
+MODELS = ("paper", "default")
+FAMILIES = ("circle_swap", "random_box")
+
+
+def steps_for(n: int) -> int:
+    """K for an ``n``-UAV scenario: 30, or 40 from 100 UAVs on."""
+    return 40 if n >= 100 else 30
+
+
+def _dt_for(distance_m: float, steps: int) -> float:
+    """Smallest ΔT ≥ 0.5 s (multiple of 0.05 s) with v_max·ΔT·(K−1) ≥ 1.3·distance."""
+    need = REACH_FACTOR * distance_m / (MAX_SPEED_M_S * (steps - 1))
+    return max(0.5, math.ceil(need / 0.05 - 1e-9) * 0.05)
+
+
+def _planner_block(model: str) -> tuple[str, dict[str, Any]]:
+    if model == "paper":
+        return "euler", {"intersample": "off", "margin_m": 0.0}
+    if model == "default":
+        return "zoh", {}
+    raise ValueError(f"unknown model {model!r} (choose {', '.join(MODELS)})")
+
+
+def _document(
+    name: str,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    steps: int,
+    dt_s: float,
+    model: str,
+) -> dict[str, Any]:
+    discretization, planner = _planner_block(model)
+    return {
+        "name": name,
+        "separation_m": SEPARATION_M,
+        "horizon": {"steps": steps, "dt_s": round(dt_s, 6)},
+        "discretization": discretization,
+        "bounds_m": {"min": [float(x) for x in lo], "max": [float(x) for x in hi]},
+        "weights": {"force": 1.0, "goal_per_step": 0.01},
+        "vehicle_defaults": {
+            "mass_kg": 1.0,
+            "max_speed_m_s": MAX_SPEED_M_S,
+            "max_force_n": MAX_FORCE_N,
+        },
+        "vehicles": [
+            {
+                "id": f"uav{i + 1}",
+                "start_m": [float(x) for x in starts[i]],
+                "goal_m": [float(x) for x in goals[i]],
+            }
+            for i in range(len(starts))
+        ],
+        "planner": planner,
+    }
+
+
+def _min_pairwise(points: np.ndarray) -> float:
+    if len(points) < 2:
+        return math.inf
+    diff = np.linalg.norm(points[:, None] - points[None, :], axis=-1)
+    diff[np.tril_indices(len(points))] = np.inf
+    return float(diff.min())
+
+
+def circle_swap(n: int, *, seed: int = 0, model: str = "paper") -> dict[str, Any]:
+    """``n`` UAVs on a horizontal circle, each flying to its antipode through the centre.
+
+    The radius is the smallest (at least 20 m) that keeps neighbouring starts ≥ d + 1 m apart
+    after the perturbation (angles ±2 % of the spacing, altitudes 15 ± 0.05 m, from ``seed``);
+    goals are the mirror images through (0, 0, 15). The box leaves 10 m around the circle,
+    z ∈ [0, 30]; ΔT makes the swap reachable with 30 % margin.
+    """
+    if n < 2:
+        raise ValueError("circle_swap needs at least 2 UAVs")
+    rng = np.random.default_rng(seed)
+    spacing = 2.0 * math.pi / n
+    jitter = 0.02 * spacing
+    # chord between neighbours at the worst-case angle jitter must be ≥ d + gap
+    radius = max(20.0, (SEPARATION_M + START_GAP_M) / (2.0 * math.sin((spacing - 2 * jitter) / 2)))
+    radius = math.ceil(radius * 10.0) / 10.0
+    theta = spacing * np.arange(n) + rng.uniform(-jitter, jitter, n)
+    z = 15.0 + rng.uniform(-0.05, 0.05, n)
+    starts = np.column_stack([radius * np.cos(theta), radius * np.sin(theta), z])
+    goals = np.column_stack([-starts[:, 0], -starts[:, 1], 30.0 - z])
+    assert _min_pairwise(starts) >= SEPARATION_M + START_GAP_M - 1e-9
+    steps = steps_for(n)
+    half = radius + 10.0
+    lo, hi = np.array([-half, -half, 0.0]), np.array([half, half, 30.0])
+    dt = _dt_for(2.0 * radius, steps)
+    return _document(f"circle_swap_N{n}", starts, goals, lo, hi, steps, dt, model)
+
+
+def random_box(n: int, seed: int = 0, *, model: str = "paper") -> dict[str, Any]:
+    """``n`` UAVs with random starts and goals in a box, straight lines colliding.
+
+    Starts are drawn uniformly (rejection sampling) in a square of side ``max(50, 8√n)`` m,
+    z ∈ [5, 25] m, pairwise ≥ d + 1 m apart. Each goal lies 15–40 m from its start in the
+    direction of the box centre (±0.6 rad in heading, ±0.3 rad in pitch), inside the box and
+    ≥ d + 1 m from the other goals. Draws repeat (same generator) until the straight-line
+    plan has at least ``max(2, n // 3)`` colliding pairs.
+    """
+    if n < 2:
+        raise ValueError("random_box needs at least 2 UAVs")
+    rng = np.random.default_rng(seed)
+    side = max(50.0, 8.0 * math.sqrt(n))
+    half = side / 2.0
+    lo, hi = np.array([-half, -half, 0.0]), np.array([half, half, 30.0])
+    inner_lo, inner_hi = np.array([-half, -half, 5.0]), np.array([half, half, 25.0])
+    need = SEPARATION_M + START_GAP_M
+    steps = steps_for(n)
+    for _attempt in range(100):
+        starts: list[np.ndarray] = []
+        goals: list[np.ndarray] = []
+        tries = 0
+        while len(starts) < n:
+            tries += 1
+            if tries > 200_000:
+                raise RuntimeError(f"random_box: cannot place {n} UAVs in a {side:.0f} m box")
+            s = rng.uniform(inner_lo, inner_hi)
+            if starts and np.min(np.linalg.norm(np.array(starts) - s, axis=1)) < need:
+                continue
+            heading = math.atan2(-s[1], -s[0]) + rng.uniform(-0.6, 0.6)
+            pitch = rng.uniform(-0.3, 0.3)
+            dist = rng.uniform(15.0, 40.0)
+            g = s + dist * np.array(
+                [math.cos(pitch) * math.cos(heading), math.cos(pitch) * math.sin(heading),
+                 math.sin(pitch)]
+            )
+            if np.any(g < inner_lo) or np.any(g > inner_hi):
+                continue
+            if goals and np.min(np.linalg.norm(np.array(goals) - g, axis=1)) < need:
+                continue
+            starts.append(s)
+            goals.append(g)
+        st, go = np.array(starts), np.array(goals)
+        if straight_line_conflicts(st, go, steps) >= max(2, n // 3):
+            break
+    else:
+        raise RuntimeError("random_box: no draw with enough straight-line conflicts")
+    dt = _dt_for(float(np.linalg.norm(go - st, axis=1).max()), steps)
+    return _document(f"random_box_N{n}_s{seed}", st, go, lo, hi, steps, dt, model)
+
+
+def straight_line_conflicts(starts: np.ndarray, goals: np.ndarray, steps: int) -> int:
+    """Number of pairs closer than d at some plan point of the straight-line, same-time plan."""
+    s = np.linspace(0.0, 1.0, steps)
+    p = starts[:, None, :] + s[None, :, None] * (goals - starts)[:, None, :]
+    n = len(starts)
+    i, j = np.triu_indices(n, k=1)
+    dist = np.linalg.norm(p[i] - p[j], axis=2).min(axis=1)
+    return int((dist < SEPARATION_M).sum())
+
+
+def make(family: str, n: int, *, model: str = "paper", seed: int = 0) -> dict[str, Any]:
+    """The ``family`` scenario with ``n`` UAVs for ``model`` (``paper`` or ``default``)."""
+    if family == "circle_swap":
+        return circle_swap(n, seed=seed, model=model)
+    if family == "random_box":
+        return random_box(n, seed, model=model)
+    raise ValueError(f"unknown family {family!r} (choose {', '.join(FAMILIES)})")
+
+
+def conflicts_of(doc: dict[str, Any]) -> int:
+    """Straight-line conflicts of a scenario dict from this module."""
+    st = np.array([v["start_m"] for v in doc["vehicles"]])
+    go = np.array([v["goal_m"] for v in doc["vehicles"]])
+    return straight_line_conflicts(st, go, doc["horizon"]["steps"])
