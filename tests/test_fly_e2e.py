@@ -45,6 +45,16 @@ def paper5(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory) -> Path:
+    """The shorter demo_3 mission (1 m margin, 19 s) planned and validated, for the fault tests."""
+    out = tmp_path_factory.mktemp("demo") / "out"
+    result = plan(load_scenario(ROOT / "missions" / "demo_3.yaml"))
+    result.save(out)
+    assert validate_plan(result, out, ValidateOptions(figures=False)).passed
+    return out
+
+
 def fly(out: Path, port: int, **kw):
     result = PlanResult.load(out)
     streams = validated_streams(result, out)
@@ -82,14 +92,14 @@ def test_cli_fly_demo_on_simulated_vehicles(tmp_path: Path) -> None:
     assert (out / "manifest.json").exists() and (out / "missions" / "uav1.plan").exists()
 
 
-def test_killed_vehicle_aborts_all_to_hold(paper5: Path) -> None:
-    faults = Faults(per_vehicle={2: VehicleFaults(kill_at_s=20.0)})
+def test_killed_vehicle_aborts_all_to_hold(demo: Path) -> None:
+    faults = Faults(per_vehicle={2: VehicleFaults(kill_at_s=12.0)})
     t0 = time.monotonic()
-    report, _, _ = fly(paper5, BASE_PORT + 40, sim_options={"faults": faults})
+    report, _, _ = fly(demo, BASE_PORT + 40, sim_options={"faults": faults})
     assert report.aborted and report.abort_reason is not None
     assert report.abort_reason.vehicle == "uav2"
     assert "heartbeat" in report.abort_reason.reason
-    doc = json.loads((paper5 / "flight.json").read_text())
+    doc = json.loads((demo / "flight.json").read_text())
     assert doc["abort_reason"]["vehicle"] == "uav2"
     # Every live vehicle was commanded to hold (PX4 AUTO.LOITER) after the abort.
     for vid, v in report.vehicles.items():
@@ -100,38 +110,38 @@ def test_killed_vehicle_aborts_all_to_hold(paper5: Path) -> None:
     assert time.monotonic() - t0 < 120
 
 
-def test_lossy_links_still_fly_and_loss_is_reported(paper5: Path) -> None:
+def test_lossy_links_still_fly_and_loss_is_reported(demo: Path) -> None:
     lossy = VehicleFaults(drop_in=0.2, drop_out=0.2)
-    faults = Faults(seed=3, per_vehicle={i: lossy for i in range(1, 6)})
-    report, _, _ = fly(paper5, BASE_PORT + 60, sim_options={"faults": faults})
+    faults = Faults(seed=3, per_vehicle={i: lossy for i in range(1, 4)})
+    report, _, _ = fly(demo, BASE_PORT + 60, sim_options={"faults": faults})
     assert report.completed and not report.aborted, report.abort_reason
     lost = sum(v.seq_lost for v in report.vehicles.values())
     seen = sum(v.seq_received for v in report.vehicles.values())
     assert 0.1 < lost / (lost + seen) < 0.3
 
 
-def test_missing_vehicle_at_start_fails_naming_it(paper5: Path) -> None:
-    result = PlanResult.load(paper5)
-    streams = validated_streams(result, paper5)
+def test_missing_vehicle_at_start_fails_naming_it(demo: Path) -> None:
+    result = PlanResult.load(demo)
+    streams = validated_streams(result, demo)
     layout = sim_layout(result.scenario, BASE_PORT + 80)
     with pytest.raises(BridgeError, match="uav1"):
-        fly_plan(result, streams, layout.endpoints, paper5, origins=layout.origins)
+        fly_plan(result, streams, layout.endpoints, demo, origins=layout.origins)
 
 
-def test_signing_unsigned_ignored_signed_flies(paper5: Path, tmp_path: Path) -> None:
+def test_signing_unsigned_ignored_signed_flies(demo: Path, tmp_path: Path) -> None:
     key = os.urandom(32)
-    result = PlanResult.load(paper5)
-    streams = validated_streams(result, paper5)
+    result = PlanResult.load(demo)
+    streams = validated_streams(result, demo)
     layout = sim_layout(result.scenario, BASE_PORT + 100)
     from sim.mavlink_swarm import SimSwarm
 
     with SimSwarm(result.scenario.n_vehicles, base_port=BASE_PORT + 100, signing_key=key,
                   **layout.swarm_kwargs()) as swarm:
         with pytest.raises(BridgeError):  # unsigned: arm / mode commands are never answered
-            fly_plan(result, streams, layout.endpoints, paper5, origins=layout.origins)
+            fly_plan(result, streams, layout.endpoints, demo, origins=layout.origins)
         assert all(s["rejected_unsigned"] > 0 for s in swarm.stats())
         assert not any(s["armed"] for s in swarm.stats())
-        report = fly_plan(result, streams, layout.endpoints, paper5, origins=layout.origins,
+        report = fly_plan(result, streams, layout.endpoints, demo, origins=layout.origins,
                           signing_key=key)
     assert report.completed and not report.aborted
     end = np.array([v.final_error_to_goal_m for v in report.vehicles.values()])
