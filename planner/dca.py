@@ -26,10 +26,10 @@ import numpy as np
 from planner.cuts import CutSet, Linearisation, straight_line_state
 from planner.dynamics import objective_terms
 from planner.errors import SolverError
-from planner.lazy import PairScreen, merge
+from planner.lazy import PairScreen, Screened, merge
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import CutPolicy, Intersample, PairSelection, Scenario
-from planner.subproblem import SubproblemStatus, make_subproblem
+from planner.subproblem import Subproblem, SubproblemStatus, make_subproblem
 from planner.trajectory import SwarmTrajectory, continuous_min_separation
 
 log = logging.getLogger(__name__)
@@ -98,21 +98,30 @@ class _ScreenedPairs:
         self.resolves = 0
         self.max_active = 0
         self.max_pair_steps = 0
+        self._cached: tuple[bytes, CutSet, Subproblem] | None = None
+
+    def _subproblem(self, chosen: Screened) -> tuple[CutSet, Subproblem]:
+        """The subproblem for these rows; reused (only data updated) when the rows repeat."""
+        key = np.stack([chosen.rows.i, chosen.rows.j, chosen.rows.k]).tobytes()
+        if self._cached is None or self._cached[0] != key:
+            cuts = CutSet(self.scenario, self.intersample, chosen.rows)
+            self._cached = (key, cuts, make_subproblem(self.scenario, cuts))
+        return self._cached[1], self._cached[2]
 
     def solve(self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float):
         """Solve P^m_τ linearised at ``hat``; returns ``(solution, active cut rows)``."""
-        chosen = self.screen.select(*hat)
+        chosen = _canonical(self.screen.select(*hat))
         for _ in range(self.MAX_ROUNDS):
-            cuts = CutSet(self.scenario, self.intersample, chosen.rows)
+            cuts, sub = self._subproblem(chosen)
             lin = cuts.linearise(*hat, sigma=chosen.sigma_s)
-            sol = make_subproblem(self.scenario, cuts).solve([lin], tau)
+            sol = sub.solve([lin], tau)
             if not sol.usable:
                 break
             extra = self.screen.violated(chosen.rows, hat, (sol.p, sol.v, sol.f))
             if not len(extra.rows):
                 break
             self.resolves += 1
-            chosen = merge(chosen, extra)
+            chosen = _canonical(merge(chosen, extra))
         else:
             raise SolverError("CLARABEL", "lazy pairs: violated rows kept appearing")
         self.max_active = max(self.max_active, len(chosen.rows))
@@ -120,6 +129,13 @@ class _ScreenedPairs:
             self.scenario.horizon.steps + chosen.rows.k
         self.max_pair_steps = max(self.max_pair_steps, len(np.unique(keys)))
         return sol, len(chosen.rows)
+
+
+def _canonical(chosen: Screened) -> Screened:
+    """Rows in a fixed order (pair, step, time), so a repeated row set reuses its subproblem."""
+    r = chosen.rows
+    order = np.lexsort((chosen.sigma_s, r.k, r.j, r.i))
+    return Screened(r.subset(order), chosen.sigma_s[order])
 
 
 def _continuous_gap(scenario: Scenario, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> float:
