@@ -114,6 +114,11 @@ def upload_command(
         Autopilot | None, typer.Option("--autopilot", help="Firmware (default: as exported).")
     ] = None,
     timeout: Annotated[float, typer.Option("--timeout", help="Per-vehicle limit [s].")] = 60.0,
+    signing_key_file: Annotated[
+        Path | None,
+        typer.Option("--signing-key-file", help="MAVLink 2 signing key (64 hex chars or 32 "
+                     "bytes): upload signed with pymavlink instead of MAVSDK."),
+    ] = None,
 ) -> None:
     """Upload each vehicle's exported mission with MAVSDK and verify it by downloading it back."""
     from dcaswarm.delivery import missions_for_upload
@@ -126,7 +131,16 @@ def upload_command(
         raise BridgeError(f"--vehicle {unknown[0]}: not a vehicle of this plan")
     chosen = {vid: missions[vid] for vid in endpoints}
     fw = autopilot or next(iter(chosen.values())).autopilot
-    results = upload_missions_sync(chosen, endpoints, fw, timeout_s=timeout)
+    if signing_key_file is not None:
+        from mavlink_bridge.mission_upload_signed import (
+            load_signing_key_file,
+            upload_missions_signed,
+        )
+
+        key = load_signing_key_file(signing_key_file)
+        results = upload_missions_signed(chosen, endpoints, key, timeout_s=timeout)
+    else:
+        results = upload_missions_sync(chosen, endpoints, fw, timeout_s=timeout)
     for line in summarize(results):
         console.print(line, highlight=False)
     doc = {vid: {"ok": r.ok, "items_sent": r.items_sent, "items_verified": r.items_verified,

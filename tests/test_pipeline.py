@@ -158,3 +158,25 @@ def test_cli_sim_vehicles_runs_and_stops(tmp_path) -> None:
     proc = dcaswarm("sim-vehicles", "--count", "2", "--base-port", "18740", "--duration", "2")
     assert proc.returncode == 0, proc.stderr
     assert "vehicle 1:" in proc.stdout and "vehicle 2:" in proc.stdout
+
+
+def test_cli_micp_and_disturbed_validation_examples(mission_plans, tmp_path) -> None:
+    """The README's MICP and Monte Carlo command lines, on the quick mission."""
+    root = Path(__file__).parents[1]
+    out = tmp_path / "micp"
+    proc = dcaswarm("plan", "missions/demo_3.yaml", "--method", "micp", "--time-limit", "120",
+                    "-o", str(out), cwd=root)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    doc = json.loads((out / "plan.json").read_text())
+    assert doc["method"] == "micp" and doc["feasible"] is True
+    assert doc["solver_info"]["scip_status"] in ("optimal", "gaplimit", "timelimit")
+    _, saved = mission_plans["demo_3"]
+    folder = tmp_path / "mc"
+    folder.mkdir()
+    (folder / "plan.json").write_bytes(saved.read_bytes())
+    proc = dcaswarm("validate", str(folder), "--wind", "0.3", "0", "0", "--noise", "0.05",
+                    "--latency", "0.02", "--monte-carlo", "2")
+    assert proc.returncode in (0, 1), proc.stderr  # a verdict either way, never bad input
+    val = json.loads((folder / "validation.json").read_text())
+    assert val["monte_carlo"]["runs"] == 2
+    assert val["disturbances"]["latency_s"] == 0.02
