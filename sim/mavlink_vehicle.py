@@ -80,7 +80,12 @@ WAYPOINT_ACCEPT_M = 0.5
 
 M = mavlink2
 PROTECTED_MSG_IDS = frozenset({M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT,
-                               M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED})
+                               M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+                               # mission writes: an unsigned peer must not replace the mission
+                               M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_ITEM,
+                               M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+                               M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
+                               M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST})
 #: Default telemetry rates [Hz] by message id (0 = only on request).
 DEFAULT_RATES_HZ = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,

@@ -1,11 +1,7 @@
 """Signed MAVLink 2 mission upload (pymavlink) against the simulated swarm over loopback UDP.
 
 The simulated vehicle (``sim.mavlink_vehicle``) with a signing key signs everything it sends
-but only *rejects* unsigned/wrongly signed COMMAND_LONG, COMMAND_INT and
-SET_POSITION_TARGET_LOCAL_NED; MISSION_* messages are accepted unsigned. So these tests show
-that the signed upload works and that a wrong key fails cleanly (the uploader drops the
-vehicle's correctly signed heartbeats, so discovery times out); they cannot show that a vehicle
-refuses an unsigned mission upload.
+and rejects unsigned or wrongly signed commands, setpoints and mission writes.
 """
 
 from __future__ import annotations
@@ -69,10 +65,30 @@ def test_wrong_key_fails_cleanly_naming_the_vehicle():
     assert took < 5
 
 
-def test_vehicle_side_rejection_of_unsigned_mission_upload():
-    pytest.skip("sim.mavlink_vehicle accepts unsigned/wrongly signed MISSION_* messages (it only "
-                "rejects COMMAND_LONG/COMMAND_INT/SET_POSITION_TARGET_LOCAL_NED), so a vehicle "
-                "refusing an unsigned mission upload cannot be shown against the simulator")
+def test_vehicle_ignores_an_unsigned_mission_upload():
+    """An unsigned MISSION_COUNT gets no MISSION_REQUEST, and the vehicle counts the rejection."""
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import common as mavlink
+
+    with SimSwarm(1, base_port=BASE + 8, signing_key=KEY) as swarm:
+        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{BASE + 8}", source_system=255,
+                                          dialect="common")
+        conn.mav = mavlink.MAVLink(conn, srcSystem=255, srcComponent=190)
+        try:
+            assert conn.wait_heartbeat(timeout=5) is not None
+            deadline = time.monotonic() + 2.0
+            replies = []
+            while time.monotonic() < deadline:
+                conn.mav.mission_count_send(1, 1, 3)
+                msg = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST"],
+                                      blocking=True, timeout=0.5)
+                if msg is not None:
+                    replies.append(msg)
+        finally:
+            conn.close()
+        stats = swarm.stats()[0]
+    assert replies == []
+    assert stats["rejected_unsigned"] >= 1
 
 
 def test_key_file_forms(tmp_path):
