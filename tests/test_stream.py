@@ -29,6 +29,7 @@ from mavlink_bridge.errors import CommandFailedError, ValidationMissingError, Ve
 from mavlink_bridge.flight_log import FLIGHT_FORMAT
 from mavlink_bridge.frames import VehicleOrigin
 from mavlink_bridge.gate import VALIDATION_FORMAT
+from mavlink_bridge.missions import Autopilot
 from mavlink_bridge.px4_modes import px4_custom_mode
 from mavlink_bridge.stream import (
     TYPE_MASK,
@@ -65,8 +66,10 @@ class FakeVehicle(threading.Thread):
 
     def __init__(self, port: int, sysid: int, *, deny_arm: bool = False,
                  stop_heartbeat_after_offboard_s: float | None = None,
-                 offset_after_offboard_s: float | None = None, signing_key: bytes | None = None):
+                 offset_after_offboard_s: float | None = None, signing_key: bytes | None = None,
+                 ardupilot: bool = False):
         super().__init__(daemon=True)
+        self.ardupilot = ardupilot  # ArduCopter-like: custom_mode is the mode number (GUIDED 4)
         self.port, self.sysid, self.deny_arm = port, sysid, deny_arm
         self.stop_hb_s, self.offset_s = stop_heartbeat_after_offboard_s, offset_after_offboard_s
         self.signing_key = signing_key
@@ -97,10 +100,11 @@ class FakeVehicle(threading.Thread):
                     if self._heartbeat_on(now):
                         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
                             mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-                        conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR,
-                                                mavlink.MAV_AUTOPILOT_PX4, base,
-                                                px4_custom_mode(*self.mode),
-                                                mavlink.MAV_STATE_ACTIVE)
+                        autopilot = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA if self.ardupilot
+                                     else mavlink.MAV_AUTOPILOT_PX4)
+                        custom = self.mode[0] if self.ardupilot else px4_custom_mode(*self.mode)
+                        conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, autopilot, base,
+                                                custom, mavlink.MAV_STATE_ACTIVE)
                 if now >= next_tel:
                     next_tel += 1 / 30
                     pos = self.pos + (self._offset(now))
@@ -142,7 +146,7 @@ class FakeVehicle(threading.Thread):
                     self.armed = msg.param1 == 1
             elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
                 main, sub = int(msg.param2), int(msg.param3)
-                if main == 6:
+                if main == 6 and not self.ardupilot:
                     seen = [t for t, _ in self.setpoints]
                     fresh = bool(seen) and now - seen[-1] < 0.5
                     if not (self.armed and fresh and seen[-1] - seen[0] > 1.0):
@@ -449,3 +453,25 @@ def test_gate_refuses(tmp_path):
 ])
 def test_endpoint_translation(given, want):
     assert pymavlink_url(given) == want
+
+
+def test_ardupilot_guided_sequence(tmp_path):
+    """ArduPilot: GUIDED (custom mode 4), arm, takeoff, stream, then LOITER (5) to hold."""
+    streams = make_streams(2)
+    port = BASE_PORT + 90
+    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
+    with fleet(FakeVehicle(port, 1, ardupilot=True), FakeVehicle(port + 1, 2, ardupilot=True)) \
+            as fakes:
+        report = stream_swarm(streams, endpoints, autopilot=Autopilot.ARDUPILOT,
+                              options=StreamOptions(separation_m=1.0))
+        time.sleep(0.1)
+    assert report.completed and not report.aborted, report.abort_reason
+    for fake in fakes:
+        kinds = [(int(m.command), int(m.param2)) for _, m in fake.commands]
+        assert (mavlink.MAV_CMD_DO_SET_MODE, 4) in kinds  # GUIDED
+        arms = [m for _, m in fake.commands if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM]
+        assert arms and arms[0].param1 == 1
+        assert any(c == mavlink.MAV_CMD_NAV_TAKEOFF for c, _ in kinds)
+        assert (mavlink.MAV_CMD_DO_SET_MODE, 5) in kinds  # LOITER at the end (hold)
+        assert len([1 for _, m in fake.setpoints if m.target_system == fake.sysid]) >= len(
+            streams[0].t_s)
