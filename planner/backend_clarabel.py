@@ -47,7 +47,13 @@ STATUS_MAP: dict[str, SubproblemStatus] = {
 
 #: Settings applied on top of Clarabel's defaults. Presolve must be off for data updates (it
 #: would only drop rows with infinite bounds, of which there are none).
-DEFAULT_SETTINGS: dict[str, Any] = {"verbose": False, "presolve_enable": False}
+#: QDLDL rather than Clarabel 0.11's default (faer): measured on the 15-UAV circle swap (2 cores),
+#: 13 s against 56 s for the same 42 iterations and objective; 8 s against 13 s on paper_15.
+DEFAULT_SETTINGS: dict[str, Any] = {
+    "verbose": False,
+    "presolve_enable": False,
+    "direct_solve_method": "qdldl",
+}
 
 
 def _csc(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> tuple[sp.csc_matrix,
