@@ -102,9 +102,9 @@ def _ms(value: object) -> str:
 def _key(path: Path | None) -> bytes | None:
     if path is None:
         return None
-    from sim.mavlink_swarm import load_signing_key
+    from mavlink_bridge.mission_upload_signed import load_signing_key_file
 
-    return load_signing_key(path)
+    return load_signing_key_file(path)
 
 
 @app.command("stream")
