@@ -71,11 +71,10 @@ from sim.replay import (
     DEFAULT_PHYSICS_HZ,
     MAX_PHYSICS_HZ,
     MIN_PHYSICS_HZ,
-    NEAR_FACTOR,
-    ClosestPointQuery,
     ReplayMode,
     SimRun,
     check_streams,
+    measure_separation,
 )
 from sim.validate import ValidationReport, _num, evaluate
 from sim.world import World
@@ -254,25 +253,6 @@ def _check_routes(plan: PlanResult, routes: Sequence[WaypointRoute]) -> None:
             raise ReplayInputError(f"routes[{i}].vehicle_id", f"{found!r}, expected {vid!r}")
 
 
-def _measure(world: World, pos: np.ndarray, pairs: tuple[np.ndarray, np.ndarray], d: float,
-             step: int, best: float, queries: list[ClosestPointQuery]) -> float:
-    """numpy separation of every pair; pybullet on near pairs and a new running minimum."""
-    ii, jj = pairs
-    if not len(ii):
-        return best
-    sep = np.linalg.norm(pos[ii] - pos[jj], axis=1)
-    q_min = int(np.argmin(sep))
-    near = set(np.flatnonzero(sep < d * (1.0 + NEAR_FACTOR)).tolist())
-    if sep[q_min] < best:
-        best = float(sep[q_min])
-        near.add(q_min)
-    for q in sorted(near):
-        a, b = int(ii[q]), int(jj[q])
-        queries.append(ClosestPointQuery(step, a, b, float(sep[q]),
-                                         world.centre_distance(a, b, sep[q], d / 2.0)))
-    return best
-
-
 def validate_missions(
     plan: PlanResult,
     streams: Sequence[SetpointStream],
@@ -326,7 +306,7 @@ def validate_missions(
             pos, vel_b = world.state()
             vel = vel_b + half * f_prev
             positions[:, s], velocities[:, s] = pos, vel
-            best = _measure(world, pos, pairs, d, s, best, queries)
+            best = measure_separation(world, pos, pairs, d, s, best, queries)
             v_des = np.stack([a.desired_velocity(t, pos[i]) for i, a in enumerate(pilots)])
             want = m[:, None] * gains.velocity_gain_1_s * (v_des - vel)
             if end_step is None and all(a.phase == _DONE for a in pilots):

@@ -197,6 +197,32 @@ def steps_per_plan_step(dt_s: float, physics_hz: float) -> int:
     return int(whole)
 
 
+def measure_separation(
+    world: World,
+    pos: np.ndarray,
+    pairs: tuple[np.ndarray, np.ndarray],
+    d: float,
+    step: int,
+    best: float,
+    queries: list[ClosestPointQuery],
+) -> float:
+    """numpy separation of every pair; pybullet on near pairs and a new running minimum."""
+    ii, jj = pairs
+    if not len(ii):
+        return best
+    sep = np.linalg.norm(pos[ii] - pos[jj], axis=1)
+    q_min = int(np.argmin(sep))
+    near = set(np.flatnonzero(sep < d * (1.0 + NEAR_FACTOR)).tolist())
+    if sep[q_min] < best:
+        best = float(sep[q_min])
+        near.add(q_min)
+    for q in sorted(near):
+        a, b = int(ii[q]), int(jj[q])
+        queries.append(ClosestPointQuery(step, a, b, float(sep[q]),
+                                         world.centre_distance(a, b, sep[q], d / 2.0)))
+    return best
+
+
 def replay(
     plan: PlanResult,
     streams: Sequence[SetpointStream],
@@ -291,17 +317,7 @@ def replay(
             pos, vel_b = world.state()
             vel = vel_b + half * f_prev
             positions[:, s], velocities[:, s] = pos, vel
-            if len(ii):
-                sep = np.linalg.norm(pos[ii] - pos[jj], axis=1)
-                q_min = int(np.argmin(sep))
-                near = set(np.flatnonzero(sep < d * (1.0 + NEAR_FACTOR)).tolist())
-                if sep[q_min] < best:
-                    best = float(sep[q_min])
-                    near.add(q_min)
-                for q in sorted(near):
-                    a, b = int(ii[q]), int(jj[q])
-                    queries.append(ClosestPointQuery(
-                        s, a, b, float(sep[q]), world.centre_distance(a, b, sep[q], radius)))
+            best = measure_separation(world, pos, (ii, jj), d, s, best, queries)
             if s == n_steps:
                 break
             if mode is ReplayMode.TRACK:
