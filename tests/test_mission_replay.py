@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 import pytest
+from test_sim import make_plan  # the same hand-rolled plans (zoh by default)
 
-from planner.plan import Method, PlanResult, PlanStatus, VehicleTrajectory
-from planner.scenario import scenario_from_dict
+from planner.plan import PlanResult
 from planner.trajectory import SwarmTrajectory, stream_sha256
 from sim.errors import ReplayInputError
 from sim.mission_replay import (
@@ -23,34 +23,6 @@ from sim.replay import ReplayMode, replay
 Z = 10.0
 R = 0.5  # acceptance radius [m]
 A_MAX = 2.0  # default max_force / mass [m/s²]
-
-
-def make_plan(forces, starts, dt=1.0, m=1.0, fmax=2.0, vmax=4.0, d=1.0) -> PlanResult:
-    """A hand-made zoh plan: roll the (N, K, 3) forces out from rest at ``starts``."""
-    forces = np.asarray(forces, dtype=float)
-    n, k, _ = forces.shape
-    p, v = np.zeros((n, k, 3)), np.zeros((n, k, 3))
-    p[:, 0] = starts
-    for s in range(k - 1):
-        v[:, s + 1] = v[:, s] + dt * forces[:, s] / m
-        p[:, s + 1] = p[:, s] + dt * v[:, s] + dt * dt / (2 * m) * forces[:, s]
-    doc = {
-        "name": "hand",
-        "separation_m": d,
-        "horizon": {"steps": k, "dt_s": dt},
-        "discretization": "zoh",
-        "bounds_m": {"min": [-50, -50, 0], "max": [50, 50, 30]},
-        "vehicle_defaults": {"mass_kg": m, "max_speed_m_s": vmax, "max_force_n": fmax},
-        "vehicles": [
-            {"id": f"u{i}", "start_m": p[i, 0].tolist(), "goal_m": p[i, -1].tolist(),
-             "start_velocity_m_s": v[i, 0].tolist(), "goal_velocity_m_s": v[i, -1].tolist()}
-            for i in range(n)
-        ],
-    }
-    trajectories = tuple(VehicleTrajectory(f"u{i}", p[i], v[i], forces[i]) for i in range(n))
-    return PlanResult(scenario=scenario_from_dict(doc), method=Method.DCA,
-                      status=PlanStatus.CONVERGED, trajectories=trajectories, iterations=1,
-                      wall_time_s=0.0)
 
 
 def line_plan(starts, dirs) -> PlanResult:
