@@ -10,8 +10,9 @@ import typer
 from dcaswarm.cli import EXIT_FAILED, app, console, err_console, user_errors
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
 from mavlink_bridge.errors import BridgeError
-from mavlink_bridge.export import ExportFormat
+from mavlink_bridge.export import ExportFormat, ExportResult
 from mavlink_bridge.missions import Autopilot, EndAction
+from sim.validate import ValidationReport
 
 AutopilotOpt = Annotated[Autopilot, typer.Option("--autopilot", help="Target firmware.")]
 FormatsOpt = Annotated[
@@ -63,17 +64,8 @@ def load_origins_file(path: Path | None) -> dict | None:
     return doc
 
 
-def run_export(out: Path, formats: list[ExportFormat], options: MissionOptions) -> None:
-    """Export and print what was written; mission-mode failures exit 1 with the reason."""
-    try:
-        result, report = export_plan(out, formats, options)
-    except MissionValidationFailed as err:
-        err_console.print(f"[bold red]missions not exported:[/] {err}", highlight=False,
-                          soft_wrap=True)
-        if err.partial is not None:
-            for rel in sorted(err.partial.files):
-                console.print(f"  {out / rel}  (stream-validated)")
-        raise typer.Exit(EXIT_FAILED) from None
+def print_export(out: Path, result: ExportResult, report: ValidationReport) -> None:
+    """What an export passed and wrote."""
     console.print(
         f"mission-mode validation passed: min separation {report.min_separation_m:.3f} m "
         f"(d = {report.required_separation_m:g} m)"
@@ -81,6 +73,25 @@ def run_export(out: Path, formats: list[ExportFormat], options: MissionOptions) 
     for rel in sorted(result.files):
         console.print(f"  {out / rel}")
     console.print(f"manifest {result.manifest}")
+
+
+def print_export_failure(out: Path, err: MissionValidationFailed) -> None:
+    """Why the missions were refused, and what was still written."""
+    err_console.print(f"[bold red]missions not exported:[/] {err}", highlight=False,
+                      soft_wrap=True)
+    if err.partial is not None:
+        for rel in sorted(err.partial.files):
+            console.print(f"  {out / rel}  (stream-validated)")
+
+
+def run_export(out: Path, formats: list[ExportFormat], options: MissionOptions) -> None:
+    """Export and print what was written; mission-mode failures exit 1 with the reason."""
+    try:
+        result, report = export_plan(out, formats, options)
+    except MissionValidationFailed as err:
+        print_export_failure(out, err)
+        raise typer.Exit(EXIT_FAILED) from None
+    print_export(out, result, report)
 
 
 @app.command("export")

@@ -9,10 +9,18 @@ import typer
 from rich.table import Table
 
 from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
-from dcaswarm.commands_deliver import run_export
+from dcaswarm.commands_deliver import print_export, print_export_failure
 from dcaswarm.commands_plan import print_plan_summary
-from dcaswarm.delivery import MissionOptions
-from dcaswarm.pipeline import VALIDATION_FILE, ValidateOptions, run_pipeline, validate_plan
+from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
+from dcaswarm.pipeline import (
+    MAX_CLEARANCE_REPLANS,
+    VALIDATION_FILE,
+    MissionMargin,
+    ValidateOptions,
+    run_pipeline,
+    validate_plan,
+    with_margin,
+)
 from dcaswarm.progress import IterationPrinter
 from mavlink_bridge.export import ExportFormat
 from mavlink_bridge.missions import Autopilot
@@ -131,6 +139,16 @@ def validate_command(
         raise typer.Exit(EXIT_FAILED)
 
 
+MissionMarginOpt = Annotated[
+    str,
+    typer.Option(
+        "--mission-margin",
+        help="Clearance kept for waypoint missions: auto (replan with what mission-mode "
+        "validation shows is missing), off, or metres (plan with at least that margin_m).",
+    ),
+]
+
+
 @app.command("run")
 @user_errors
 def run_command(
@@ -143,22 +161,40 @@ def run_command(
     autopilot: Annotated[
         Autopilot, typer.Option("--autopilot", help="Firmware of the exported missions.")
     ] = Autopilot.PX4,
+    mission_margin: MissionMarginOpt = "auto",
 ) -> None:
     """Plan → sample → validate → export a scenario, stopping at the first failed stage."""
-    sc = load_scenario(scenario)
+    margin = MissionMargin.parse(mission_margin)
+    sc = with_margin(load_scenario(scenario), margin.minimum_m)
     out_dir = out if out is not None else default_out_dir(sc.name)
     options = ValidateOptions(mode=mode, rate_hz=rate)
     sample_times(1.0, rate)  # refuse a bad --rate before the (long) planning stage
-    with IterationPrinter(console) as printer:
-        outcome = run_pipeline(sc, out_dir, options, progress=printer.update)
-    print_plan_summary(outcome.plan, outcome.plan_path)
-    if outcome.report is None:
-        raise typer.Exit(EXIT_FAILED)
-    print_report(outcome.report, out_dir / VALIDATION_FILE)
-    if not outcome.report.passed:
-        raise typer.Exit(EXIT_FAILED)
-    run_export(out_dir, list(ExportFormat), MissionOptions(autopilot=autopilot))
+    for attempt in range(MAX_CLEARANCE_REPLANS + 1):
+        with IterationPrinter(console) as printer:
+            outcome = run_pipeline(sc, out_dir, options, progress=printer.update)
+        print_plan_summary(outcome.plan, outcome.plan_path)
+        if outcome.report is None:
+            raise typer.Exit(EXIT_FAILED)
+        print_report(outcome.report, out_dir / VALIDATION_FILE)
+        if not outcome.report.passed:
+            raise typer.Exit(EXIT_FAILED)
+        try:
+            result, report = export_plan(out_dir, list(ExportFormat),
+                                         MissionOptions(autopilot=autopilot))
+        except MissionValidationFailed as err:
+            if not (margin.auto and err.separation_only and attempt < MAX_CLEARANCE_REPLANS):
+                print_export_failure(out_dir, err)
+                raise typer.Exit(EXIT_FAILED) from None
+            console.print(
+                f"[yellow]missions come within {err.report.min_separation_m:.3f} m in mission "
+                f"mode (d = {sc.separation_m:g} m): replanning with planner.margin_m = "
+                f"{err.required_margin_m:.2f} m[/]"
+            )
+            sc = with_margin(sc, err.required_margin_m)
+            continue
+        print_export(out_dir, result, report)
+        break
     console.print(
-        f"outputs in {out_dir}/: plan.json, validation.json, figures/, missions/, setpoints/, "
-        "manifest.json"
+        f"outputs in {out_dir}/: plan.json, validation.json, mission_validation.json, figures/, "
+        "missions/, setpoints/, manifest.json"
     )

@@ -18,9 +18,15 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.export import ALL_FORMATS, ExportFormat, ExportResult, export_missions
-from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins
+from mavlink_bridge.frames import GeoPoint, load_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_validated
-from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_mission
+from mavlink_bridge.missions import (
+    DEFAULT_MAX_DEVIATION_M,
+    Autopilot,
+    EndAction,
+    Mission,
+    build_plan_missions,
+)
 from planner import PlanResult
 from planner.errors import PlanFileError
 from planner.plan import write_json_atomic
@@ -31,6 +37,8 @@ from sim.validate import ValidationReport
 log = logging.getLogger(__name__)
 
 MISSION_VALIDATION_FILE = "mission_validation.json"
+#: Clearance asked for beyond a mission's measured shortfall when suggesting a replan [m].
+CLEARANCE_EXTRA_M = 0.25
 
 
 class MissionValidationFailed(BridgeError):
@@ -47,22 +55,40 @@ class MissionValidationFailed(BridgeError):
         report: ValidationReport,
         max_deviation_m: float | None,
         partial: ExportResult | None = None,
+        plan_margin_m: float = 0.0,
     ) -> None:
         self.report = report
         self.max_deviation_m = max_deviation_m
         self.partial = partial
+        self.plan_margin_m = plan_margin_m
         failed = ", ".join(report.failed_checks)
-        where = ""
-        if report.worst_pair is not None and "separation" in report.failed_checks:
+        where, hints = "", []
+        if self.separation_only:
             a, b, t = report.worst_pair
             where = (f": {a} and {b} come within {report.min_separation_m:.3f} m "
                      f"(d = {report.required_separation_m:g} m) at t = {t:.2f} s")
-        hint = ""
+            hints.append("the plan leaves too little clearance for mission-mode tracking: "
+                         f"replan with planner.margin_m ≥ {self.required_margin_m:.2f} m (as "
+                         "`dcaswarm run --mission-margin auto` does)")
         if max_deviation_m is not None:
-            hint = f"; try a tighter --max-deviation than {max_deviation_m:g} m"
-        else:
-            hint = "; try --max-deviation (e.g. 0.25) instead of --waypoint-every"
+            hints.append(f"try a tighter --max-deviation than {max_deviation_m:g} m")
+        else:  # coarse fixed spacing is the likelier cause: say so first
+            hints.insert(0, "try --max-deviation (e.g. 0.25) instead of --waypoint-every")
+        hint = "; " + ", or ".join(hints)
         super().__init__(f"mission-mode validation failed ({failed}){where}{hint}")
+
+    @property
+    def separation_only(self) -> bool:
+        """Separation is the only failed check (more planned clearance can fix it)."""
+        return (self.report.failed_checks == ["separation"]
+                and self.report.worst_pair is not None
+                and self.report.min_separation_m is not None)
+
+    @property
+    def required_margin_m(self) -> float:
+        """``planner.margin_m`` that would cover the shortfall, plus CLEARANCE_EXTRA_M [m]."""
+        short = self.report.required_separation_m - (self.report.min_separation_m or 0.0)
+        return self.plan_margin_m + max(0.0, short) + CLEARANCE_EXTRA_M
 
 
 @dataclass(frozen=True)
@@ -76,7 +102,7 @@ class MissionOptions:
     waypoint_every_s: float | None = None
     """Place a waypoint every this many seconds of the stream (else use ``max_deviation_m``)."""
     max_deviation_m: float | None = None
-    """Fewest waypoints whose legs stay within this distance of the plan (default 0.5 m)."""
+    """Fewest waypoints whose legs stay within this distance of the plan (default 0.25 m)."""
     origins: Mapping[str, Any] | None = None
     """Per-vehicle local NED origins (delivery config, see ``mavlink_bridge.frames``)."""
 
@@ -131,14 +157,10 @@ def build_missions(
         raise MissingHomeError(sc.name)
     home = GeoPoint.from_home(sc.home)
     origins = load_origins(options.origins, sc.ids, home) if options.origins else {}
-    return {
-        s.vehicle_id: build_mission(
-            s, home, origins.get(s.vehicle_id, VehicleOrigin.plan_origin()), options.autopilot,
-            options.end, waypoint_every_s=options.waypoint_every_s,
-            max_deviation_m=options.max_deviation_m,
-        )
-        for s in streams
-    }
+    return build_plan_missions(
+        plan, list(streams), home, origins, options.autopilot, options.end,
+        options.waypoint_every_s, options.max_deviation_m,
+    )
 
 
 def validated_streams(plan: PlanResult, out_dir: Path) -> tuple[SetpointStream, ...]:
@@ -184,15 +206,15 @@ def export_plan(
     result = export_missions(
         out_dir, plan, streams, formats=formats, autopilot=options.autopilot,
         origins=options.origins, end=options.end, waypoint_every_s=options.waypoint_every_s,
-        max_deviation_m=options.max_deviation_m,
+        max_deviation_m=options.max_deviation_m, missions=missions,
     ) if formats else None
     if result is not None:
         _annotate_manifest(result.manifest, out_dir, doc, options)
     if not report.passed:
         bound = options.max_deviation_m
         if bound is None and options.waypoint_every_s is None:
-            bound = 0.5
-        raise MissionValidationFailed(report, bound, result)
+            bound = DEFAULT_MAX_DEVIATION_M
+        raise MissionValidationFailed(report, bound, result, plan.scenario.planner.margin_m)
     assert result is not None
     return result, report
 

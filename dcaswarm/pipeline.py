@@ -13,6 +13,7 @@ from pathlib import Path
 
 from planner import IterationRecord, PlanResult, Scenario
 from planner import plan as run_plan
+from planner.errors import OptionError
 from planner.plan import write_json_atomic
 from planner.trajectory import DEFAULT_RATE_HZ, SetpointStream, SwarmTrajectory
 from sim.disturbances import Disturbances
@@ -81,6 +82,48 @@ class RunOutcome:
     plan_path: Path
     report: ValidationReport | None = None
     """None when planning gave no collision-free plan (validation not attempted)."""
+
+
+#: How often ``dcaswarm run`` replans with more clearance for missions before giving up.
+MAX_CLEARANCE_REPLANS = 3
+
+
+@dataclass(frozen=True)
+class MissionMargin:
+    """``--mission-margin``: the planning clearance ``dcaswarm run`` keeps for missions.
+
+    A waypoint mission gives up the plan's exact timing, so a plan that keeps exactly d can
+    fail mission-mode validation although its setpoint streams pass.
+    """
+
+    auto: bool = True
+    """Replan with the clearance the mission-mode validation shows is missing (up to
+    :data:`MAX_CLEARANCE_REPLANS` times) when separation is the only failed check."""
+    minimum_m: float = 0.0
+    """Plan with at least this ``planner.margin_m`` from the start [m]."""
+
+    @classmethod
+    def parse(cls, text: str) -> MissionMargin:
+        """``auto`` | ``off`` | metres ≥ 0 (a fixed margin, no automatic replans)."""
+        word = text.strip().lower()
+        if word in ("auto", "off"):
+            return cls(auto=word == "auto")
+        try:
+            value = float(word)
+        except ValueError:
+            value = float("nan")
+        if not (value >= 0.0 and value != float("inf")):
+            raise OptionError("--mission-margin", f"{text!r}: expected auto, off or metres ≥ 0")
+        return cls(auto=False, minimum_m=value)
+
+
+def with_margin(scenario: Scenario, margin_m: float) -> Scenario:
+    """``scenario`` planned with ``planner.margin_m = max(its own, margin_m)``."""
+    current = scenario.planner.margin_m
+    if margin_m <= current:
+        return scenario
+    options = scenario.planner.model_copy(update={"margin_m": float(margin_m)})
+    return scenario.model_copy(update={"planner": options})
 
 
 def run_pipeline(

@@ -19,7 +19,7 @@ from typing import Any
 from mavlink_bridge.errors import ExportError, MissingHomeError
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_validated
-from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_mission
+from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_plan_missions
 from mavlink_bridge.qgc_plan import DEFAULT_CRUISE_SPEED_M_S, plan_document, write_plan
 from mavlink_bridge.setpoint_csv import write_setpoint_csv
 from mavlink_bridge.waypoints import write_waypoints
@@ -90,12 +90,15 @@ def export_missions(
     waypoint_every_s: float | None = None,
     max_deviation_m: float | None = None,
     cruise_speed_m_s: float = DEFAULT_CRUISE_SPEED_M_S,
+    missions: Mapping[str, Mission] | None = None,
 ) -> ExportResult:
     """Write mission files for every vehicle of ``plan`` from its validated ``streams``.
 
     Args:
         origins: ``{id: VehicleOrigin}``, or a delivery-config mapping for
             :func:`~mavlink_bridge.frames.load_origins`; vehicles not named use the plan origin.
+        missions: the already built (and mission-validated) missions to write, ``{id:
+            Mission}``; by default they are built here from the streams and options.
 
     Raises:
         ValidationGateError: (a subclass) no passed validation for exactly these streams.
@@ -115,17 +118,17 @@ def export_missions(
         raise ExportError(str(out), f"stream vehicles {ids} differ from the plan's {sc.ids}")
     vorigins = _resolve_origins(origins, sc.ids, home)
 
+    if missions is None:
+        missions = build_plan_missions(plan, streams, home, vorigins, autopilot, end,
+                                       waypoint_every_s, max_deviation_m)
+    elif sorted(missions) != sorted(ids):
+        raise ExportError(str(out), f"missions for {sorted(missions)}, vehicles {sorted(ids)}")
     files: dict[str, Path] = {}
-    missions: dict[str, Mission] = {}
     vehicles = []
     for stream in streams:
         vid = stream.vehicle_id
         origin = vorigins[vid]
-        mission = build_mission(
-            stream, home, origin, autopilot, end,
-            waypoint_every_s=waypoint_every_s, max_deviation_m=max_deviation_m,
-        )
-        missions[vid] = mission
+        mission = missions[vid]
         vfiles: dict[str, str] = {}
         if ExportFormat.PLAN in fmts:
             doc = plan_document(mission, sc.bounds_m.min, sc.bounds_m.max, cruise_speed_m_s)
@@ -148,6 +151,7 @@ def export_missions(
                 "waypoint_seq": mission.waypoint_seq,
                 "arrival_times_s": mission.arrival_times_s.tolist(),
                 "leg_speeds_m_s": mission.leg_speeds_m_s.tolist(),
+                "commanded_speeds_m_s": mission.commanded_speeds_m_s.tolist(),
                 "max_deviation_m": mission.max_deviation_m,
                 "deviation_bound_m": mission.deviation_bound_m,
             },
@@ -173,4 +177,4 @@ def export_missions(
     }
     manifest_path = out / MANIFEST_FILE
     write_json_atomic(manifest_path, manifest)
-    return ExportResult(manifest_path, files, missions)
+    return ExportResult(manifest_path, files, dict(missions))

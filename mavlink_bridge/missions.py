@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
@@ -30,12 +31,17 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.errors import MissionBuildError
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, enu_to_geodetic, vehicle_home
+from planner.plan import PlanResult
 from planner.trajectory import SetpointStream
 
 log = logging.getLogger(__name__)
 
 #: Default bound on the distance of every stream sample from its mission leg [m].
-DEFAULT_MAX_DEVIATION_M = 0.5
+DEFAULT_MAX_DEVIATION_M = 0.25
+#: Share of a vehicle's force authority (max_force/mass) an autopilot is assumed to use for
+#: braking and cornering in mission mode (the rest is headroom for its velocity loop). It sizes
+#: the acceptance radii; the mission-mode replay (``sim.mission_replay``) models the same share.
+CORNER_ACCEL_FRACTION = 0.5
 #: A DO_CHANGE_SPEED is inserted when a leg's speed differs from the commanded one by more [m/s].
 SPEED_CHANGE_TOL_M_S = 0.1
 #: Smallest acceptance radius written [m].
@@ -133,6 +139,9 @@ class Mission:
     """(W,) planned arrival times [s]."""
     leg_speeds_m_s: np.ndarray
     """(W−1,) planned average speed of each leg: length / duration [m/s]."""
+    commanded_speeds_m_s: np.ndarray
+    """(W−1,) speed each leg is flown at: the plan's peak speed on that leg (see
+    :func:`build_mission`); 0 for legs flown as a hold [m/s]."""
     max_deviation_m: float
     """Largest distance of any stream sample from its leg (achieved) [m]."""
     max_schedule_error_m: float
@@ -261,6 +270,49 @@ def _choose(
     return select_max_deviation(stream.position_m, stream.t_s, bound), bound
 
 
+def turn_angles(waypoints_m: np.ndarray) -> np.ndarray:
+    """(W,) angle by which the path turns at each waypoint [rad]; 0 at both ends and where a
+    neighbouring leg is shorter than :data:`MIN_LEG_M` (no direction)."""
+    wp = np.asarray(waypoints_m, dtype=float)
+    out = np.zeros(len(wp))
+    for w in range(1, len(wp) - 1):
+        a, b = wp[w] - wp[w - 1], wp[w + 1] - wp[w]
+        la, lb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+        if la >= MIN_LEG_M and lb >= MIN_LEG_M:
+            out[w] = math.acos(min(1.0, max(-1.0, float(a @ b) / (la * lb))))
+    return out
+
+
+def acceptance_radii(
+    waypoints_m: np.ndarray,
+    pass_speed_m_s: np.ndarray,
+    cut_budget_m: float,
+    corner_accel_m_s2: float | None,
+) -> np.ndarray:
+    """(W,) acceptance radius of each waypoint from the geometry [m].
+
+    The base radius is ``clip(cut_budget/2, MIN_ACCEPTANCE_RADIUS_M, leg/4)`` of the leg
+    ending there. With ``corner_accel_m_s2`` (the lateral acceleration the autopilot turns
+    with), a turn by θ flown at the planned pass speed ``v`` on an arc inscribed in the
+    acceptance circle needs ``R = v² tan(θ/2) / a``; the radius grows to that, but not past
+    where the arc cuts the corner by more than ``cut_budget`` (the cut is ``R tan(θ/4)``) nor
+    past 0.9 of either adjoining leg. So the vehicle slows for a corner only as far as the
+    plan does, and stays within about ``2·cut_budget`` of the planned path.
+    """
+    wp = np.asarray(waypoints_m, dtype=float)
+    legs = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+    radii = np.full(len(wp), MIN_ACCEPTANCE_RADIUS_M)
+    radii[1:] = np.maximum(MIN_ACCEPTANCE_RADIUS_M, np.minimum(0.5 * cut_budget_m, 0.25 * legs))
+    if corner_accel_m_s2 is None:
+        return radii
+    theta = turn_angles(wp)
+    for w in np.flatnonzero(theta > 1e-6):
+        need = float(pass_speed_m_s[w]) ** 2 * math.tan(theta[w] / 2.0) / corner_accel_m_s2
+        cap = min(cut_budget_m / math.tan(theta[w] / 4.0), 0.9 * legs[w - 1], 0.9 * legs[w])
+        radii[w] = max(radii[w], min(need, cap))
+    return radii
+
+
 def build_mission(
     stream: SetpointStream,
     home: GeoPoint | Any,
@@ -269,12 +321,24 @@ def build_mission(
     end: EndAction = EndAction.HOLD,
     waypoint_every_s: float | None = None,
     max_deviation_m: float | None = None,
+    max_accel_m_s2: float | None = None,
 ) -> Mission:
     """The mission flying ``stream`` (plan ENU) from ``home`` (the plan origin, WGS-84).
 
     Waypoints: every ``waypoint_every_s`` seconds of the stream, or else the (time-synchronised)
-    Douglas–Peucker waypoints within ``max_deviation_m`` (default 0.5 m) of every stream sample,
-    in space and in schedule (see :func:`select_max_deviation`).
+    Douglas–Peucker waypoints within ``max_deviation_m`` (default 0.25 m) of every stream
+    sample, in space and in schedule (see :func:`select_max_deviation`).
+
+    Timing: each leg is flown at the plan's *peak* speed on it (a ``DO_CHANGE_SPEED`` whenever
+    that changes). A mission-mode autopilot accelerates after a waypoint and brakes before the
+    next one down to the speed it may pass it at, which is the smaller of the adjoining legs'
+    speeds — with peak speeds, the plan's own speed there — so legs where the plan speeds up or
+    slows down are flown on schedule, instead of lagging as they would at the leg's average.
+
+    Args:
+        max_accel_m_s2: the vehicle's acceleration authority max_force/mass [m/s²]; when
+            given, acceptance radii are sized so corners are taken at the planned speed with
+            :data:`CORNER_ACCEL_FRACTION` of it (see :func:`acceptance_radii`).
 
     Raises:
         MissionBuildError: bad stream or options.
@@ -284,15 +348,22 @@ def build_mission(
     autopilot, end = Autopilot(autopilot), EndAction(end)
     vid = stream.vehicle_id
     _check_stream(stream)
+    if max_accel_m_s2 is not None and not (math.isfinite(max_accel_m_s2) and max_accel_m_s2 > 0):
+        raise MissionBuildError(vid, f"max_accel_m_s2 {max_accel_m_s2!r} must be > 0")
     sel, bound = _choose(stream, waypoint_every_s, max_deviation_m)
     t = np.asarray(stream.t_s, dtype=float)
     pos = np.asarray(stream.position_m, dtype=float)
+    speed = np.linalg.norm(np.asarray(stream.velocity_m_s, dtype=float), axis=1)
     wp, wt = pos[sel], t[sel]
     dev = float(np.max(path_deviation(pos, sel)))
     sched = float(np.max(schedule_deviation(pos, t, sel)))
     leg_len = np.linalg.norm(np.diff(wp, axis=0), axis=1)
     leg_dur = np.diff(wt)
     leg_speed = leg_len / leg_dur
+    peak = np.array([speed[i : j + 1].max() for i, j in zip(sel[:-1], sel[1:], strict=True)])
+    flown = np.where(leg_len < MIN_LEG_M, 0.0, np.maximum(peak, leg_speed))
+    corner = None if max_accel_m_s2 is None else CORNER_ACCEL_FRACTION * float(max_accel_m_s2)
+    radius = acceptance_radii(wp, speed[sel], bound if bound is not None else dev, corner)
 
     v_home = vehicle_home(origin, home)
     lat, lon, alt = enu_to_geodetic(wp, home)
@@ -321,17 +392,15 @@ def build_mission(
         hold = 0.0
         if leg_len[k] < MIN_LEG_M:
             hold = float(leg_dur[k])  # standing still: wait at the (same) point instead
-        elif commanded is None or abs(leg_speed[k] - commanded) > SPEED_CHANGE_TOL_M_S:
-            commanded = float(leg_speed[k])
+        elif commanded is None or abs(flown[k] - commanded) > SPEED_CHANGE_TOL_M_S:
+            commanded = float(flown[k])
             rows.append((
                 int(mavlink.MAV_FRAME_MISSION), int(mavlink.MAV_CMD_DO_CHANGE_SPEED),
                 (float(mavlink.SPEED_TYPE_GROUNDSPEED), commanded, -1.0, 0.0), 0, 0, 0.0,
                 float(wt[k]),
             ))
-        dev_ref = bound if bound is not None else dev
-        radius = max(MIN_ACCEPTANCE_RADIUS_M, min(0.5 * dev_ref, 0.25 * float(leg_len[k])))
-        nav(int(mavlink.MAV_CMD_NAV_WAYPOINT), (hold, radius, 0.0, nan), w, rel_alt[w],
-            float(wt[w]))
+        nav(int(mavlink.MAV_CMD_NAV_WAYPOINT), (hold, float(radius[w]), 0.0, nan), w,
+            rel_alt[w], float(wt[w]))
     goal = len(wp) - 1
     if end is EndAction.HOLD:
         # The one item that differs between firmwares besides the home: ArduPilot rejects NaN
@@ -360,7 +429,35 @@ def build_mission(
         waypoint_sample=sel,
         arrival_times_s=wt,
         leg_speeds_m_s=leg_speed,
+        commanded_speeds_m_s=flown,
         max_deviation_m=dev,
         max_schedule_error_m=sched,
         deviation_bound_m=bound,
     )
+
+
+def build_plan_missions(
+    plan: PlanResult,
+    streams: Sequence[SetpointStream],
+    home: GeoPoint,
+    origins: Mapping[str, VehicleOrigin],
+    autopilot: Autopilot = Autopilot.PX4,
+    end: EndAction = EndAction.HOLD,
+    waypoint_every_s: float | None = None,
+    max_deviation_m: float | None = None,
+) -> dict[str, Mission]:
+    """``{id: Mission}`` for every stream of ``plan``, each sized with its vehicle's limits.
+
+    ``origins`` maps vehicle ids to their origins; vehicles not in it use the plan origin.
+    """
+    sc = plan.scenario
+    accel = dict(zip(sc.ids, np.asarray(sc.max_force_n, dtype=float)
+                     / np.asarray(sc.mass_kg, dtype=float), strict=True))
+    return {
+        s.vehicle_id: build_mission(
+            s, home, origins.get(s.vehicle_id, VehicleOrigin.plan_origin()), autopilot, end,
+            waypoint_every_s=waypoint_every_s, max_deviation_m=max_deviation_m,
+            max_accel_m_s2=accel.get(s.vehicle_id),
+        )
+        for s in streams
+    }

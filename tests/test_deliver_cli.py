@@ -13,6 +13,10 @@ from test_missions_export import check_plan_structure, compare_plan_files
 from test_pipeline import dcaswarm
 from test_upload import AutopilotPeer, free_ports
 
+from dcaswarm.delivery import MissionValidationFailed, export_plan
+from dcaswarm.pipeline import ValidateOptions, validate_plan, with_margin
+from planner import plan
+
 ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = Path(__file__).parent / "golden"
 CSV_HEADER = "t_s,north_m,east_m,down_m,vn_m_s,ve_m_s,vd_m_s,an_m_s2,ae_m_s2,ad_m_s2"
@@ -103,6 +107,89 @@ def test_coarse_waypoints_cut_corners_and_are_refused(demo_run: Path, tmp_path: 
     assert " at t = " in proc.stderr  # names the pair and the time
     assert not (out / "missions").exists()  # no mission file is exported as validated
     assert json.loads((out / "mission_validation.json").read_text())["passed"] is False
+
+
+def _tight_demo(tmp_path: Path) -> Path:
+    """demo_3 planned d-tight (``margin_m: 0``): its streams pass, its missions cannot."""
+    text = (ROOT / "missions" / "demo_3.yaml").read_text()
+    assert "margin_m: 1.0" in text
+    path = tmp_path / "demo_tight.yaml"
+    path.write_text(text.replace("margin_m: 1.0", "margin_m: 0.0"))
+    return path
+
+
+def test_run_replans_a_d_tight_plan_until_the_missions_validate(tmp_path: Path) -> None:
+    out = tmp_path / "auto"
+    proc = dcaswarm("run", str(_tight_demo(tmp_path)), "-o", str(out), "--autopilot", "ardupilot")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "replanning with planner.margin_m" in " ".join(proc.stdout.split())
+    plan = json.loads((out / "plan.json").read_text())
+    margin = plan["scenario"]["planner"]["margin_m"]
+    assert margin > 0.25  # the shortfall the first mission validation measured, + 0.25 m
+    assert plan["min_separation_continuous_m"] >= 5.0 + margin - 1e-3  # it keeps that margin
+    mission_val = json.loads((out / "mission_validation.json").read_text())
+    assert mission_val["passed"] and mission_val["min_separation_m"] >= 5.0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["autopilot"] == "ardupilot" and manifest["mission_validation"]["passed"]
+    ids = ("uav1", "uav2", "uav3")
+    assert set(manifest["files"]) == ({f"missions/{v}.plan" for v in ids}
+                                      | {f"missions/{v}.waypoints" for v in ids}
+                                      | {f"setpoints/{v}.csv" for v in ids})
+    doc = json.loads((out / "missions" / "uav1.plan").read_text())
+    check_plan_structure(doc)
+    assert doc["mission"]["firmwareType"] == 3
+
+
+def test_run_mission_margin_off_fixed_and_bad(tmp_path: Path) -> None:
+    scenario = _tight_demo(tmp_path)
+    out = tmp_path / "off"
+    proc = dcaswarm("run", str(scenario), "-o", str(out), "--mission-margin", "off")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    err = " ".join(proc.stderr.split())
+    assert "separation" in err and "planner.margin_m ≥" in err and "replanning" not in proc.stdout
+    assert not (out / "missions").exists()  # the CSVs stand on the stream validation alone
+    assert sorted(p.name for p in (out / "setpoints").iterdir()) == [
+        "uav1.csv", "uav2.csv", "uav3.csv"]
+    fixed = tmp_path / "fixed"
+    proc = dcaswarm("run", str(scenario), "-o", str(fixed), "--mission-margin", "1.5")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "replanning" not in proc.stdout
+    assert json.loads((fixed / "plan.json").read_text())["scenario"]["planner"]["margin_m"] == 1.5
+    for bad in ("lots", "-1", "inf"):
+        proc = dcaswarm("run", str(scenario), "-o", str(tmp_path / "bad"), "--mission-margin", bad)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr
+        assert proc.stderr.strip().splitlines() == [
+            f"error: --mission-margin: {bad!r}: expected auto, off or metres ≥ 0"]
+        assert not (tmp_path / "bad").exists()
+
+
+def test_paper_10_coarse_spacing_fails_default_passes(mission_plans, tmp_path: Path) -> None:
+    """The issue's check: d-tight paper_10 needs planned clearance; with it the default
+    waypoint spacing validates in mission mode, a coarse one cuts corners into a conflict."""
+    result, _ = mission_plans["paper_10"]
+    tight = tmp_path / "tight"
+    result.save(tight)
+    assert validate_plan(result, tight, ValidateOptions(figures=False)).passed
+    with pytest.raises(MissionValidationFailed) as failed:
+        export_plan(tight)
+    assert failed.value.separation_only and not (tight / "missions").exists()
+    roomy = with_margin(result.scenario, failed.value.required_margin_m)
+    replanned = plan(roomy)
+    assert replanned.flyable
+    out = tmp_path / "roomy"
+    replanned.save(out)
+    assert validate_plan(replanned, out, ValidateOptions(figures=False)).passed
+    exported, report = export_plan(out)  # default spacing: passes
+    assert report.passed and report.min_separation_m >= 5.0
+    assert len(exported.files) == 30
+    coarse = tmp_path / "coarse"
+    shutil.copytree(out, coarse)
+    shutil.rmtree(coarse / "missions")
+    proc = dcaswarm("export", str(coarse), "--waypoint-every", "8")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    err = " ".join(proc.stderr.split())
+    assert "separation" in err and " at t = " in err and "--max-deviation" in err
+    assert not (coarse / "missions").exists()
 
 
 def test_upload_to_mavsdk_autopilots(demo_run: Path) -> None:

@@ -36,7 +36,9 @@ from mavlink_bridge.missions import (
     SPEED_CHANGE_TOL_M_S,
     Autopilot,
     EndAction,
+    acceptance_radii,
     build_mission,
+    turn_angles,
 )
 from mavlink_bridge.qgc_plan import plan_document
 from mavlink_bridge.setpoint_csv import HEADER
@@ -242,30 +244,54 @@ def test_larger_bound_fewer_waypoints(streams):
 
 
 def test_speed_changes_follow_the_plan(streams):
+    """Each leg is flown at the plan's peak speed on it (never below its average)."""
     for s in streams:
         m = build_mission(s, GEO_HOME)
         items = list(m.items)
         wp_pos = [items.index(it) for it in items if it.command == 16]
+        speed_now = np.linalg.norm(s.velocity_m_s, axis=1)
         commanded = None
         n_changes = 0
         for k, pos in enumerate(wp_pos):
             length = float(np.linalg.norm(m.waypoint_enu_m[k + 1] - m.waypoint_enu_m[k]))
             dur = m.arrival_times_s[k + 1] - m.arrival_times_s[k]
-            speed = length / dur
-            assert m.leg_speeds_m_s[k] == pytest.approx(speed)
+            assert m.leg_speeds_m_s[k] == pytest.approx(length / dur)
+            i0, i1 = m.waypoint_sample[k], m.waypoint_sample[k + 1]
+            peak = float(speed_now[i0 : i1 + 1].max())
+            flown = m.commanded_speeds_m_s[k]
             before = items[pos - 1]
-            if length >= MIN_LEG_M and (commanded is None
-                                        or abs(speed - commanded) > SPEED_CHANGE_TOL_M_S):
+            if length < MIN_LEG_M:
+                assert flown == 0.0 and items[pos].param1 == pytest.approx(dur)  # a hold
+                assert before.command != 178
+                continue
+            assert flown == pytest.approx(max(peak, length / dur))
+            if commanded is None or abs(flown - commanded) > SPEED_CHANGE_TOL_M_S:
                 assert before.command == 178 and before.frame == 2
-                assert before.params == (1.0, pytest.approx(speed), -1.0, 0.0)
-                commanded = speed
+                assert before.params == (1.0, pytest.approx(flown), -1.0, 0.0)
+                commanded = flown
                 n_changes += 1
             else:
                 assert before.command != 178
-            if length >= MIN_LEG_M:
-                assert abs(commanded - speed) <= SPEED_CHANGE_TOL_M_S  # flown on schedule
+            assert abs(commanded - flown) <= SPEED_CHANGE_TOL_M_S
         assert n_changes >= 3  # the hand plan accelerates, cruises and brakes
         assert len(m.speed_changes) == n_changes
+
+
+def test_acceptance_radii_let_corners_be_taken_at_plan_speed():
+    """R = v² tan(θ/2)/a where that fits: the inscribed turn needs exactly a at speed v."""
+    square = np.array([[0, 0, 5], [10, 0, 5], [10, 10, 5], [0, 10, 5]], dtype=float)
+    speed = np.array([0.0, 2.0, 2.0, 0.0])
+    base = acceptance_radii(square, speed, 0.5, None)
+    assert np.all(base[1:] == 0.25)  # half the cut budget
+    radii = acceptance_radii(square, speed, 10.0, 1.0)
+    assert radii[1] == pytest.approx(4.0 * math.tan(math.pi / 4) / 1.0)  # 90° turn at 2 m/s
+    assert radii[3] == acceptance_radii(square, speed, 10.0, None)[3]  # the goal: no corner
+    capped = acceptance_radii(square, speed, 0.5, 1.0)  # the corner cut R·tan(θ/4) ≤ 0.5 m
+    assert capped[1] * math.tan(math.pi / 8) == pytest.approx(0.5)
+    straight = acceptance_radii(np.array([[0, 0, 5], [5, 0, 5], [9, 0, 5]], float),
+                                np.array([0.0, 3.0, 0.0]), 0.5, 1.0)
+    assert straight[1] == pytest.approx(0.25)  # no turn: nothing to slow down for
+    np.testing.assert_allclose(turn_angles(square), [0, math.pi / 2, math.pi / 2, 0])
 
 
 def _same(a, b) -> bool:
