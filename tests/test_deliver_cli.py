@@ -13,8 +13,10 @@ from test_missions_export import check_plan_structure, compare_plan_files
 from test_pipeline import dcaswarm
 from test_upload import AutopilotPeer, free_ports
 
-from dcaswarm.delivery import MissionValidationFailed, export_plan
+from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
 from dcaswarm.pipeline import ValidateOptions, validate_plan, with_margin
+from mavlink_bridge.export import ExportResult
+from mavlink_bridge.missions import Autopilot
 from planner import plan
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -163,25 +165,35 @@ def test_run_mission_margin_off_fixed_and_bad(tmp_path: Path) -> None:
         assert not (tmp_path / "bad").exists()
 
 
-def test_paper_10_coarse_spacing_fails_default_passes(mission_plans, tmp_path: Path) -> None:
-    """The issue's check: d-tight paper_10 needs planned clearance; with it the default
-    waypoint spacing validates in mission mode, a coarse one cuts corners into a conflict."""
-    result, _ = mission_plans["paper_10"]
+def _replan_for_missions(mission_plans, name: str, tmp_path: Path,
+                         options: MissionOptions) -> tuple[Path, ExportResult]:
+    """What ``dcaswarm run`` does with a shipped d-tight mission: the first missions fail on
+    separation only, the replan with the missing margin exports every format."""
+    result, _ = mission_plans[name]
     tight = tmp_path / "tight"
     result.save(tight)
     assert validate_plan(result, tight, ValidateOptions(figures=False)).passed
     with pytest.raises(MissionValidationFailed) as failed:
-        export_plan(tight)
+        export_plan(tight, options=options)
     assert failed.value.separation_only and not (tight / "missions").exists()
     roomy = with_margin(result.scenario, failed.value.required_margin_m)
     replanned = plan(roomy)
     assert replanned.flyable
+    assert replanned.min_separation_continuous_m >= 5.0 + failed.value.required_margin_m - 1e-3
     out = tmp_path / "roomy"
     replanned.save(out)
     assert validate_plan(replanned, out, ValidateOptions(figures=False)).passed
-    exported, report = export_plan(out)  # default spacing: passes
+    exported, report = export_plan(out, options=options)  # default spacing: passes
     assert report.passed and report.min_separation_m >= 5.0
-    assert len(exported.files) == 30
+    n = roomy.n_vehicles
+    assert len(exported.files) == 3 * n and len(exported.missions) == n
+    return out, exported
+
+
+def test_paper_10_coarse_spacing_fails_default_passes(mission_plans, tmp_path: Path) -> None:
+    """The issue's check: with the clearance missions need, paper_10's default waypoint spacing
+    validates in mission mode and a coarse one cuts corners into a conflict."""
+    out, _ = _replan_for_missions(mission_plans, "paper_10", tmp_path, MissionOptions())
     coarse = tmp_path / "coarse"
     shutil.copytree(out, coarse)
     shutil.rmtree(coarse / "missions")
@@ -190,6 +202,19 @@ def test_paper_10_coarse_spacing_fails_default_passes(mission_plans, tmp_path: P
     err = " ".join(proc.stderr.split())
     assert "separation" in err and " at t = " in err and "--max-deviation" in err
     assert not (coarse / "missions").exists()
+
+
+def test_paper_15_delivers_ardupilot_missions(mission_plans, tmp_path: Path) -> None:
+    out, exported = _replan_for_missions(mission_plans, "paper_15", tmp_path,
+                                         MissionOptions(autopilot=Autopilot.ARDUPILOT))
+    for vid, mission in exported.missions.items():
+        doc = json.loads((out / "missions" / f"{vid}.plan").read_text())
+        check_plan_structure(doc)
+        assert doc["mission"]["firmwareType"] == 3
+        assert mission.items[0].frame == 0 and mission.items[0].seq == 0  # ArduPilot's home
+        loader = mavwp.MAVWPLoader()
+        loader.load(str(out / "missions" / f"{vid}.waypoints"))
+        assert loader.count() == len(mission.items)
 
 
 def test_upload_to_mavsdk_autopilots(demo_run: Path) -> None:
