@@ -13,6 +13,7 @@ from planner.plan import PlanResult
 from planner.trajectory import SwarmTrajectory, stream_sha256
 from sim.errors import ReplayInputError
 from sim.mission_replay import (
+    MissionGains,
     WaypointRoute,
     pass_speeds,
     routes_sha256,
@@ -233,3 +234,10 @@ def test_routes_hash_and_input_errors():
         validate_missions(plan, streams, routes, physics_hz=1.0)
     with pytest.raises(ReplayInputError, match="mode"):
         replay(plan, streams, mode="mission")
+
+
+def test_mission_builder_and_replay_assume_the_same_cornering_share() -> None:
+    """Acceptance radii are sized for the braking/cornering share the replay's autopilot uses."""
+    from mavlink_bridge.missions import CORNER_ACCEL_FRACTION
+
+    assert CORNER_ACCEL_FRACTION == MissionGains().brake_fraction
