@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.export import ALL_FORMATS, ExportFormat, ExportResult, export_missions
-from mavlink_bridge.frames import GeoPoint, load_origins
+from mavlink_bridge.frames import GeoPoint, load_origins, scenario_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_validated
 from mavlink_bridge.missions import (
     DEFAULT_MAX_DEVIATION_M,
@@ -156,7 +156,7 @@ def build_missions(
 
         raise MissingHomeError(sc.name)
     home = GeoPoint.from_home(sc.home)
-    origins = load_origins(options.origins, sc.ids, home) if options.origins else {}
+    origins = load_origins(options.origins, sc.ids, home, defaults=scenario_origins(sc))
     return build_plan_missions(
         plan, list(streams), home, origins, options.autopilot, options.end,
         options.waypoint_every_s, options.max_deviation_m,

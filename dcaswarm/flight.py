@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from mavlink_bridge.flight_log import FlightReport
-from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins
+from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
 from mavlink_bridge.missions import Autopilot, EndAction
 from mavlink_bridge.stream import StreamOptions, stream_swarm
 from planner import PlanResult, Scenario
@@ -58,9 +58,13 @@ class SimLayout:
 
 
 def sim_layout(scenario: Scenario, base_port: int = SIM_BASE_PORT) -> SimLayout:
-    """One simulated vehicle per scenario vehicle, on the ground below its start."""
+    """One simulated vehicle per scenario vehicle, booted (EKF origin) at its ``origin_enu_m``,
+    or else on the ground below its start."""
     starts = scenario.starts_m.copy()
     starts[:, 2] = scenario.bounds_m.min[2]
+    for i, v in enumerate(scenario.vehicles):
+        if v.origin_enu_m is not None:
+            starts[i] = v.origin_enu_m
     home = scenario.home
     geo = DEFAULT_HOME if home is None else (home.lat_deg, home.lon_deg, home.alt_m)
     endpoints = {vid: f"udpin://127.0.0.1:{base_port + i}" for i, vid in enumerate(scenario.ids)}
@@ -74,13 +78,13 @@ def sim_layout(scenario: Scenario, base_port: int = SIM_BASE_PORT) -> SimLayout:
 
 
 def resolve_origins(plan: PlanResult, config: Mapping[str, Any] | None) -> dict[str, VehicleOrigin]:
-    """Per-vehicle origins from a delivery config (the plan origin where none is given)."""
+    """Per-vehicle origins: the delivery config, else the scenario's, else the plan origin."""
     sc = plan.scenario
     if sc.home is None:
         home = GeoPoint(*DEFAULT_HOME)
     else:
         home = GeoPoint.from_home(sc.home)
-    return load_origins(config, sc.ids, home)
+    return load_origins(config, sc.ids, home, defaults=scenario_origins(sc))
 
 
 def fly_plan(

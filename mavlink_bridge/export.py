@@ -17,13 +17,14 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_bridge.errors import ExportError, MissingHomeError
-from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins
+from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_validated
 from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_plan_missions
 from mavlink_bridge.qgc_plan import DEFAULT_CRUISE_SPEED_M_S, plan_document, write_plan
 from mavlink_bridge.setpoint_csv import write_setpoint_csv
 from mavlink_bridge.waypoints import write_waypoints
 from planner.plan import PlanResult, write_json_atomic
+from planner.scenario import Scenario
 from planner.trajectory import SetpointStream
 
 log = logging.getLogger(__name__)
@@ -62,14 +63,16 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _resolve_origins(origins: Any, ids: list[str], home: GeoPoint) -> dict[str, VehicleOrigin]:
+def _resolve_origins(origins: Any, scenario: Scenario, home: GeoPoint
+                     ) -> dict[str, VehicleOrigin]:
+    ids, defaults = scenario.ids, scenario_origins(scenario)
     if origins is not None and isinstance(origins, Mapping):
         if all(isinstance(v, VehicleOrigin) for v in origins.values()):
             unknown = sorted(set(origins) - set(ids))
             if unknown:
                 raise ExportError("", f"origins: no vehicle {unknown[0]!r} in the scenario")
-            return {vid: origins.get(vid, VehicleOrigin.plan_origin()) for vid in ids}
-    return load_origins(origins, ids, home)
+            return {vid: origins.get(vid, defaults[vid]) for vid in ids}
+    return load_origins(origins, ids, home, defaults=defaults)
 
 
 def _formats(formats: Iterable[Any]) -> frozenset[ExportFormat]:
@@ -96,7 +99,8 @@ def export_missions(
 
     Args:
         origins: ``{id: VehicleOrigin}``, or a delivery-config mapping for
-            :func:`~mavlink_bridge.frames.load_origins`; vehicles not named use the plan origin.
+            :func:`~mavlink_bridge.frames.load_origins`; vehicles not named use the scenario's
+            ``origin_enu_m``, else the plan origin.
         missions: the already built (and mission-validated) missions to write, ``{id:
             Mission}``; by default they are built here from the streams and options.
 
@@ -116,7 +120,7 @@ def export_missions(
     ids = [s.vehicle_id for s in streams]
     if ids != sc.ids:
         raise ExportError(str(out), f"stream vehicles {ids} differ from the plan's {sc.ids}")
-    vorigins = _resolve_origins(origins, sc.ids, home)
+    vorigins = _resolve_origins(origins, sc, home)
 
     if missions is None:
         missions = build_plan_missions(plan, streams, home, vorigins, autopilot, end,

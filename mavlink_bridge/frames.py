@@ -24,6 +24,7 @@ import numpy as np
 import pymap3d
 
 from mavlink_bridge.errors import OriginConfigError
+from planner.scenario import Scenario
 
 #: WGS-84, named explicitly so no pymap3d default can change it.
 WGS84 = pymap3d.Ellipsoid.from_name("wgs84")
@@ -228,18 +229,33 @@ def _one_origin(spec: Any, field: str, home: GeoPoint | None) -> VehicleOrigin:
     return VehicleOrigin.from_geodetic(GeoPoint(**vals), home)
 
 
+def scenario_origins(scenario: Scenario) -> dict[str, VehicleOrigin]:
+    """``{id: origin}`` from the scenario's ``vehicles[].origin_enu_m`` (plan origin if unset)."""
+    return {
+        v.id: VehicleOrigin.plan_origin() if v.origin_enu_m is None
+        else VehicleOrigin.from_enu_offset(v.origin_enu_m)
+        for v in scenario.vehicles
+    }
+
+
 def load_origins(
-    config: Any, ids: list[str], home: GeoPoint | None, prefix: str = "origins"
+    config: Any,
+    ids: list[str],
+    home: GeoPoint | None,
+    prefix: str = "origins",
+    defaults: Mapping[str, VehicleOrigin] | None = None,
 ) -> dict[str, VehicleOrigin]:
     """Per-vehicle origins from a delivery-config mapping ``{id: spec}``.
 
     Each spec is ``{"enu_offset_m": [x, y, z]}`` or ``{"lat_deg", "lon_deg", "alt_m"}``;
-    vehicles not listed get :meth:`VehicleOrigin.plan_origin`. ``None`` means no config.
+    vehicles not listed get their entry of ``defaults`` (e.g. :func:`scenario_origins`), else
+    :meth:`VehicleOrigin.plan_origin`. ``None`` means no config.
 
     Raises:
         OriginConfigError: naming the offending field, e.g. ``origins.uav2.lat_deg``.
     """
-    result = {vid: VehicleOrigin.plan_origin() for vid in ids}
+    defaults = defaults or {}
+    result = {vid: defaults.get(vid, VehicleOrigin.plan_origin()) for vid in ids}
     if config is None:
         return result
     if not isinstance(config, Mapping):

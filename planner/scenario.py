@@ -169,6 +169,11 @@ class VehicleSpec(_Model):
     """Override of ``vehicle_defaults.max_speed_m_s`` [m/s]."""
     max_force_n: PositiveReal | None = None
     """Override of ``vehicle_defaults.max_force_n`` [N]."""
+    origin_enu_m: Vec3 | None = None
+    """Where this vehicle's local NED (EKF) origin is — usually where it is armed — as an ENU
+    offset from the plan origin [m]. Every local-frame output for the vehicle (setpoint CSV,
+    streamed setpoints) is relative to it, and mission altitudes are above it. None: the plan
+    origin. A delivery config (``--origins``) overrides it."""
 
 
 class PlannerOptions(_Model):

@@ -43,6 +43,7 @@ from mavlink_bridge.missions import (
 from mavlink_bridge.qgc_plan import plan_document
 from mavlink_bridge.setpoint_csv import HEADER
 from mavlink_bridge.waypoints import file_items, read_waypoints, write_waypoints
+from planner.errors import ScenarioError
 from planner.plan import Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import scenario_from_dict
 from planner.trajectory import SetpointStream, SwarmTrajectory, stream_sha256
@@ -464,6 +465,31 @@ def test_setpoint_csv(exported, streams):
     uav2 = np.loadtxt(out / "setpoints" / "uav2.csv", delimiter=",", skiprows=1)
     p = streams[1].position_m[0]
     np.testing.assert_allclose(uav2[0, 1:4], [p[1] + 1.0, p[0] - 2.0, -(p[2] - 0.5)])
+
+
+def test_scenario_origins_apply_and_delivery_config_overrides(plan, streams, tmp_path):
+    """``vehicles[].origin_enu_m`` in the scenario is each vehicle's origin unless ``--origins``
+    names it: every local-frame output and the mission altitudes follow."""
+    doc = plan.scenario.model_dump(mode="json")
+    doc["vehicles"][0]["origin_enu_m"] = [-3.0, 4.0, 1.0]
+    doc["vehicles"][1]["origin_enu_m"] = [9.0, 9.0, 9.0]  # overridden below by ORIGINS
+    with_origins = dataclasses.replace(plan, scenario=scenario_from_dict(doc))
+    write_validation(tmp_path, streams)
+    res = export_missions(tmp_path, with_origins, streams, origins=ORIGINS)
+    assert res.missions["uav1"].origin == VehicleOrigin.from_enu_offset([-3.0, 4.0, 1.0])
+    assert res.missions["uav2"].origin == VehicleOrigin.from_enu_offset([2.0, -1.0, 0.5])
+    uav1 = np.loadtxt(tmp_path / "setpoints" / "uav1.csv", delimiter=",", skiprows=1)
+    p = streams[0].position_m[0]
+    np.testing.assert_allclose(uav1[0, 1:4], [p[1] - 4.0, p[0] + 3.0, -(p[2] - 1.0)])
+    takeoff = res.missions["uav1"].items[0]
+    assert takeoff.command == 22 and takeoff.z == pytest.approx(p[2] - 1.0, abs=1e-3)
+    man = json.loads((tmp_path / "manifest.json").read_text())
+    assert man["vehicles"][0]["origin"] == {"source": "enu_offset",
+                                            "enu_offset_m": [-3.0, 4.0, 1.0]}
+    with pytest.raises(ScenarioError, match=r"vehicles\[0\]\.origin_enu_m"):
+        bad = plan.scenario.model_dump(mode="json")
+        bad["vehicles"][0]["origin_enu_m"] = [1.0, "x", 0.0]
+        scenario_from_dict(bad)
 
 
 def test_manifest(exported, streams):
