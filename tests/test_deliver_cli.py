@@ -83,6 +83,14 @@ def test_export_ardupilot_and_gate_refusals(demo_run: Path, tmp_path: Path) -> N
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((out / "missions" / "uav1.plan").read_text())
     assert doc["mission"]["firmwareType"] == 3
+    # The README's example line.
+    proc = dcaswarm("export", str(out), "--autopilot", "ardupilot", "--max-deviation", "0.25",
+                    "--end", "land")
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((out / "missions" / "uav1.plan").read_text())
+    assert doc["mission"]["firmwareType"] == 3 and doc["mission"]["items"][-1]["command"] == 21
+    opts = json.loads((out / "manifest.json").read_text())["mission_options"]
+    assert opts["end"] == "land" and opts["max_deviation_m"] == 0.25
     # A validation that is not for these streams: refused, one line, exit 2.
     val = json.loads((out / "validation.json").read_text())
     val["stream_sha256"] = "0" * 64
