@@ -12,7 +12,16 @@ class SimError(Exception):
     """Base class of every deliberate simulation error."""
 
 
-class ReplayInputError(SimError):
+class _FieldError(SimError):
+    """An error about one named input: ``str(err)`` is ``field: reason``."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field = field
+        self.reason = reason
+        super().__init__(f"{field}: {reason}")
+
+
+class ReplayInputError(_FieldError):
     """The plan, the setpoint streams or a replay option cannot be simulated as given.
 
     Attributes:
@@ -21,10 +30,18 @@ class ReplayInputError(SimError):
         reason: why, without the field name.
     """
 
-    def __init__(self, field: str, reason: str) -> None:
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{field}: {reason}")
+
+class SwarmConfigError(_FieldError):
+    """A SimSwarm option cannot be used (bad value, port in use, unreadable key file).
+
+    Attributes:
+        field: the option, e.g. ``starts_enu``, ``base_port``.
+        reason: why, without the field name.
+    """
+
+
+class SwarmLoopError(SimError):
+    """The simulator thread died; ``__cause__`` holds the exception."""
 
 
 class PhysicsBackendError(SimError):

@@ -35,9 +35,10 @@ import numpy as np
 import pymap3d
 
 from sim.controller import ControllerGains
-from sim.errors import SimError
+from sim.errors import SwarmConfigError, SwarmLoopError
 from sim.faults import Faults, VehicleFaultState
-from sim.mavlink_vehicle import DEFAULT_RATES_HZ, Vehicle, VehicleConfig
+from sim.mavlink_vehicle import Vehicle, VehicleConfig
+from sim.telemetry import DEFAULT_RATES_HZ
 from sim.world import World
 
 log = logging.getLogger(__name__)
@@ -56,24 +57,6 @@ JOIN_TIMEOUT_S = 5.0
 def source_offset(count: int) -> int:
     """Port offset of the vehicles' own sockets: PX4 SITL's 40, or ``count`` above 40."""
     return max(SOURCE_PORT_OFFSET, count)
-
-
-class SwarmConfigError(SimError):
-    """A SimSwarm option cannot be used (bad value, port in use, unreadable key file).
-
-    Attributes:
-        field: the option, e.g. ``starts_enu``, ``base_port``.
-        reason: why, without the field name.
-    """
-
-    def __init__(self, field: str, reason: str) -> None:
-        self.field = field
-        self.reason = reason
-        super().__init__(f"{field}: {reason}")
-
-
-class SwarmLoopError(SimError):
-    """The simulator thread died; ``__cause__`` holds the exception."""
 
 
 def load_signing_key(key: bytes | str | os.PathLike) -> bytes:

@@ -19,8 +19,8 @@ PX4 behaviour modelled (numbers from PX4 sources/docs, see the module constants)
       (``MPC_LAND_SPEED``) to the ground (the start altitude) and disarms; AUTO.RTL flies to
       above home at the current altitude (at least 2.5 m above home), then lands.
     * Missions (type mission/fence/rally) are uploaded, downloaded and cleared with the MAVLink
-      mission protocol (item re-request after 250 ms, 5 retries, as the protocol recommends);
-      AUTO.MISSION flies NAV_WAYPOINT / NAV_TAKEOFF / NAV_LAND items in global frames.
+      mission protocol (:mod:`sim.mission_server`); AUTO.MISSION flies NAV_WAYPOINT /
+      NAV_TAKEOFF / NAV_LAND items in global frames.
 
 Frames
     The world is ENU [m]. Each vehicle has a local origin (its EKF origin, ``origin_enu`` in
@@ -48,17 +48,21 @@ import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim.controller import ControllerGains, saturate
+from sim.mission_server import GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer
+from sim.px4_modes import (
+    MAIN_AUTO,
+    MAIN_OFFBOARD,
+    SUB_AUTO_LAND,
+    SUB_AUTO_LOITER,
+    SUB_AUTO_MISSION,
+    SUB_AUTO_READY,
+    SUB_AUTO_RTL,
+    SUB_AUTO_TAKEOFF,
+    mode_name,
+)
+from sim.telemetry import DEFAULT_RATES_HZ, send_telemetry
 
 log = logging.getLogger(__name__)
-
-# --- px4_custom_mode.h (PX4-Autopilot src/modules/commander/px4_custom_mode.h) ---
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
-    1, 2, 3, 4, 5, 6, 7)
-SUB_AUTO_READY, SUB_AUTO_TAKEOFF, SUB_AUTO_LOITER, SUB_AUTO_MISSION, SUB_AUTO_RTL, SUB_AUTO_LAND = (
-    1, 2, 3, 4, 5, 6)
-MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-              7: "STABILIZED"}
-AUTO_SUB_NAMES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
 
 #: Offboard loss timeout [s] (PX4 parameter COM_OF_LOSS_T, default 1 s).
 COM_OF_LOSS_T_S = 1.0
@@ -71,9 +75,6 @@ MPC_TKO_SPEED_M_S = 1.5
 MPC_LAND_SPEED_M_S = 0.7
 #: Magic param2 of MAV_CMD_COMPONENT_ARM_DISARM that forces a disarm in the air.
 FORCE_DISARM_MAGIC = 21196
-#: Mission protocol: re-request an item after this long [s], at most this many times.
-MISSION_ITEM_TIMEOUT_S = 0.25
-MISSION_MAX_RETRIES = 5
 #: Within this height [m] of the ground (and slower than 0.3 m/s) the vehicle counts as landed.
 LANDED_HEIGHT_M = 0.1
 WAYPOINT_ACCEPT_M = 0.5
@@ -86,35 +87,6 @@ PROTECTED_MSG_IDS = frozenset({M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_C
                                M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
                                M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
                                M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST})
-#: Default telemetry rates [Hz] by message id (0 = only on request).
-DEFAULT_RATES_HZ = {
-    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0,
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
-    M.MAVLINK_MSG_ID_ATTITUDE: 5.0,
-    M.MAVLINK_MSG_ID_HOME_POSITION: 1.0,
-    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-}
-_GLOBAL_FRAMES = {M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                  M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
-_RELATIVE_FRAMES = {M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """HEARTBEAT.custom_mode for a PX4 main/sub mode (``union px4_custom_mode``)."""
-    return (main << 16) | (sub << 24)
-
-
-def decode_px4_custom_mode(custom_mode: int) -> tuple[int, int]:
-    """``(main_mode, sub_mode)`` of a PX4 HEARTBEAT.custom_mode."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-
-
-def mode_name(main: int, sub: int) -> str:
-    if main == MAIN_AUTO:
-        return f"AUTO.{AUTO_SUB_NAMES.get(sub, str(sub))}"
-    return MAIN_NAMES.get(main, str(main))
 
 
 @dataclass
@@ -140,16 +112,6 @@ class _Setpoint:
     use_pos: np.ndarray
     use_vel: np.ndarray
     use_acc: np.ndarray
-
-
-@dataclass
-class _Upload:
-    mission_type: int
-    count: int
-    items: list = field(default_factory=list)
-    peer: tuple[int, int] = (0, 0)
-    last_request_s: float = 0.0
-    retries: int = 0
 
 
 class _Sink:
@@ -189,8 +151,7 @@ class Vehicle:
         self.setpoint: _Setpoint | None = None
         self._sp_last_s = -math.inf
         self._sp_stream_start_s = -math.inf
-        self.missions: dict[int, list] = {0: [], 1: [], 2: []}
-        self._upload: _Upload | None = None
+        self.mission_server = MissionServer(self.mav, cfg.sysid, self._for_me)
         self._mission_seq = 0
         self._mission_hold_until: float | None = None
         self._next_due: dict[int, float] = {}
@@ -214,6 +175,13 @@ class Vehicle:
             handler = getattr(self, "_on_" + m.get_type().lower(), None)
             if handler is not None:
                 handler(m, now_s)
+            else:
+                self.mission_server.handle(m, now_s)
+
+    @property
+    def missions(self) -> dict[int, list]:
+        """The stored mission (0), fence (1) and rally (2) items (:mod:`sim.mission_server`)."""
+        return self.mission_server.missions
 
     def _for_me(self, m: object) -> bool:
         return getattr(m, "target_system", 0) in (0, self.sysid) and \
@@ -374,101 +342,14 @@ class Vehicle:
         return M.MAV_RESULT_ACCEPTED
 
     # -------------------------------------------------------------- missions
-    def _on_mission_count(self, m, now_s: float) -> None:
-        if not self._for_me(m):
-            return
-        mt = getattr(m, "mission_type", 0)
-        peer = (m.get_srcSystem(), m.get_srcComponent())
-        if mt not in self.missions:
-            self.mav.mission_ack_send(*peer, M.MAV_MISSION_UNSUPPORTED, mt)
-            return
-        if m.count == 0:
-            self.missions[mt] = []
-            self.mav.mission_ack_send(*peer, M.MAV_MISSION_ACCEPTED, mt)
-            return
-        self._upload = _Upload(mt, m.count, [], peer, now_s, 0)
-        self.mav.mission_request_int_send(*peer, 0, mt)
-
-    def _on_mission_item_int(self, m, now_s: float, scale: float = 1.0) -> None:
-        up = self._upload
-        if up is None or not self._for_me(m) or getattr(m, "mission_type", 0) != up.mission_type:
-            return
-        if m.seq != len(up.items):  # out of sequence: drop it, re-request the expected one
-            self.mav.mission_request_int_send(*up.peer, len(up.items), up.mission_type)
-            up.last_request_s = now_s
-            return
-        x, y = m.x, m.y
-        if scale != 1.0 and m.frame in _GLOBAL_FRAMES:
-            x, y = int(round(x * scale)), int(round(y * scale))
-        up.items.append((m.seq, m.frame, m.command, m.current, m.autocontinue, m.param1,
-                         m.param2, m.param3, m.param4, int(x), int(y), float(m.z)))
-        if len(up.items) == up.count:
-            self.missions[up.mission_type] = up.items
-            self._upload = None
-            self.mav.mission_ack_send(*up.peer, M.MAV_MISSION_ACCEPTED, up.mission_type)
-            log.info("vehicle %d: mission type %d with %d items uploaded", self.sysid,
-                     up.mission_type, up.count)
-        else:
-            up.retries = 0
-            up.last_request_s = now_s
-            self.mav.mission_request_int_send(*up.peer, len(up.items), up.mission_type)
-
-    def _on_mission_item(self, m, now_s: float) -> None:  # deprecated float variant
-        self._on_mission_item_int(m, now_s, scale=1e7)
-
-    def _on_mission_request_list(self, m, now_s: float) -> None:
-        if self._for_me(m):
-            mt = getattr(m, "mission_type", 0)
-            count = len(self.missions.get(mt, []))
-            self.mav.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), count, mt)
-
-    def _on_mission_request_int(self, m, now_s: float) -> None:
-        if not self._for_me(m):
-            return
-        mt = getattr(m, "mission_type", 0)
-        items = self.missions.get(mt, [])
-        peer = (m.get_srcSystem(), m.get_srcComponent())
-        if not 0 <= m.seq < len(items):
-            self.mav.mission_ack_send(*peer, M.MAV_MISSION_INVALID_SEQUENCE, mt)
-            return
-        seq, frame, cmd, current, autocontinue, p1, p2, p3, p4, x, y, z = items[m.seq]
-        self.mav.mission_item_int_send(*peer, seq, frame, cmd, current, autocontinue,
-                                       p1, p2, p3, p4, x, y, z, mt)
-
-    _on_mission_request = _on_mission_request_int  # deprecated: answer with MISSION_ITEM_INT
-
-    def _on_mission_clear_all(self, m, now_s: float) -> None:
-        if self._for_me(m):
-            mt = getattr(m, "mission_type", 0)
-            for k in (self.missions if mt == M.MAV_MISSION_TYPE_ALL else [mt]):
-                if k in self.missions:
-                    self.missions[k] = []
-            self.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
-                                      M.MAV_MISSION_ACCEPTED, mt)
-
-    def _service_upload(self, now_s: float) -> None:
-        up = self._upload
-        if up is None or now_s - up.last_request_s < MISSION_ITEM_TIMEOUT_S:
-            return
-        if up.retries >= MISSION_MAX_RETRIES:
-            log.warning("vehicle %d: mission upload timed out at item %d", self.sysid,
-                        len(up.items))
-            self.mav.mission_ack_send(*up.peer, M.MAV_MISSION_OPERATION_CANCELLED,
-                                      up.mission_type)
-            self._upload = None
-            return
-        up.retries += 1
-        up.last_request_s = now_s
-        self.mav.mission_request_int_send(*up.peer, len(up.items), up.mission_type)
-
     def _item_target(self, item: tuple) -> np.ndarray | None:
         _, frame, _, _, _, _, _, _, _, x, y, z = item
-        if frame not in _GLOBAL_FRAMES:
+        if frame not in GLOBAL_FRAMES:
             return None
         lat0, lon0, alt0 = self.cfg.home
         lat, lon = (x, y) if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT) \
             else (x * 1e-7, y * 1e-7)
-        alt = alt0 + z if frame in _RELATIVE_FRAMES else z
+        alt = alt0 + z if frame in RELATIVE_FRAMES else z
         if lat == 0 and lon == 0:
             e, n = self.pos[0] - self.cfg.origin_enu[0], self.pos[1] - self.cfg.origin_enu[1]
         else:
@@ -525,7 +406,7 @@ class Vehicle:
     def tick(self, now_s: float, pos: np.ndarray, vel: np.ndarray) -> None:
         """Advance timers and modes to ``now_s`` and send the telemetry that is due."""
         self.pos, self.vel = pos, vel
-        self._service_upload(now_s)
+        self.mission_server.service(now_s)
         if self.main == MAIN_OFFBOARD and now_s - self._sp_last_s > COM_OF_LOSS_T_S:
             log.warning("vehicle %d: offboard setpoints lost, holding", self.sysid)
             self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
@@ -549,49 +430,7 @@ class Vehicle:
 
     def _send_message(self, msg_id: int, now_s: float) -> None:
         self.counters["messages_out"] += 1
-        mav, t_ms = self.mav, int(now_s * 1000) & 0xFFFFFFFF
-        o, (lat0, lon0, alt0) = self.cfg.origin_enu, self.cfg.home
-        e, n, u = (self.pos - o).tolist()
-        ve, vn, vu = self.vel.tolist()
-        if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED
-                                                          if self.armed else 0)
-            mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
-                               px4_custom_mode(self.main, self.sub),
-                               M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY)
-        elif msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            mav.local_position_ned_send(t_ms, n, e, -u, vn, ve, -vu)
-        elif msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = pymap3d.enu2geodetic(e, n, u, lat0, lon0, alt0)
-
-            def cm_s(v: float) -> int:
-                return int(max(-32767, min(32767, round(v * 100))))
-
-            mav.global_position_int_send(t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                         int(round(alt * 1000)), int(round(u * 1000)),
-                                         cm_s(vn), cm_s(ve), cm_s(-vu), 0)
-        elif msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
-            mav.attitude_send(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        elif msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-            mav.home_position_send(int(round(lat0 * 1e7)), int(round(lon0 * 1e7)),
-                                   int(round(alt0 * 1000)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                   0.0, 0.0, 0.0, int(now_s * 1e6))
-        elif msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
-            mav.sys_status_send(0, 0, 0, 0, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
-        elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            if not self.armed or self.landed():
-                landed = M.MAV_LANDED_STATE_ON_GROUND
-            elif self.main == MAIN_AUTO and self.sub == SUB_AUTO_LAND:
-                landed = M.MAV_LANDED_STATE_LANDING
-            else:
-                landed = M.MAV_LANDED_STATE_IN_AIR
-            mav.extended_sys_state_send(M.MAV_VTOL_STATE_UNDEFINED, landed)
-        elif msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                    | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
-            # flight_sw_version: major<<24 | minor<<16 | patch<<8 | type (255 = release)
-            mav.autopilot_version_send(caps, (1 << 24) | (14 << 16) | 255, 0, 0, 0, [0] * 8,
-                                       [0] * 8, [0] * 8, 0, 0, self.sysid)
+        send_telemetry(self, msg_id, now_s)
 
     # ------------------------------------------------------------- control
     def force(self, now_s: float) -> np.ndarray:

@@ -21,7 +21,7 @@ from sim.mavlink_swarm import (
     load_signing_key,
     run_swarm_until_interrupted,
 )
-from sim.mavlink_vehicle import decode_px4_custom_mode, mode_name, px4_custom_mode
+from sim.px4_modes import decode_px4_custom_mode, mode_name, px4_custom_mode
 
 __all__ = [
     "DEFAULT_HOME",
