@@ -122,7 +122,8 @@ def upload_command(
 ) -> None:
     """Upload each vehicle's exported mission with MAVSDK and verify it by downloading it back."""
     from dcaswarm.delivery import missions_for_upload
-    from mavlink_bridge.upload import parse_endpoints, summarize, upload_missions_sync
+    from mavlink_bridge.endpoints import parse_endpoints
+    from mavlink_bridge.upload import summarize, upload_missions_sync
 
     endpoints = parse_endpoints(vehicle)
     missions = missions_for_upload(out, autopilot)

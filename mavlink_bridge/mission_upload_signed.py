@@ -2,13 +2,13 @@
 
 MAVSDK 4.x's Python package exposes no MAVLink 2 signing API, so ``dcaswarm upload
 --signing-key-file`` uses this module instead of :mod:`mavlink_bridge.upload`. For each vehicle
-(one thread each): a pymavlink connection (:func:`mavlink_bridge.px4_modes.open_connection`:
+(one thread each): a pymavlink connection (:func:`mavlink_bridge.endpoints.open_connection`:
 MAVLink 2, system 255, component 190, ``setup_signing(key, sign_outgoing=True)`` — unsigned or
 wrongly signed incoming messages are dropped), a wait for an autopilot HEARTBEAT, the MAVLink
 mission upload (MISSION_COUNT → MISSION_ITEM_INT for every MISSION_REQUEST_INT / MISSION_REQUEST
 → MISSION_ACK ACCEPTED) and download-back (MISSION_REQUEST_LIST → MISSION_COUNT →
 MISSION_REQUEST_INT each → MISSION_ITEM_INT → our MISSION_ACK), compared with
-:func:`mavlink_bridge.upload.first_mismatch` (ArduPilot's home item: seq and command only).
+:func:`mavlink_bridge.mission_compare.first_mismatch` (ArduPilot's home item: seq and command only).
 
 Timeouts follow the mission protocol: an unanswered message is resent after
 :data:`ITEM_TIMEOUT_S` up to :data:`MAX_RETRIES` times; everything one vehicle does is bounded
@@ -31,17 +31,17 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_bridge.endpoints import open_connection
 from mavlink_bridge.errors import (
     BridgeError,
     DiscoveryTimeoutError,
-    MissionMismatchError,
     MissionProtocolError,
     UploadError,
     UploadTimeoutError,
 )
+from mavlink_bridge.mission_compare import first_mismatch, verified_prefix
 from mavlink_bridge.missions import Mission, MissionItem
-from mavlink_bridge.px4_modes import open_connection
-from mavlink_bridge.upload import UploadResult, first_mismatch
+from mavlink_bridge.upload import UploadResult
 
 log = logging.getLogger(__name__)
 
@@ -131,11 +131,9 @@ class _Session:
         received = self._download()
         skip_home = self.autopilot == int(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
         mismatch = first_mismatch(self.items, received, skip_home=skip_home)
-        self.items_verified = len(self.items) if mismatch is None else min(len(self.items),
-                                                                           mismatch.seq)
+        self.items_verified = verified_prefix(mismatch, len(self.items))
         if mismatch is not None:
-            raise MissionMismatchError(self.vid, mismatch.seq, mismatch.field, mismatch.sent,
-                                       mismatch.received)
+            raise mismatch.error(self.vid)
 
     def _discover(self) -> None:
         timeout = max(0.0, min(self.discovery_timeout_s, self._remaining()))
@@ -287,7 +285,7 @@ def upload_missions_signed(
     Args:
         missions: ``{vehicle_id: items}`` (a ``Mission`` or its items, MISSION_ITEM_INT).
         endpoints: ``{vehicle_id: endpoint}``, e.g. ``udpin://127.0.0.1:14540`` (see
-            :func:`mavlink_bridge.px4_modes.pymavlink_url`).
+            :func:`mavlink_bridge.endpoints.pymavlink_url`).
         key: the 32-byte MAVLink 2 signing secret.
         timeout_s: bound on each vehicle's discovery + upload + download-back [s]; the call
             returns within about this (+ 1 s).

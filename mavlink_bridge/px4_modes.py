@@ -10,28 +10,24 @@ param2 = custom (main) mode, param3 = custom sub mode.
 * ArduCopter (``COPTER_MODE`` enum of the ardupilotmega dialect; checked against pymavlink):
   GUIDED 4, LOITER 5, LAND 9, BRAKE 17; ``HEARTBEAT.custom_mode`` is the mode number itself.
 
-Also the command exchange that sets them (:class:`CommandQueue`: COMMAND_LONG → COMMAND_ACK) and
-the link they travel on (:func:`pymavlink_url`, :func:`open_connection`).
+Also the command exchange that sets them (:class:`CommandQueue`: COMMAND_LONG → COMMAND_ACK); the
+link they travel on is opened by :func:`mavlink_bridge.endpoints.open_connection`.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from pymavlink import mavutil
-from pymavlink.dialects.v20 import ardupilotmega as mav2
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge.errors import CommandFailedError, EndpointError
+from mavlink_bridge.errors import CommandFailedError
 from mavlink_bridge.missions import Autopilot
 
 log = logging.getLogger(__name__)
-_URL = re.compile(r"^(?P<scheme>[a-z]+)(?P<sep>://|:)(?P<host>[^:/]*):(?P<port>\d+)$")
 
 CUSTOM_MODE_ENABLED = int(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)  # 1
 
@@ -210,47 +206,3 @@ class CommandQueue:
         log.error("%s: %s failed: %s after %d attempt(s)", self.vehicle_id, head.name, result,
                   head.attempts)
         self.items.clear()
-
-
-def pymavlink_url(endpoint: str, vehicle_id: str = "") -> str:
-    """``udpin://H:P`` (MAVSDK style) or ``udpin:H:P`` (pymavlink style) → pymavlink's form.
-
-    MAVSDK ``udp://`` listens for an empty/``0.0.0.0`` host (``udpin``) and sends otherwise
-    (``udpout``), as MAVSDK 4.x; ``tcp://``/``tcpout://`` → ``tcp:``; ``tcpin`` listens.
-    """
-    text = str(endpoint).strip()
-    m = _URL.match(text)
-    if not m or not 1 <= int(m["port"]) <= 65535:
-        raise EndpointError(vehicle_id, text, "expected SCHEME://HOST:PORT or SCHEME:HOST:PORT")
-    scheme, host, port = m["scheme"], m["host"], m["port"]
-    if scheme == "udp":  # pymavlink's udp:H:P listens; MAVSDK's udp:// only without a host
-        scheme = "udpin" if m["sep"] == ":" or host in ("", "0.0.0.0") else "udpout"
-    scheme = "tcp" if scheme == "tcpout" else scheme
-    if scheme not in ("udpin", "udpout", "tcp", "tcpin"):
-        raise EndpointError(vehicle_id, text, f"unsupported scheme {scheme!r}")
-    if scheme in ("udpin", "tcpin") and host == "":
-        host = "0.0.0.0"
-    if scheme in ("udpout", "tcp") and host in ("", "0.0.0.0"):
-        raise EndpointError(vehicle_id, text, f"{scheme} needs the vehicle's address")
-    return f"{scheme}:{host}:{port}"
-
-
-def open_connection(
-    vehicle_id: str, endpoint: str, component: int, signing_key: bytes | None = None
-) -> Any:
-    """A pymavlink connection (system 255) speaking MAVLink 2 whatever mavutil's global dialect.
-
-    With ``signing_key`` (32 bytes) outgoing messages are signed (``mavfile.setup_signing``) and
-    unsigned incoming ones rejected.
-    """
-    url = pymavlink_url(endpoint, vehicle_id)
-    try:
-        conn = mavutil.mavlink_connection(url, source_system=255, source_component=component)
-    except OSError as err:
-        raise EndpointError(vehicle_id, endpoint, str(err)) from None
-    conn.mav = mav2.MAVLink(conn, srcSystem=255, srcComponent=component)
-    conn.mav.robust_parsing = True
-    conn.WIRE_PROTOCOL_VERSION = "2.0"
-    if signing_key is not None:
-        conn.setup_signing(signing_key, sign_outgoing=True)
-    return conn

@@ -44,6 +44,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge import px4_modes as modes
+from mavlink_bridge.endpoints import open_connection, pymavlink_url
 from mavlink_bridge.errors import (
     StartHoldTimeoutError,
     StreamError,
@@ -71,7 +72,6 @@ TYPE_MASK = int(
 FRAME = int(mavlink.MAV_FRAME_LOCAL_NED)
 
 Monitor = Callable[[dict[str, Any]], None]
-pymavlink_url = modes.pymavlink_url
 __all__ = ["FlightReport", "StreamOptions", "pymavlink_url", "stream_swarm", "write_flight_json"]
 
 
@@ -319,7 +319,7 @@ def _check_inputs(streams: Sequence[SetpointStream], endpoints: Mapping[str, str
         if s.vehicle_id not in endpoints or s.rate_hz != streams[0].rate_hz or len(s.t_s) != len(
                 streams[0].t_s):
             raise StreamError(s.vehicle_id, "no endpoint, or another rate/length than the first")
-    urls = [modes.pymavlink_url(endpoints[i], i) for i in ids]
+    urls = [pymavlink_url(endpoints[i], i) for i in ids]
     if len(set(urls)) != len(urls):
         raise StreamError("", "two vehicles share one endpoint")
 
@@ -367,7 +367,7 @@ def stream_swarm(
     sw: _Swarm | None = None
     try:
         for ln in links:
-            ln.conn = modes.open_connection(ln.vid, ln.log.endpoint, options.source_component,
+            ln.conn = open_connection(ln.vid, ln.log.endpoint, options.source_component,
                                             signing_key)
         sw = _Swarm(links, autopilot, rate, options, monitor, report)
         _fly(sw, links, autopilot, options)

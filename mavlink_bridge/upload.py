@@ -25,23 +25,14 @@ the blocking C calls in the default executor, where a call cannot be abandoned o
 (``asyncio.run`` would then wait for the thread at exit). Here a timed-out wait is abandoned,
 the transfer cancelled, and late callbacks are ignored.
 
-Endpoints (MAVSDK connection URLs, 4.x syntax) — see :func:`normalize_connection_url`:
+Endpoints are MAVSDK connection URLs (4.x syntax), normalized by
+:func:`mavlink_bridge.endpoints.normalize_connection_url`; the MAVSDK waits are
+:mod:`mavlink_bridge.mavsdk_async`'s.
 
-* ``udpin://HOST:PORT`` — listen on HOST:PORT (``0.0.0.0`` for every interface; an empty host
-  is taken as ``0.0.0.0``, which 4.x itself rejects). PX4 SITL's default offboard link sends to
-  UDP 14540+i, so ``uav1=udpin://0.0.0.0:14540`` is the usual form.
-* ``udpout://HOST:PORT`` — send to a vehicle listening there (HOST must not be ``0.0.0.0``).
-* ``udp://`` (MAVSDK ≤ 1.x, deprecated in 4.x) is translated the way the installed 4.x
-  interprets it: ``udp://:P`` / ``udp://0.0.0.0:P`` → ``udpin://0.0.0.0:P``, ``udp://HOST:P`` →
-  ``udpout://HOST:P`` (1.x bound HOST instead; 4.x sends to it). ``tcp://H:P`` (1.x, a client)
-  → ``tcpout://H:P``. ``tcpin://``, ``tcpout://``, ``serial://``, ``serial_flowcontrol://`` pass
-  through unchanged.
-
-Verification compares ``seq, frame, command, autocontinue, param1..4, x, y, z`` (``current`` is
-not compared: autopilots rewrite it); floats at float32 precision (what MISSION_ITEM_INT
-carries), NaN equal to NaN. ArduPilot reports its *actual* home as seq 0 on download, not the
-uploaded one, so for :attr:`Autopilot.ARDUPILOT` only seq and command of item 0 are compared
-unless ``strict_home=True``.
+Verification is :func:`mavlink_bridge.mission_compare.first_mismatch` (float32 precision, NaN
+equal to NaN, ``current`` not compared). ArduPilot reports its *actual* home as seq 0 on
+download, not the uploaded one, so for :attr:`Autopilot.ARDUPILOT` only seq and command of
+item 0 are compared unless ``strict_home=True``.
 """
 
 from __future__ import annotations
@@ -49,27 +40,52 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import re
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
+from mavlink_bridge.endpoints import (
+    normalize_connection_url,
+    parse_endpoint_arg,
+    parse_endpoints,
+)
 from mavlink_bridge.errors import (
     AutopilotMismatchError,
     DiscoveryTimeoutError,
     EndpointError,
-    MissionMismatchError,
     MissionProtocolError,
     UploadError,
     UploadTimeoutError,
 )
+from mavlink_bridge.mavsdk_async import in_daemon_thread, resolver, route_mavsdk_log
+from mavlink_bridge.mission_compare import (
+    COMPARED_FIELDS,
+    ItemMismatch,
+    first_mismatch,
+    verified_prefix,
+)
 from mavlink_bridge.missions import Autopilot, Mission, MissionItem
 
 log = logging.getLogger(__name__)
+
+__all__ = [  # the endpoint and comparison names are re-exported from their own modules
+    "COMPARED_FIELDS",
+    "DEFAULT_DISCOVERY_TIMEOUT_S",
+    "DEFAULT_TIMEOUT_S",
+    "DEFAULT_TRANSFER_TIMEOUT_S",
+    "ItemMismatch",
+    "UploadResult",
+    "first_mismatch",
+    "normalize_connection_url",
+    "parse_endpoint_arg",
+    "parse_endpoints",
+    "route_mavsdk_log",
+    "summarize",
+    "upload_missions",
+    "upload_missions_sync",
+]
 
 #: Default bound on everything one vehicle does (discovery, upload, download-back) [s].
 DEFAULT_TIMEOUT_S = 60.0
@@ -82,16 +98,6 @@ DEFAULT_TRANSFER_TIMEOUT_S = 20.0
 RETRY_BACKOFF_S = 0.5
 #: Longest wait for MAVSDK to cancel a transfer or tear an instance down [s].
 TEARDOWN_TIMEOUT_S = 5.0
-#: Fields compared on the download-back check, in the order they are reported.
-COMPARED_FIELDS = (
-    "seq", "frame", "command", "autocontinue", "param1", "param2", "param3", "param4", "x", "y",
-    "z",
-)
-_FLOAT_FIELDS = frozenset({"param1", "param2", "param3", "param4", "z"})
-_HOME_FIELDS = ("seq", "command")
-_PASS_THROUGH = ("tcpin", "tcpout", "serial", "serial_flowcontrol")
-_URL = re.compile(r"^(?P<scheme>[a-z_]+)://(?P<rest>.*)$")
-_HOST_PORT = re.compile(r"^(?P<host>\[[^\]]*\]|[^:]*):(?P<port>\d{1,5})$")
 
 
 # -- results ------------------------------------------------------------------------------------
@@ -117,116 +123,6 @@ class UploadResult:
     """The error with its attributes (a :class:`~mavlink_bridge.errors.UploadError` subclass)."""
 
 
-@dataclass(frozen=True)
-class ItemMismatch:
-    """The first difference between two item lists."""
-
-    seq: int
-    field: str
-    """A field of :data:`COMPARED_FIELDS`, or ``count``."""
-    sent: Any
-    received: Any
-
-
-# -- endpoints ----------------------------------------------------------------------------------
-def normalize_connection_url(url: str, vehicle_id: str = "") -> str:
-    """``url`` in the installed MAVSDK 4.x syntax (see the module docstring).
-
-    Raises:
-        EndpointError: malformed, or an unsupported scheme.
-    """
-    text = str(url).strip()
-    m = _URL.match(text)
-    if not m:
-        raise EndpointError(vehicle_id, text, "expected SCHEME://HOST:PORT, e.g. udpin://0.0.0.0:14540")
-    scheme, rest = m["scheme"], m["rest"]
-    if scheme in _PASS_THROUGH:
-        return text
-    if scheme not in ("udpin", "udpout", "udp", "tcp"):
-        raise EndpointError(vehicle_id, text, f"unsupported scheme {scheme!r}")
-    hp = _HOST_PORT.match(rest)
-    if not hp:
-        raise EndpointError(vehicle_id, text, "expected HOST:PORT after the scheme")
-    host, port = hp["host"], int(hp["port"])
-    if not 1 <= port <= 65535:
-        raise EndpointError(vehicle_id, text, f"port {port} outside 1–65535")
-    listen_any = host in ("", "0.0.0.0")
-    if scheme == "udp":
-        scheme = "udpin" if listen_any else "udpout"
-        log.info("%s: legacy %s translated to %s://%s:%d", vehicle_id, text, scheme,
-                 "0.0.0.0" if listen_any else host, port)
-    elif scheme == "tcp":
-        scheme = "tcpout"
-    if scheme == "udpin" and host == "":
-        host = "0.0.0.0"
-    if scheme in ("udpout", "tcpout") and listen_any:
-        raise EndpointError(vehicle_id, text, f"{scheme} needs the vehicle's address, not {host!r}")
-    return f"{scheme}://{host}:{port}"
-
-
-def parse_endpoint_arg(arg: str) -> tuple[str, str]:
-    """``"uav1=udpin://0.0.0.0:14540"`` → ``("uav1", "udpin://0.0.0.0:14540")`` (normalized).
-
-    Raises:
-        EndpointError: no ``ID=URL`` form, or a bad URL.
-    """
-    vid, sep, url = str(arg).partition("=")
-    vid = vid.strip()
-    if not sep or not vid:
-        raise EndpointError("", str(arg), "expected VEHICLE_ID=URL, e.g. uav1=udpin://0.0.0.0:14540")
-    return vid, normalize_connection_url(url, vid)
-
-
-def parse_endpoints(args: Iterable[str]) -> dict[str, str]:
-    """CLI ``ID=URL`` arguments → ``{id: url}``.
-
-    Raises:
-        EndpointError: a malformed argument, or a vehicle given twice.
-    """
-    out: dict[str, str] = {}
-    for arg in args:
-        vid, url = parse_endpoint_arg(arg)
-        if vid in out:
-            raise EndpointError(vid, arg, "vehicle given more than once")
-        out[vid] = url
-    return out
-
-
-# -- comparison ---------------------------------------------------------------------------------
-def _same(name: str, a: Any, b: Any) -> bool:
-    if name in _FLOAT_FIELDS:
-        fa, fb = np.float32(float(a)), np.float32(float(b))
-        return bool((math.isnan(fa) and math.isnan(fb)) or fa == fb)
-    return int(a) == int(b)
-
-
-def first_mismatch(
-    sent: Sequence[Any], received: Sequence[Any], skip_home: bool = False
-) -> ItemMismatch | None:
-    """The first difference between ``sent`` and ``received`` items, or None when they match.
-
-    Items are anything with the MISSION_ITEM_INT attributes (this package's
-    :class:`~mavlink_bridge.missions.MissionItem`, MAVSDK's ``MissionItem``). Fields are
-    compared in :data:`COMPARED_FIELDS` order; floats at float32 precision with NaN == NaN.
-    ``skip_home``: only seq and command of item 0 are compared (ArduPilot's home). A different
-    number of items is reported (after the common items) as field ``count``, at the first seq
-    only one list has.
-    """
-    for k, (a, b) in enumerate(zip(sent, received, strict=False)):
-        names = _HOME_FIELDS if (skip_home and k == 0) else COMPARED_FIELDS
-        for name in names:
-            va, vb = getattr(a, name), getattr(b, name)
-            if not _same(name, va, vb):
-                return ItemMismatch(int(getattr(a, "seq", k)), name, va, vb)
-    if len(sent) != len(received):
-        return ItemMismatch(min(len(sent), len(received)), "count", len(sent), len(received))
-    return None
-
-
-def _verified_prefix(mismatch: ItemMismatch | None, n: int) -> int:
-    return n if mismatch is None else min(n, mismatch.seq)
-
-
 # -- MAVSDK glue ---------------------------------------------------------------------------------
 def _mavsdk_items(items: Sequence[MissionItem]) -> list[Any]:
     from mavsdk.plugins.mission_raw import MissionItem as RawItem
@@ -240,49 +136,6 @@ def _mavsdk_items(items: Sequence[MissionItem]) -> list[Any]:
         )
         for it in items
     ]
-
-
-def _settle(fut: asyncio.Future[Any], value: Any) -> None:
-    if not fut.done():
-        fut.set_result(value)
-
-
-def _resolver(loop: asyncio.AbstractEventLoop, fut: asyncio.Future[Any]) -> Callable[[Any], None]:
-    """A thread-safe setter for ``fut``, harmless once the wait is over or the loop closed."""
-
-    def resolve(value: Any) -> None:
-        try:
-            loop.call_soon_threadsafe(_settle, fut, value)
-        except RuntimeError:  # loop closed: the wait was abandoned long ago
-            pass
-
-    return resolve
-
-
-async def _in_thread(fn: Callable[[], Any], timeout_s: float, what: str) -> bool:
-    """Run a blocking MAVSDK call in a daemon thread, waiting at most ``timeout_s``.
-
-    A daemon thread (not the default executor) so that a call that never returns cannot hold
-    the event loop's shutdown or the process exit. Returns whether it finished in time.
-    """
-    loop = asyncio.get_running_loop()
-    fut: asyncio.Future[Any] = loop.create_future()
-    resolve = _resolver(loop, fut)
-
-    def run() -> None:
-        try:
-            fn()
-        except Exception as exc:  # noqa: BLE001 - reported, never raised into MAVSDK
-            log.debug("%s raised %r", what, exc)
-        resolve(True)
-
-    threading.Thread(target=run, name=f"mavsdk:{what}", daemon=True).start()
-    try:
-        await asyncio.wait_for(fut, timeout_s)
-        return True
-    except asyncio.TimeoutError:
-        log.warning("%s did not return within %.1f s; abandoned", what, timeout_s)
-        return False
 
 
 _TRANSIENT_NAMES = frozenset({"TIMEOUT", "BUSY", "NO_SYSTEM", "PROTOCOL_ERROR", "UNKNOWN"})
@@ -340,18 +193,16 @@ class _Vehicle:
         received = await self._transfer("download")
         skip_home = self.autopilot is Autopilot.ARDUPILOT and not self.strict_home
         mismatch = first_mismatch(self.items, received, skip_home=skip_home)
-        self.items_verified = _verified_prefix(mismatch, len(self.items))
+        self.items_verified = verified_prefix(mismatch, len(self.items))
         if mismatch is not None:
-            raise MissionMismatchError(
-                self.vid, mismatch.seq, mismatch.field, mismatch.sent, mismatch.received
-            )
+            raise mismatch.error(self.vid)
         log.info("%s: download-back matches all %d items", self.vid, self.items_verified)
 
     async def _discover(self) -> Any:
         timeout = min(self.discovery_timeout_s, max(0.0, self.remaining()))
         loop = asyncio.get_running_loop()
         fut: asyncio.Future[Any] = loop.create_future()
-        handle = self.mavsdk.first_autopilot_async(timeout, _resolver(loop, fut))
+        handle = self.mavsdk.first_autopilot_async(timeout, resolver(loop, fut))
         try:
             system = await asyncio.wait_for(fut, timeout + 1.0)
         except asyncio.TimeoutError:
@@ -400,13 +251,13 @@ class _Vehicle:
             self.attempts += 1
             loop = asyncio.get_running_loop()
             fut: asyncio.Future[Any] = loop.create_future()
-            self._start(stage, _resolver(loop, fut))
+            self._start(stage, resolver(loop, fut))
             try:
                 result, data = await asyncio.wait_for(fut, budget)
             except asyncio.TimeoutError:
                 cancel = (self.plugin.cancel_mission_upload if stage == "upload"
                           else self.plugin.cancel_mission_download)
-                await _in_thread(cancel, min(TEARDOWN_TIMEOUT_S, 1.0), f"{self.vid} cancel")
+                await in_daemon_thread(cancel, min(TEARDOWN_TIMEOUT_S, 1.0), f"{self.vid} cancel")
                 log.warning("%s: %s attempt %d gave no result in %.1f s",
                             self.vid, stage, attempts, budget)
                 continue
@@ -426,7 +277,7 @@ class _Vehicle:
     async def close(self) -> None:
         if self.mavsdk is not None:
             mav, self.mavsdk, self.plugin = self.mavsdk, None, None
-            await _in_thread(mav.destroy, TEARDOWN_TIMEOUT_S, f"{self.vid} teardown")
+            await in_daemon_thread(mav.destroy, TEARDOWN_TIMEOUT_S, f"{self.vid} teardown")
 
 
 async def _upload_one(vehicle: _Vehicle, total_s: float) -> UploadResult:
@@ -479,35 +330,6 @@ def _check_positive(name: str, value: float) -> float:
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
     return v
-
-
-_route_lock = threading.Lock()
-_routed = False
-
-
-def route_mavsdk_log(logger_name: str = "mavsdk") -> None:
-    """Send MAVSDK's C++ log lines to the Python logger ``logger_name`` (process-wide, once).
-
-    Without this MAVSDK prints to stdout. MAVSDK's subscription is global: this replaces any
-    other ``mavsdk.log_subscribe`` callback.
-    """
-    global _routed
-    with _route_lock:
-        if _routed:
-            return
-        from mavsdk import LogLevel, log_subscribe
-
-        target = logging.getLogger(logger_name)
-        levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
-                  LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR}
-
-        def forward(level: Any, message: str, file: str | None, line: int) -> bool:
-            where = f" ({file}:{line})" if file else ""
-            target.log(levels.get(level, logging.INFO), "%s%s", message, where)
-            return True
-
-        log_subscribe(forward)
-        _routed = True
 
 
 async def upload_missions(
