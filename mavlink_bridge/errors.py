@@ -16,6 +16,11 @@ def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
 
+def _about(subject: str, reason: str) -> str:
+    """``subject: reason`` on one line; only ``reason`` when there is no subject."""
+    return _one_line(f"{subject}: {reason}" if subject else reason)
+
+
 class OriginConfigError(BridgeError):
     """A per-vehicle origin (delivery config) entry is malformed.
 
@@ -56,8 +61,7 @@ class MissionBuildError(BridgeError):
     def __init__(self, vehicle_id: str, reason: str) -> None:
         self.vehicle_id = vehicle_id
         self.reason = reason
-        prefix = f"{vehicle_id}: " if vehicle_id else ""
-        super().__init__(_one_line(prefix + reason))
+        super().__init__(_about(vehicle_id, reason))
 
 
 class ExportError(BridgeError):
@@ -71,8 +75,7 @@ class ExportError(BridgeError):
     def __init__(self, path: str, reason: str) -> None:
         self.path = path
         self.reason = reason
-        prefix = f"{path}: " if path else ""
-        super().__init__(_one_line(prefix + reason))
+        super().__init__(_about(path, reason))
 
 
 class ValidationGateError(BridgeError):
@@ -133,6 +136,28 @@ class StreamMismatchError(ValidationGateError):
         )
 
 
+class NoHeartbeatError(BridgeError):
+    """No autopilot heartbeat arrived on a vehicle's endpoint in time (discovery failed).
+
+    The common base of :class:`DiscoveryTimeoutError` (mission upload) and
+    :class:`VehicleNotFoundError` (setpoint streaming); catch it for either. It is raised only
+    as one of them: each also derives from its stage's error (:class:`UploadError`,
+    :class:`StreamError`), which keeps ``vehicle_id`` and ``reason``.
+
+    Attributes:
+        endpoint: the connection URL listened/sent on.
+        timeout_s: how long discovery waited [s].
+    """
+
+    def __init__(self, vehicle_id: str, endpoint: str, timeout_s: float) -> None:
+        self.endpoint = endpoint
+        self.timeout_s = timeout_s
+        # cooperative: the next class in the MRO is the stage's (vehicle_id, reason) error
+        super().__init__(
+            vehicle_id, f"no autopilot heartbeat on {endpoint} within {timeout_s:.1f} s"
+        )
+
+
 class UploadError(BridgeError):
     """Uploading (or verifying) one vehicle's mission failed.
 
@@ -159,20 +184,13 @@ class EndpointError(UploadError):
         super().__init__(vehicle_id, f"endpoint {endpoint!r}: {reason}")
 
 
-class DiscoveryTimeoutError(UploadError):
-    """No autopilot heartbeat arrived on the vehicle's endpoint in time.
+class DiscoveryTimeoutError(NoHeartbeatError, UploadError):
+    """No autopilot heartbeat arrived on the vehicle's endpoint in time (mission upload).
 
     Attributes:
         endpoint: the MAVSDK connection URL listened/sent on.
         timeout_s: how long discovery waited [s].
     """
-
-    def __init__(self, vehicle_id: str, endpoint: str, timeout_s: float) -> None:
-        self.endpoint = endpoint
-        self.timeout_s = timeout_s
-        super().__init__(
-            vehicle_id, f"no autopilot heartbeat on {endpoint} within {timeout_s:.1f} s"
-        )
 
 
 class AutopilotMismatchError(UploadError):
@@ -264,24 +282,16 @@ class StreamError(BridgeError):
     def __init__(self, vehicle_id: str, reason: str) -> None:
         self.vehicle_id = vehicle_id
         self.reason = reason
-        prefix = f"{vehicle_id}: " if vehicle_id else ""
-        super().__init__(_one_line(prefix + reason))
+        super().__init__(_about(vehicle_id, reason))
 
 
-class VehicleNotFoundError(StreamError):
+class VehicleNotFoundError(NoHeartbeatError, StreamError):
     """No autopilot heartbeat arrived from a vehicle before streaming could start.
 
     Attributes:
         endpoint: the connection string listened/sent on.
         timeout_s: how long discovery waited [s].
     """
-
-    def __init__(self, vehicle_id: str, endpoint: str, timeout_s: float) -> None:
-        self.endpoint = endpoint
-        self.timeout_s = timeout_s
-        super().__init__(
-            vehicle_id, f"no autopilot heartbeat on {endpoint} within {timeout_s:.1f} s"
-        )
 
 
 class CommandFailedError(StreamError):
