@@ -20,6 +20,7 @@ from mavlink_bridge.export import ExportFormat
 from mavlink_bridge.flight_log import FlightReport
 from mavlink_bridge.missions import Autopilot, EndAction
 from planner import PlanResult, load_scenario
+from planner.trajectory import SetpointStream
 
 VehicleOpt = Annotated[
     list[str] | None,
@@ -107,6 +108,18 @@ def _key(path: Path | None) -> bytes | None:
     return load_signing_key_file(path)
 
 
+def _fly_and_print(plan: PlanResult, streams: tuple[SetpointStream, ...],
+                   endpoints: dict[str, str], out_dir: Path, signing_key_file: Path | None,
+                   **options: Any) -> None:
+    """Fly (:func:`~dcaswarm.flight.fly_plan`) with the live monitor, print the flight summary,
+    and exit with ``EXIT_FAILED`` unless the flight completed."""
+    report = fly_plan(plan, streams, endpoints, out_dir, signing_key=_key(signing_key_file),
+                      monitor_factory=LiveMonitor, **options)
+    print_flight(report, out_dir)
+    if report.aborted or not report.completed:
+        raise typer.Exit(EXIT_FAILED)
+
+
 @app.command("stream")
 @user_errors
 def stream_command(
@@ -121,19 +134,15 @@ def stream_command(
     signing_key_file: KeyOpt = None,
 ) -> None:
     """Fly OUT's validated setpoint streams on MAVLink vehicles (PX4 OFFBOARD, ArduPilot GUIDED)."""
-    from mavlink_bridge.upload import parse_endpoints
+    from mavlink_bridge.endpoints import parse_endpoints
 
     if not vehicle:
         raise typer.BadParameter("give at least one --vehicle ID=URL", param_hint="--vehicle")
     endpoints = parse_endpoints(vehicle)
     plan = PlanResult.load(out)
     streams = validated_streams(plan, out)
-    report = fly_plan(plan, streams, endpoints, out, autopilot=autopilot, end=end,
-                      origins=load_origins_file(origins), signing_key=_key(signing_key_file),
-                      rate_hz=rate, monitor_factory=LiveMonitor)
-    print_flight(report, out)
-    if report.aborted or not report.completed:
-        raise typer.Exit(EXIT_FAILED)
+    _fly_and_print(plan, streams, endpoints, out, signing_key_file, autopilot=autopilot,
+                   end=end, origins=load_origins_file(origins), rate_hz=rate)
 
 
 @app.command("fly")
@@ -154,7 +163,7 @@ def fly_command(
     ] = SIM_BASE_PORT,
 ) -> None:
     """Plan → validate → export → stream, stopping at the first failed stage."""
-    from mavlink_bridge.upload import parse_endpoints
+    from mavlink_bridge.endpoints import parse_endpoints
 
     if sim == bool(vehicle):
         raise typer.BadParameter("give either --sim or --vehicle ID=URL", param_hint="--vehicle")
@@ -182,12 +191,9 @@ def fly_command(
     except typer.Exit:
         console.print("continuing with the stream: it rests on the stream validation")
     streams = validated_streams(outcome.plan, out_dir)
-    report = fly_plan(outcome.plan, streams, endpoints, out_dir, autopilot=autopilot, end=end,
-                      origins=origin_cfg, signing_key=_key(signing_key_file),
-                      simulate=sim, base_port=sim_base_port, monitor_factory=LiveMonitor)
-    print_flight(report, out_dir)
-    if report.aborted or not report.completed:
-        raise typer.Exit(EXIT_FAILED)
+    _fly_and_print(outcome.plan, streams, endpoints, out_dir, signing_key_file,
+                   autopilot=autopilot, end=end, origins=origin_cfg, simulate=sim,
+                   base_port=sim_base_port)
 
 
 @app.command("sim-vehicles")
