@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import re
+import shutil
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -22,6 +28,12 @@ from sim.faults import Faults, VehicleFaults
 ROOT = Path(__file__).resolve().parents[1]
 #: Ports of these tests' simulated vehicles (clear of PX4 SITL's 14540 and other tests' ranges).
 BASE_PORT = 18540
+#: Each concurrent flight's first port: its clients use ``port + i``, its simulated vehicles
+#: ``port + 40 + i`` (``sim.mavlink_swarm.source_offset``), so blocks 50 apart never overlap.
+PORTS = {name: BASE_PORT + 50 * k
+         for k, name in enumerate(("paper5", "cli", "killed", "lossy", "missing", "signing"))}
+#: When the fault test's vehicle 2 dies [s of simulated time] (see :func:`flights`).
+KILL_AT_S = 19.0
 
 
 def with_margin(path: Path, tmp: Path, margin_m: float = 1.0) -> Path:
@@ -63,10 +75,110 @@ def fly(out: Path, port: int, **kw):
                     simulate=True, base_port=port, **kw), result, streams
 
 
-def test_paper5_flies_end_to_end(paper5: Path) -> None:
-    report, result, streams = fly(paper5, BASE_PORT)
+@dataclass
+class Flight:
+    """One flight flown by :func:`flights`: what it returned or raised, where, how long."""
+
+    out: Path
+    value: Any = None
+    error: BaseException | None = None
+    elapsed_s: float = 0.0
+
+    def result(self) -> Any:
+        """The flight's return value; its exception re-raised here, in the test."""
+        if self.error is not None:
+            raise self.error
+        return self.value
+
+
+def _missing_vehicle(out: Path, port: int) -> BaseException | None:
+    """fly_plan to a layout nobody listens on (no simulated swarm): what it raised."""
+    result = PlanResult.load(out)
+    streams = validated_streams(result, out)
+    layout = sim_layout(result.scenario, port)
+    try:
+        fly_plan(result, streams, layout.endpoints, out, origins=layout.origins)
+    except BridgeError as err:
+        return err
+    return None
+
+
+def _unsigned_then_signed(out: Path, port: int) -> dict[str, Any]:
+    """A signing swarm flown first without the key (refused), then with it."""
+    key = os.urandom(32)
+    result = PlanResult.load(out)
+    streams = validated_streams(result, out)
+    layout = sim_layout(result.scenario, port)
+    from sim.mavlink_swarm import SimSwarm
+
+    with SimSwarm(result.scenario.n_vehicles, base_port=port, signing_key=key,
+                  **layout.swarm_kwargs()) as swarm:
+        try:  # unsigned: arm / mode commands are never answered
+            fly_plan(result, streams, layout.endpoints, out, origins=layout.origins)
+            unsigned_error = None
+        except BridgeError as err:
+            unsigned_error = err
+        stats_after_unsigned = swarm.stats()
+        report = fly_plan(result, streams, layout.endpoints, out, origins=layout.origins,
+                          signing_key=key)
+    return {"unsigned_error": unsigned_error, "stats_after_unsigned": stats_after_unsigned,
+            "report": report}
+
+
+@pytest.fixture(scope="module")
+def flights(paper5: Path, demo: Path, tmp_path_factory) -> dict[str, Flight]:
+    """Every real-time flight of this module, flown at the same time.
+
+    Each flight has its own UDP ports and output folder (a copy of the planned and validated
+    mission), so they do not interfere; they spend their time waiting for setpoint ticks and
+    physics steps (a few % of a core each), so flying them together takes about as long as
+    the longest one instead of the sum of all.
+    """
+    tmp = tmp_path_factory.mktemp("flights")
+
+    def copy(name: str) -> Path:
+        return Path(shutil.copytree(demo, tmp / name))
+
+    # The kill comes well after the vehicles' closest approach (stream t ≈ 5 s; the stream
+    # starts 8–11 s into the simulation, after the climb) and before the stream ends (19 s):
+    # killed at that approach (12 s did), the dead vehicle's frozen position could trip the
+    # separation abort before the heartbeat one.
+    killed = Faults(per_vehicle={2: VehicleFaults(kill_at_s=KILL_AT_S)})
+    lossy = VehicleFaults(drop_in=0.2, drop_out=0.2)
+    lossy_faults = Faults(seed=3, per_vehicle={i: lossy for i in range(1, 4)})
+    cli_out = tmp / "cli" / "demo"
+    jobs: dict[str, tuple[Path, Callable[[Path], Any]]] = {
+        "paper5": (paper5, lambda out: fly(out, PORTS["paper5"])),
+        "cli": (cli_out, lambda out: dcaswarm(
+            "fly", "missions/demo_3.yaml", "-o", str(out), "--sim",
+            "--sim-base-port", str(PORTS["cli"]), cwd=ROOT)),
+        "killed": (copy("killed"), lambda out: fly(out, PORTS["killed"],
+                                                   sim_options={"faults": killed})),
+        "lossy": (copy("lossy"), lambda out: fly(out, PORTS["lossy"],
+                                                 sim_options={"faults": lossy_faults})),
+        "missing": (copy("missing"), lambda out: _missing_vehicle(out, PORTS["missing"])),
+        "signing": (copy("signing"), lambda out: _unsigned_then_signed(out, PORTS["signing"])),
+    }
+
+    def run(out: Path, job: Callable[[Path], Any]) -> Flight:
+        flight, t0 = Flight(out), time.monotonic()
+        try:
+            flight.value = job(out)
+        except Exception as err:  # noqa: BLE001 - re-raised by Flight.result() in its test
+            flight.error = err
+        flight.elapsed_s = time.monotonic() - t0
+        return flight
+
+    with ThreadPoolExecutor(len(jobs), thread_name_prefix="flight") as pool:
+        futures = {name: pool.submit(run, out, job) for name, (out, job) in jobs.items()}
+        return {name: f.result() for name, f in futures.items()}
+
+
+def test_paper5_flies_end_to_end(flights) -> None:
+    flight = flights["paper5"]
+    report, result, streams = flight.result()
     assert report.completed and not report.aborted
-    doc = json.loads((paper5 / "flight.json").read_text())
+    doc = json.loads((flight.out / "flight.json").read_text())
     assert doc["format"] == "dcaswarm-flight/1" and doc["completed"] is True
     d = result.scenario.separation_m
     assert doc["min_separation"]["m"] >= d  # telemetry separation never below d
@@ -82,24 +194,25 @@ def test_paper5_flies_end_to_end(paper5: Path) -> None:
     assert doc["send_jitter_ms"]["p50"] is not None
 
 
-def test_cli_fly_demo_on_simulated_vehicles(tmp_path: Path) -> None:
-    out = tmp_path / "demo"
-    proc = dcaswarm("fly", "missions/demo_3.yaml", "-o", str(out), "--sim",
-                    "--sim-base-port", str(BASE_PORT + 20), cwd=ROOT)
+def test_cli_fly_demo_on_simulated_vehicles(flights) -> None:
+    flight = flights["cli"]
+    proc = flight.result()
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    flight = json.loads((out / "flight.json").read_text())
-    assert flight["completed"] and not flight["aborted"]
+    out = flight.out
+    doc = json.loads((out / "flight.json").read_text())
+    assert doc["completed"] and not doc["aborted"]
     assert (out / "manifest.json").exists() and (out / "missions" / "uav1.plan").exists()
 
 
-def test_killed_vehicle_aborts_all_to_hold(demo: Path) -> None:
-    faults = Faults(per_vehicle={2: VehicleFaults(kill_at_s=12.0)})
-    t0 = time.monotonic()
-    report, _, _ = fly(demo, BASE_PORT + 40, sim_options={"faults": faults})
+def test_killed_vehicle_aborts_all_to_hold(flights) -> None:
+    flight = flights["killed"]
+    report, _, _ = flight.result()
     assert report.aborted and report.abort_reason is not None
     assert report.abort_reason.vehicle == "uav2"
     assert "heartbeat" in report.abort_reason.reason
-    doc = json.loads((demo / "flight.json").read_text())
+    # killed while streaming: the kill comes after the start, not during the climb
+    assert report.stream_start_t_s is not None and report.stream_start_t_s < KILL_AT_S
+    doc = json.loads((flight.out / "flight.json").read_text())
     assert doc["abort_reason"]["vehicle"] == "uav2"
     # Every live vehicle was commanded to hold (PX4 AUTO.LOITER) after the abort.
     for vid, v in report.vehicles.items():
@@ -107,42 +220,30 @@ def test_killed_vehicle_aborts_all_to_hold(demo: Path) -> None:
             continue
         holds = [c for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE(AUTO.LOITER)"]
         assert holds and holds[0]["t_s"] - report.abort_reason.t_s < 2.0, (vid, v.commands)
-    assert time.monotonic() - t0 < 120
+    assert flight.elapsed_s < 120
 
 
-def test_lossy_links_still_fly_and_loss_is_reported(demo: Path) -> None:
-    lossy = VehicleFaults(drop_in=0.2, drop_out=0.2)
-    faults = Faults(seed=3, per_vehicle={i: lossy for i in range(1, 4)})
-    report, _, _ = fly(demo, BASE_PORT + 60, sim_options={"faults": faults})
+def test_lossy_links_still_fly_and_loss_is_reported(flights) -> None:
+    report, _, _ = flights["lossy"].result()
     assert report.completed and not report.aborted, report.abort_reason
     lost = sum(v.seq_lost for v in report.vehicles.values())
     seen = sum(v.seq_received for v in report.vehicles.values())
     assert 0.1 < lost / (lost + seen) < 0.3
 
 
-def test_missing_vehicle_at_start_fails_naming_it(demo: Path) -> None:
-    result = PlanResult.load(demo)
-    streams = validated_streams(result, demo)
-    layout = sim_layout(result.scenario, BASE_PORT + 80)
-    with pytest.raises(BridgeError, match="uav1"):
-        fly_plan(result, streams, layout.endpoints, demo, origins=layout.origins)
+def test_missing_vehicle_at_start_fails_naming_it(flights) -> None:
+    err = flights["missing"].result()
+    assert isinstance(err, BridgeError), err
+    assert re.search("uav1", str(err))
 
 
-def test_signing_unsigned_ignored_signed_flies(demo: Path, tmp_path: Path) -> None:
-    key = os.urandom(32)
-    result = PlanResult.load(demo)
-    streams = validated_streams(result, demo)
-    layout = sim_layout(result.scenario, BASE_PORT + 100)
-    from sim.mavlink_swarm import SimSwarm
-
-    with SimSwarm(result.scenario.n_vehicles, base_port=BASE_PORT + 100, signing_key=key,
-                  **layout.swarm_kwargs()) as swarm:
-        with pytest.raises(BridgeError):  # unsigned: arm / mode commands are never answered
-            fly_plan(result, streams, layout.endpoints, demo, origins=layout.origins)
-        assert all(s["rejected_unsigned"] > 0 for s in swarm.stats())
-        assert not any(s["armed"] for s in swarm.stats())
-        report = fly_plan(result, streams, layout.endpoints, demo, origins=layout.origins,
-                          signing_key=key)
+def test_signing_unsigned_ignored_signed_flies(flights) -> None:
+    got = flights["signing"].result()
+    assert isinstance(got["unsigned_error"], BridgeError), got["unsigned_error"]
+    stats = got["stats_after_unsigned"]
+    assert all(s["rejected_unsigned"] > 0 for s in stats)
+    assert not any(s["armed"] for s in stats)
+    report = got["report"]
     assert report.completed and not report.aborted
     end = np.array([v.final_error_to_goal_m for v in report.vehicles.values()])
     assert np.all(end < 0.5)
