@@ -17,6 +17,7 @@ import subprocess
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -184,11 +185,14 @@ def write_validation(out: Path, streams) -> None:
 ORIGIN2 = VehicleOrigin.from_enu_offset([1.0, -2.0, 0.5])
 
 
-@pytest.fixture(scope="module")
-def flight(tmp_path_factory):
+def two_endpoints(port: int) -> dict[str, str]:
+    return {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
+
+
+# -- the flights: each on its own ports, all flown at once by the `flights` fixture ---------
+def _flight(out: Path) -> dict:
     """One 2-vehicle flight: vehicle 2 with an origin offset; MAVSDK- and pymavlink-style URLs."""
     streams = make_streams(2)
-    out = tmp_path_factory.mktemp("flight")
     write_validation(out, streams)
     endpoints = {"uav1": f"udpin://127.0.0.1:{BASE_PORT}",
                  "uav2": f"udpin:127.0.0.1:{BASE_PORT + 1}"}
@@ -197,7 +201,148 @@ def flight(tmp_path_factory):
                               options=StreamOptions(separation_m=1.0), out_dir=out)
         time.sleep(0.1)
     doc = json.loads((out / "flight.json").read_text())
-    return streams, fakes, report, doc
+    return {"streams": streams, "fakes": fakes, "report": report, "doc": doc}
+
+
+def _heartbeat_loss(out: Path) -> dict:
+    streams = make_streams(2)
+    port = BASE_PORT + 10
+    bad = FakeVehicle(port + 1, 2, stop_heartbeat_after_offboard_s=0.3)
+    with fleet(FakeVehicle(port, 1), bad) as fakes:
+        report = stream_swarm(streams, two_endpoints(port),
+                              options=StreamOptions(separation_m=1.0))
+        write_flight_json(report, out)
+        time.sleep(0.1)
+    return {"streams": streams, "fakes": fakes, "bad": bad,
+            "doc": json.loads((out / "flight.json").read_text())}
+
+
+def _tracking_error(out: Path) -> dict:
+    port = BASE_PORT + 20
+    with fleet(FakeVehicle(port, 1, offset_after_offboard_s=0.5), FakeVehicle(port + 1, 2)) as f:
+        report = stream_swarm(make_streams(2), two_endpoints(port),
+                              options=StreamOptions(separation_m=1.0))
+        time.sleep(0.1)
+    return {"report": report, "fakes": f}
+
+
+def _missing_vehicle(out: Path) -> dict:
+    endpoints = two_endpoints(BASE_PORT + 30)
+    with fleet(FakeVehicle(BASE_PORT + 30, 1)) as (only,):
+        t = time.monotonic()
+        try:
+            stream_swarm(make_streams(2), endpoints,
+                         options=StreamOptions(separation_m=1.0, discovery_timeout_s=1.0))
+            err = None
+        except VehicleNotFoundError as exc:
+            err = exc
+        elapsed = time.monotonic() - t
+    return {"error": err, "elapsed_s": elapsed, "endpoints": endpoints, "only": only}
+
+
+def _denied_arm(out: Path) -> dict:
+    port = BASE_PORT + 40
+    with fleet(FakeVehicle(port, 7, deny_arm=True)):
+        try:
+            stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}"},
+                         options=StreamOptions(separation_m=1.0, start_stream_s=1.1))
+            err = None
+        except CommandFailedError as exc:
+            err = exc
+    return {"error": err}
+
+
+def _offboard_retried(out: Path) -> dict:
+    """Arming after only 0.5 s of setpoints: OFFBOARD is TEMPORARILY_REJECTED, then retried."""
+    port = BASE_PORT + 80
+    with fleet(FakeVehicle(port, 1)) as (fake,):
+        report = stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}"},
+                              options=StreamOptions(separation_m=1.0, start_stream_s=0.5))
+    return {"report": report, "fake": fake}
+
+
+def _ctrl_c(out: Path) -> dict:
+    port = BASE_PORT + 90
+    seen = []
+
+    def monitor(snapshot):
+        seen.append(snapshot)
+        if snapshot["phase"] == "stream" and snapshot["sample"] > 10:
+            raise KeyboardInterrupt
+
+    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2)) as fakes:
+        report = stream_swarm(make_streams(2), two_endpoints(port),
+                              options=StreamOptions(separation_m=1.0), monitor=monitor)
+        time.sleep(0.1)
+    return {"report": report, "fakes": fakes, "seen": seen}
+
+
+def _separation(out: Path) -> dict:
+    """Vehicles 4 m apart flown with d = 5 m: the telemetry separation aborts the flight."""
+    port = BASE_PORT + 100
+    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2)):
+        report = stream_swarm(make_streams(2), two_endpoints(port),
+                              options=StreamOptions(separation_m=5.0))
+    return {"report": report}
+
+
+def _signing(out: Path) -> dict:
+    key = bytes(range(32))
+    port = BASE_PORT + 60
+    with fleet(FakeVehicle(port, 1, signing_key=key)) as (fake,):
+        report = stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}"},
+                              signing_key=key, options=StreamOptions(separation_m=1.0))
+    return {"report": report, "fake": fake}
+
+
+def _ardupilot(out: Path) -> dict:
+    """ArduPilot: GUIDED (custom mode 4), arm, takeoff, stream, then LOITER (5) to hold."""
+    streams = make_streams(2)
+    port = BASE_PORT + 110
+    with fleet(FakeVehicle(port, 1, ardupilot=True), FakeVehicle(port + 1, 2, ardupilot=True)) \
+            as fakes:
+        report = stream_swarm(streams, two_endpoints(port), autopilot=Autopilot.ARDUPILOT,
+                              options=StreamOptions(separation_m=1.0))
+        time.sleep(0.1)
+    return {"streams": streams, "report": report, "fakes": fakes}
+
+
+FLIGHTS = {"flight": _flight, "heartbeat_loss": _heartbeat_loss, "tracking": _tracking_error,
+           "missing": _missing_vehicle, "denied_arm": _denied_arm,
+           "offboard_retried": _offboard_retried, "ctrl_c": _ctrl_c,
+           "separation": _separation, "signing": _signing, "ardupilot": _ardupilot}
+
+
+class Flights:
+    """What each flight of :data:`FLIGHTS` returned; ``flights[name]`` re-raises its error."""
+
+    def __init__(self, futures: dict) -> None:
+        self._futures = futures
+
+    def __getitem__(self, name: str) -> dict:
+        return self._futures[name].result()
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory) -> Flights:
+    """Every flight of :data:`FLIGHTS`, flown at the same time (each on its own ports).
+
+    They spend their time waiting for the next tick or datagram, so flying them together takes
+    about as long as the longest one instead of the sum. The jitter test flies on its own.
+    """
+    tmp = tmp_path_factory.mktemp("flights")
+    futures = {}
+    with ThreadPoolExecutor(len(FLIGHTS), thread_name_prefix="stream-test") as pool:
+        for name, job in FLIGHTS.items():
+            (tmp / name).mkdir()
+            futures[name] = pool.submit(job, tmp / name)
+    return Flights(futures)
+
+
+@pytest.fixture(scope="module")
+def flight(flights):
+    got = flights["flight"]
+    return got["streams"], got["fakes"], got["report"], got["doc"]
 
 
 def streamed(fake: FakeVehicle, report, n: int):
@@ -280,33 +425,21 @@ def test_flight_json(flight):
     assert doc["started_utc"] and doc["ended_utc"]
 
 
-def test_heartbeat_loss_aborts_all(tmp_path):
-    streams = make_streams(2)
-    port = BASE_PORT + 10
-    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
-    bad = FakeVehicle(port + 1, 2, stop_heartbeat_after_offboard_s=0.3)
-    with fleet(FakeVehicle(port, 1), bad) as fakes:
-        report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=1.0))
-        write_flight_json(report, tmp_path)
-        time.sleep(0.1)
+def test_heartbeat_loss_aborts_all(flights):
+    got = flights["heartbeat_loss"]
+    streams, fakes, bad, doc = got["streams"], got["fakes"], got["bad"], got["doc"]
     assert bad.hb_stopped_t is not None
     for fake in fakes:
         holds = fake.mode_commands(4, 3)
         assert holds and holds[0] - bad.hb_stopped_t < 2.0
-    doc = json.loads((tmp_path / "flight.json").read_text())
     assert doc["aborted"] is True and doc["completed"] is False
     assert doc["abort_reason"]["vehicle"] == "uav2"
     assert doc["abort_reason"]["reason"] == "heartbeat lost"
     assert doc["vehicles"]["uav1"]["setpoints_sent"] < len(streams[0].t_s)
 
 
-def test_tracking_error_aborts(tmp_path):
-    streams = make_streams(2)
-    port = BASE_PORT + 20
-    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
-    with fleet(FakeVehicle(port, 1, offset_after_offboard_s=0.5), FakeVehicle(port + 1, 2)) as f:
-        report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=1.0))
-        time.sleep(0.1)
+def test_tracking_error_aborts(flights):
+    report, f = flights["tracking"]["report"], flights["tracking"]["fakes"]
     assert report.aborted
     assert report.abort_reason.vehicle == "uav1"
     assert report.abort_reason.reason == "tracking error"
@@ -314,31 +447,21 @@ def test_tracking_error_aborts(tmp_path):
     assert all(fake.mode_commands(4, 3) for fake in f)
 
 
-def test_missing_vehicle(tmp_path):
-    streams = make_streams(2)
-    port = BASE_PORT + 30
-    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
-    with fleet(FakeVehicle(port, 1)) as (only,):
-        t = time.monotonic()
-        with pytest.raises(VehicleNotFoundError) as err:
-            stream_swarm(streams, endpoints,
-                         options=StreamOptions(separation_m=1.0, discovery_timeout_s=1.0))
-        elapsed = time.monotonic() - t
-    assert err.value.vehicle_id == "uav2" and "uav2" in str(err.value)
-    assert err.value.endpoint == endpoints["uav2"]
+def test_missing_vehicle(flights):
+    got = flights["missing"]
+    err, elapsed, endpoints, only = got["error"], got["elapsed_s"], got["endpoints"], got["only"]
+    assert isinstance(err, VehicleNotFoundError), err
+    assert err.vehicle_id == "uav2" and "uav2" in str(err)
+    assert err.endpoint == endpoints["uav2"]
     assert 1.0 <= elapsed < 2.0
     assert only.commands == []  # nothing was armed, so nothing to hold
 
 
-def test_denied_arm_names_vehicle_and_command():
-    streams = make_streams(1)
-    port = BASE_PORT + 40
-    with fleet(FakeVehicle(port, 7, deny_arm=True)):
-        with pytest.raises(CommandFailedError) as err:
-            stream_swarm(streams, {"uav1": f"udpin://127.0.0.1:{port}"},
-                         options=StreamOptions(separation_m=1.0, start_stream_s=1.1))
-    assert err.value.vehicle_id == "uav1"
-    assert "ARM" in err.value.command and err.value.result == "DENIED"
+def test_denied_arm_names_vehicle_and_command(flights):
+    err = flights["denied_arm"]["error"]
+    assert isinstance(err, CommandFailedError), err
+    assert err.vehicle_id == "uav1"
+    assert "ARM" in err.command and err.result == "DENIED"
 
 
 def test_jitter_three_vehicles():
@@ -378,59 +501,34 @@ print(late[min(len(late) - 1, int(0.99 * len(late)))] * 1e3)
 """
 
 
-def test_offboard_retried_until_accepted():
+def test_offboard_retried_until_accepted(flights):
     """Arming after only 0.5 s of setpoints: OFFBOARD is TEMPORARILY_REJECTED, then retried."""
-    streams = make_streams(1)
-    port = BASE_PORT + 80
-    with fleet(FakeVehicle(port, 1)) as (fake,):
-        report = stream_swarm(streams, {"uav1": f"udpin://127.0.0.1:{port}"},
-                              options=StreamOptions(separation_m=1.0, start_stream_s=0.5))
+    report, fake = flights["offboard_retried"]["report"], flights["offboard_retried"]["fake"]
     assert report.completed
     offboard = [c for c in report.vehicles["uav1"].commands if "OFFBOARD" in c["command"]]
     assert offboard[0]["result"] == "ACCEPTED" and offboard[0]["attempts"] > 1
     assert len(fake.mode_commands(6)) == offboard[0]["attempts"]
 
 
-def test_ctrl_c_holds_all_and_reports():
-    streams = make_streams(2)
-    port = BASE_PORT + 90
-    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
-    seen = []
-
-    def monitor(snapshot):
-        seen.append(snapshot)
-        if snapshot["phase"] == "stream" and snapshot["sample"] > 10:
-            raise KeyboardInterrupt
-
-    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2)) as fakes:
-        report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=1.0),
-                              monitor=monitor)
-        time.sleep(0.1)
+def test_ctrl_c_holds_all_and_reports(flights):
+    got = flights["ctrl_c"]
+    report, fakes, seen = got["report"], got["fakes"], got["seen"]
     assert report.aborted and report.abort_reason.reason == "interrupted"
     assert all(fake.mode_commands(4, 3) for fake in fakes)
     assert {"discover", "start", "stream"} <= {s["phase"] for s in seen}
     assert set(seen[-1]["vehicles"]) == {"uav1", "uav2"}
 
 
-def test_separation_abort():
+def test_separation_abort(flights):
     """Vehicles 4 m apart flown with d = 5 m: the telemetry separation aborts the flight."""
-    streams = make_streams(2)
-    port = BASE_PORT + 100
-    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
-    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2)):
-        report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=5.0))
+    report = flights["separation"]["report"]
     assert report.aborted and report.abort_reason.reason == "separation"
     assert report.min_separation_pair == ("uav1", "uav2")
     assert report.min_separation_m == pytest.approx(4.0, abs=0.1)
 
 
-def test_signing():
-    key = bytes(range(32))
-    streams = make_streams(1)
-    port = BASE_PORT + 60
-    with fleet(FakeVehicle(port, 1, signing_key=key)) as (fake,):
-        report = stream_swarm(streams, {"uav1": f"udpin://127.0.0.1:{port}"}, signing_key=key,
-                              options=StreamOptions(separation_m=1.0))
+def test_signing(flights):
+    report, fake = flights["signing"]["report"], flights["signing"]["fake"]
     assert report.completed
     assert fake.setpoints and all(m.get_signed() for _, m in fake.setpoints)
 
@@ -455,16 +553,10 @@ def test_endpoint_translation(given, want):
     assert pymavlink_url(given) == want
 
 
-def test_ardupilot_guided_sequence(tmp_path):
+def test_ardupilot_guided_sequence(flights):
     """ArduPilot: GUIDED (custom mode 4), arm, takeoff, stream, then LOITER (5) to hold."""
-    streams = make_streams(2)
-    port = BASE_PORT + 90
-    endpoints = {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
-    with fleet(FakeVehicle(port, 1, ardupilot=True), FakeVehicle(port + 1, 2, ardupilot=True)) \
-            as fakes:
-        report = stream_swarm(streams, endpoints, autopilot=Autopilot.ARDUPILOT,
-                              options=StreamOptions(separation_m=1.0))
-        time.sleep(0.1)
+    got = flights["ardupilot"]
+    streams, report, fakes = got["streams"], got["report"], got["fakes"]
     assert report.completed and not report.aborted, report.abort_reason
     for fake in fakes:
         kinds = [(int(m.command), int(m.param2)) for _, m in fake.commands]
