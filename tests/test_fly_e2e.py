@@ -6,16 +6,13 @@ import json
 import os
 import re
 import shutil
-import time
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import yaml
+from concurrently import Concurrent
 from test_pipeline import dcaswarm
 
 from dcaswarm.delivery import validated_streams
@@ -75,22 +72,6 @@ def fly(out: Path, port: int, **kw):
                     simulate=True, base_port=port, **kw), result, streams
 
 
-@dataclass
-class Flight:
-    """One flight flown by :func:`flights`: what it returned or raised, where, how long."""
-
-    out: Path
-    value: Any = None
-    error: BaseException | None = None
-    elapsed_s: float = 0.0
-
-    def result(self) -> Any:
-        """The flight's return value; its exception re-raised here, in the test."""
-        if self.error is not None:
-            raise self.error
-        return self.value
-
-
 def _missing_vehicle(out: Path, port: int) -> BaseException | None:
     """fly_plan to a layout nobody listens on (no simulated swarm): what it raised."""
     result = PlanResult.load(out)
@@ -126,19 +107,24 @@ def _unsigned_then_signed(out: Path, port: int) -> dict[str, Any]:
 
 
 @pytest.fixture(scope="module")
-def flights(paper5: Path, demo: Path, tmp_path_factory) -> dict[str, Flight]:
+def outs(paper5: Path, demo: Path, tmp_path_factory) -> dict[str, Path]:
+    """Each flight's output folder: paper5's own, the CLI's new one, or a copy of demo's."""
+    tmp = tmp_path_factory.mktemp("flights")
+    copies = {name: Path(shutil.copytree(demo, tmp / name))
+              for name in ("killed", "lossy", "missing", "signing")}
+    return {"paper5": paper5, "cli": tmp / "cli" / "demo", **copies}
+
+
+@pytest.fixture(scope="module")
+def flights(outs: dict[str, Path]) -> Concurrent:
     """Every real-time flight of this module, flown at the same time.
 
-    Each flight has its own UDP ports and output folder (a copy of the planned and validated
-    mission), so they do not interfere; they spend their time waiting for setpoint ticks and
-    physics steps (a few % of a core each), so flying them together takes about as long as
-    the longest one instead of the sum of all.
+    Each flight has its own UDP ports and output folder (:func:`outs`), so they do not
+    interfere; they spend their time waiting for setpoint ticks and physics steps (a few % of
+    a core each), so flying them together takes about as long as the longest one instead of
+    the sum of all. ``flights[name]`` is what the flight returned (its error is raised there,
+    in its test).
     """
-    tmp = tmp_path_factory.mktemp("flights")
-
-    def copy(name: str) -> Path:
-        return Path(shutil.copytree(demo, tmp / name))
-
     # The kill comes well after the vehicles' closest approach (stream t ≈ 5 s; the stream
     # starts 8–11 s into the simulation, after the climb) and before the stream ends (19 s):
     # killed at that approach (12 s did), the dead vehicle's frozen position could trip the
@@ -146,39 +132,22 @@ def flights(paper5: Path, demo: Path, tmp_path_factory) -> dict[str, Flight]:
     killed = Faults(per_vehicle={2: VehicleFaults(kill_at_s=KILL_AT_S)})
     lossy = VehicleFaults(drop_in=0.2, drop_out=0.2)
     lossy_faults = Faults(seed=3, per_vehicle={i: lossy for i in range(1, 4)})
-    cli_out = tmp / "cli" / "demo"
-    jobs: dict[str, tuple[Path, Callable[[Path], Any]]] = {
-        "paper5": (paper5, lambda out: fly(out, PORTS["paper5"])),
-        "cli": (cli_out, lambda out: dcaswarm(
-            "fly", "missions/demo_3.yaml", "-o", str(out), "--sim",
-            "--sim-base-port", str(PORTS["cli"]), cwd=ROOT)),
-        "killed": (copy("killed"), lambda out: fly(out, PORTS["killed"],
-                                                   sim_options={"faults": killed})),
-        "lossy": (copy("lossy"), lambda out: fly(out, PORTS["lossy"],
-                                                 sim_options={"faults": lossy_faults})),
-        "missing": (copy("missing"), lambda out: _missing_vehicle(out, PORTS["missing"])),
-        "signing": (copy("signing"), lambda out: _unsigned_then_signed(out, PORTS["signing"])),
-    }
-
-    def run(out: Path, job: Callable[[Path], Any]) -> Flight:
-        flight, t0 = Flight(out), time.monotonic()
-        try:
-            flight.value = job(out)
-        except Exception as err:  # noqa: BLE001 - re-raised by Flight.result() in its test
-            flight.error = err
-        flight.elapsed_s = time.monotonic() - t0
-        return flight
-
-    with ThreadPoolExecutor(len(jobs), thread_name_prefix="flight") as pool:
-        futures = {name: pool.submit(run, out, job) for name, (out, job) in jobs.items()}
-        return {name: f.result() for name, f in futures.items()}
+    return Concurrent({
+        "paper5": lambda: fly(outs["paper5"], PORTS["paper5"]),
+        "cli": lambda: dcaswarm(
+            "fly", "missions/demo_3.yaml", "-o", str(outs["cli"]), "--sim",
+            "--sim-base-port", str(PORTS["cli"]), cwd=ROOT),
+        "killed": lambda: fly(outs["killed"], PORTS["killed"], sim_options={"faults": killed}),
+        "lossy": lambda: fly(outs["lossy"], PORTS["lossy"], sim_options={"faults": lossy_faults}),
+        "missing": lambda: _missing_vehicle(outs["missing"], PORTS["missing"]),
+        "signing": lambda: _unsigned_then_signed(outs["signing"], PORTS["signing"]),
+    })
 
 
-def test_paper5_flies_end_to_end(flights) -> None:
-    flight = flights["paper5"]
-    report, result, streams = flight.result()
+def test_paper5_flies_end_to_end(flights, outs) -> None:
+    report, result, streams = flights["paper5"]
     assert report.completed and not report.aborted
-    doc = json.loads((flight.out / "flight.json").read_text())
+    doc = json.loads((outs["paper5"] / "flight.json").read_text())
     assert doc["format"] == "dcaswarm-flight/1" and doc["completed"] is True
     d = result.scenario.separation_m
     assert doc["min_separation"]["m"] >= d  # telemetry separation never below d
@@ -194,25 +163,23 @@ def test_paper5_flies_end_to_end(flights) -> None:
     assert doc["send_jitter_ms"]["p50"] is not None
 
 
-def test_cli_fly_demo_on_simulated_vehicles(flights) -> None:
-    flight = flights["cli"]
-    proc = flight.result()
+def test_cli_fly_demo_on_simulated_vehicles(flights, outs) -> None:
+    proc = flights["cli"]
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    out = flight.out
+    out = outs["cli"]
     doc = json.loads((out / "flight.json").read_text())
     assert doc["completed"] and not doc["aborted"]
     assert (out / "manifest.json").exists() and (out / "missions" / "uav1.plan").exists()
 
 
-def test_killed_vehicle_aborts_all_to_hold(flights) -> None:
-    flight = flights["killed"]
-    report, _, _ = flight.result()
+def test_killed_vehicle_aborts_all_to_hold(flights, outs) -> None:
+    report, _, _ = flights["killed"]
     assert report.aborted and report.abort_reason is not None
     assert report.abort_reason.vehicle == "uav2"
     assert "heartbeat" in report.abort_reason.reason
     # killed while streaming: the kill comes after the start, not during the climb
     assert report.stream_start_t_s is not None and report.stream_start_t_s < KILL_AT_S
-    doc = json.loads((flight.out / "flight.json").read_text())
+    doc = json.loads((outs["killed"] / "flight.json").read_text())
     assert doc["abort_reason"]["vehicle"] == "uav2"
     # Every live vehicle was commanded to hold (PX4 AUTO.LOITER) after the abort.
     for vid, v in report.vehicles.items():
@@ -220,11 +187,11 @@ def test_killed_vehicle_aborts_all_to_hold(flights) -> None:
             continue
         holds = [c for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE(AUTO.LOITER)"]
         assert holds and holds[0]["t_s"] - report.abort_reason.t_s < 2.0, (vid, v.commands)
-    assert flight.elapsed_s < 120
+    assert flights.elapsed_s("killed") < 120
 
 
 def test_lossy_links_still_fly_and_loss_is_reported(flights) -> None:
-    report, _, _ = flights["lossy"].result()
+    report, _, _ = flights["lossy"]
     assert report.completed and not report.aborted, report.abort_reason
     lost = sum(v.seq_lost for v in report.vehicles.values())
     seen = sum(v.seq_received for v in report.vehicles.values())
@@ -232,13 +199,13 @@ def test_lossy_links_still_fly_and_loss_is_reported(flights) -> None:
 
 
 def test_missing_vehicle_at_start_fails_naming_it(flights) -> None:
-    err = flights["missing"].result()
+    err = flights["missing"]
     assert isinstance(err, BridgeError), err
     assert re.search("uav1", str(err))
 
 
 def test_signing_unsigned_ignored_signed_flies(flights) -> None:
-    got = flights["signing"].result()
+    got = flights["signing"]
     assert isinstance(got["unsigned_error"], BridgeError), got["unsigned_error"]
     stats = got["stats_after_unsigned"]
     assert all(s["rejected_unsigned"] > 0 for s in stats)

@@ -11,18 +11,19 @@ records every SET_POSITION_TARGET_LOCAL_NED and COMMAND_LONG it receives.
 
 from __future__ import annotations
 
+import functools
 import json
 import select
 import subprocess
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 import pytest
+from concurrently import Concurrent
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -313,30 +314,17 @@ FLIGHTS = {"flight": _flight, "heartbeat_loss": _heartbeat_loss, "tracking": _tr
            "separation": _separation, "signing": _signing, "ardupilot": _ardupilot}
 
 
-class Flights:
-    """What each flight of :data:`FLIGHTS` returned; ``flights[name]`` re-raises its error."""
-
-    def __init__(self, futures: dict) -> None:
-        self._futures = futures
-
-    def __getitem__(self, name: str) -> dict:
-        return self._futures[name].result()
-
-
 @pytest.fixture(scope="module")
-def flights(tmp_path_factory) -> Flights:
+def flights(tmp_path_factory) -> Concurrent:
     """Every flight of :data:`FLIGHTS`, flown at the same time (each on its own ports).
 
-    They spend their time waiting for the next tick or datagram, so flying them together takes
-    about as long as the longest one instead of the sum. The jitter test flies on its own.
+    ``flights[name]`` is what the flight returned (its error is raised there, in its test).
+    The jitter test flies on its own.
     """
     tmp = tmp_path_factory.mktemp("flights")
-    futures = {}
-    with ThreadPoolExecutor(len(FLIGHTS), thread_name_prefix="stream-test") as pool:
-        for name, job in FLIGHTS.items():
-            (tmp / name).mkdir()
-            futures[name] = pool.submit(job, tmp / name)
-    return Flights(futures)
+    for name in FLIGHTS:
+        (tmp / name).mkdir()
+    return Concurrent({name: functools.partial(job, tmp / name) for name, job in FLIGHTS.items()})
 
 
 @pytest.fixture(scope="module")
