@@ -1,4 +1,8 @@
-"""The simulated MAVLink vehicles over real UDP on 127.0.0.1 (ports 16540+, not the defaults)."""
+"""The simulated MAVLink vehicles over real UDP on 127.0.0.1 (ports 16540+, not the defaults).
+
+The real-time tests run at the same time (fixture ``bodies``), each on its own block of ports:
+clients ``P + i``, vehicles ``P + 40 + i`` for P = 16540, 16600, 16650, … 16950.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from concurrently import Concurrent
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as m2
 
@@ -84,7 +89,7 @@ def test_custom_mode_encoding():
     assert decode_px4_custom_mode(px4_custom_mode(4, 3)) == (4, 3)
 
 
-def test_heartbeats_from_two_vehicles_on_px4_sitl_ports():
+def _heartbeats_from_two_vehicles_on_px4_sitl_ports():
     with SimSwarm(2, base_port=16540) as swarm:
         conns = [client(16540), client(16541)]
         try:
@@ -108,10 +113,10 @@ def test_heartbeats_from_two_vehicles_on_px4_sitl_ports():
         assert swarm.stats()[0]["mode"] == "AUTO.LOITER"
 
 
-def test_arm_offboard_track_and_hold_on_setpoint_loss():
+def _arm_offboard_track_and_hold_on_setpoint_loss():
     target_ned = (5.0, 0.0, -3.0)
-    with SimSwarm(1, base_port=16545) as swarm:
-        conn = client(16545)
+    with SimSwarm(1, base_port=16600) as swarm:
+        conn = client(16600)
         try:
             assert wait_for(conn, "HEARTBEAT", 3.0) is not None
             ack = command(conn, m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
@@ -166,7 +171,7 @@ def _upload(conn, items: list[tuple], skip_first_request: bool = False) -> int:
     raise AssertionError("no MISSION_ACK")
 
 
-def test_mission_upload_download_round_trip_and_clear():
+def _mission_upload_download_round_trip_and_clear():
     items = [
         (0, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m2.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0,
          473977420, 85455940, 5.0),
@@ -175,8 +180,8 @@ def test_mission_upload_download_round_trip_and_clear():
         (2, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m2.MAV_CMD_NAV_LAND, 0.0, 0.0,
          473978420, 85456940, 0.0),
     ]
-    with SimSwarm(1, base_port=16550) as swarm:
-        conn = client(16550)
+    with SimSwarm(1, base_port=16650) as swarm:
+        conn = client(16650)
         try:
             assert wait_for(conn, "HEARTBEAT", 3.0) is not None
             assert _upload(conn, items, skip_first_request=True) == m2.MAV_MISSION_ACCEPTED
@@ -201,11 +206,11 @@ def test_mission_upload_download_round_trip_and_clear():
             conn.close()
 
 
-def test_fault_drop_and_kill():
+def _fault_drop_and_kill():
     faults = Faults(seed=3, per_vehicle={1: VehicleFaults(kill_at_s=2.5),
                                          2: VehicleFaults(drop_out=1.0)})
-    with SimSwarm(2, base_port=16555, faults=faults) as swarm:
-        c1, c2 = client(16555), client(16556)
+    with SimSwarm(2, base_port=16700, faults=faults) as swarm:
+        c1, c2 = client(16700), client(16701)
         try:
             early1 = [m for m in drain(c1, 2.0, 1) if m.get_type() == "HEARTBEAT"]
             early2 = drain(c2, 0.1, 2)
@@ -236,7 +241,7 @@ def test_fault_state_is_seeded_and_validated():
         Faults(per_vehicle={3: VehicleFaults()}).validate(2)
 
 
-def test_signing_rejects_unsigned_and_accepts_signed(tmp_path):
+def _signing_rejects_unsigned_and_accepts_signed(tmp_path):
     key = bytes(range(32))
     key_file = tmp_path / "swarm.key"
     key_file.write_text(key.hex() + "\n")
@@ -247,8 +252,8 @@ def test_signing_rejects_unsigned_and_accepts_signed(tmp_path):
     bad.write_text("1234")
     with pytest.raises(SwarmConfigError):
         load_signing_key(bad)
-    with SimSwarm(1, base_port=16565, signing_key=key_file) as swarm:
-        conn = client(16565)
+    with SimSwarm(1, base_port=16750, signing_key=key_file) as swarm:
+        conn = client(16750)
         try:
             assert wait_for(conn, "HEARTBEAT", 3.0) is not None
             assert command(conn, m2.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout=1.0) is None
@@ -259,7 +264,7 @@ def test_signing_rejects_unsigned_and_accepts_signed(tmp_path):
             assert st["setpoints_received"] == 0
         finally:
             conn.close()
-        wrong = client(16565)
+        wrong = client(16750)
         try:
             wrong.setup_signing(bytes(32), sign_outgoing=True,
                                 allow_unsigned_callback=lambda *_: True)  # reads ours
@@ -272,7 +277,7 @@ def test_signing_rejects_unsigned_and_accepts_signed(tmp_path):
             assert not st["armed"] and st["rejected_unsigned"] == before + 1
         finally:
             wrong.close()
-        signed = client(16565)
+        signed = client(16750)
         try:
             signed.setup_signing(key, sign_outgoing=True)
             assert wait_for(signed, "HEARTBEAT", 3.0) is not None  # the vehicle signs too
@@ -283,30 +288,30 @@ def test_signing_rejects_unsigned_and_accepts_signed(tmp_path):
             signed.close()
 
 
-def test_config_errors_and_clean_stop():
+def _config_errors_and_clean_stop():
     with pytest.raises(SwarmConfigError):
         SimSwarm(2, starts_enu=[[0, 0, 0]])
     with pytest.raises(SwarmConfigError):
         SimSwarm(0)
-    swarm = SimSwarm(1, base_port=16570).start()
+    swarm = SimSwarm(1, base_port=16800).start()
     try:
         with pytest.raises(SwarmConfigError):
-            SimSwarm(1, base_port=16570).start()  # port taken
+            SimSwarm(1, base_port=16800).start()  # port taken
     finally:
         swarm.stop()
     assert not swarm.running
     swarm.stop()  # idempotent
 
 
-def test_mavsdk_discovers_a_simulated_vehicle():
+def _mavsdk_discovers_a_simulated_vehicle():
     mavsdk = pytest.importorskip("mavsdk")
     from mavsdk.plugins.telemetry.telemetry import Telemetry
 
-    with SimSwarm(1, base_port=16560):
+    with SimSwarm(1, base_port=16850):
         sdk = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(
             mavsdk.ComponentType.GROUND_STATION))
         try:
-            assert sdk.add_any_connection("udpin://0.0.0.0:16560") == \
+            assert sdk.add_any_connection("udpin://0.0.0.0:16850") == \
                 mavsdk.ConnectionResult.SUCCESS
             system = sdk.first_autopilot(5.0)
             assert system is not None and system.is_connected()
@@ -322,7 +327,7 @@ def test_mavsdk_discovers_a_simulated_vehicle():
             sdk.destroy()
 
 
-def test_takeoff_then_mission_flown_at_five_times_real_time():
+def _takeoff_then_mission_flown_at_five_times_real_time():
     import pymap3d
 
     lat0, lon0, alt0 = DEFAULT_HOME
@@ -332,8 +337,8 @@ def test_takeoff_then_mission_flown_at_five_times_real_time():
         (0, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m2.MAV_CMD_NAV_WAYPOINT, 0.0, 0.3, x, y, 2.0),
         (1, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m2.MAV_CMD_NAV_LAND, 0.0, 0.0, x, y, 0.0),
     ]
-    with SimSwarm(1, base_port=16575, speed_factor=5.0) as swarm:
-        conn = client(16575)
+    with SimSwarm(1, base_port=16900, speed_factor=5.0) as swarm:
+        conn = client(16900)
         try:
             assert wait_for(conn, "HEARTBEAT", 2.0) is not None
             assert _upload(conn, items) == m2.MAV_MISSION_ACCEPTED
@@ -357,9 +362,62 @@ def test_takeoff_then_mission_flown_at_five_times_real_time():
             conn.close()
 
 
+@pytest.fixture(scope="module")
+def bodies(tmp_path_factory) -> Concurrent:
+    """The real-time test bodies above, run at the same time (each on its own ports).
+
+    Each test below takes its own body's outcome: the body's assertion error is raised there.
+    (``run_swarm_until_interrupted`` installs signal handlers, so its test runs on the main
+    thread, after these.)
+    """
+    tmp = tmp_path_factory.mktemp("signing")
+    return Concurrent({
+        "heartbeats": _heartbeats_from_two_vehicles_on_px4_sitl_ports,
+        "offboard": _arm_offboard_track_and_hold_on_setpoint_loss,
+        "mission": _mission_upload_download_round_trip_and_clear,
+        "faults": _fault_drop_and_kill,
+        "signing": lambda: _signing_rejects_unsigned_and_accepts_signed(tmp),
+        "config": _config_errors_and_clean_stop,
+        "mavsdk": _mavsdk_discovers_a_simulated_vehicle,
+        "takeoff": _takeoff_then_mission_flown_at_five_times_real_time,
+    })
+
+
+def test_heartbeats_from_two_vehicles_on_px4_sitl_ports(bodies):
+    bodies["heartbeats"]
+
+
+def test_arm_offboard_track_and_hold_on_setpoint_loss(bodies):
+    bodies["offboard"]
+
+
+def test_mission_upload_download_round_trip_and_clear(bodies):
+    bodies["mission"]
+
+
+def test_fault_drop_and_kill(bodies):
+    bodies["faults"]
+
+
+def test_signing_rejects_unsigned_and_accepts_signed(bodies):
+    bodies["signing"]
+
+
+def test_config_errors_and_clean_stop(bodies):
+    bodies["config"]
+
+
+def test_mavsdk_discovers_a_simulated_vehicle(bodies):
+    bodies["mavsdk"]
+
+
+def test_takeoff_then_mission_flown_at_five_times_real_time(bodies):
+    bodies["takeoff"]
+
+
 def test_run_swarm_until_interrupted_for_a_duration():
     t0 = time.monotonic()
-    stats = run_swarm_until_interrupted(2, base_port=16585, duration_s=0.6)
+    stats = run_swarm_until_interrupted(2, base_port=16950, duration_s=0.6)
     assert 0.5 < time.monotonic() - t0 < 5.0
     assert [s["sysid"] for s in stats] == [1, 2]
     assert all(s["messages_out"] > 0 for s in stats)
