@@ -128,6 +128,6 @@ def test_upload_to_mavsdk_autopilots(demo_run: Path) -> None:
 def test_upload_to_missing_vehicle_fails_naming_it(demo_run: Path) -> None:
     (port,) = free_ports(1)
     proc = dcaswarm("upload", str(demo_run), f"--vehicle=uav2=udpin://127.0.0.1:{port}",
-                    "--timeout", "5")
+                    "--timeout", "2")
     assert proc.returncode == 1
     assert "uav2" in proc.stdout

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -109,17 +110,20 @@ def test_cli_validate_exit_codes(tmp_path, mission_plans) -> None:
     windy = dcaswarm("validate", str(folder), "--wind", "1.9", "0", "0")
     assert windy.returncode == 1
     assert json.loads((folder / "validation.json").read_text())["passed"] is False
-    # Bad input: exit 2, one line, nothing half-written.
-    for args in (
+    # Bad input: exit 2, one line, nothing half-written (the three runs at once: each is
+    # refused before it writes anything).
+    before = (folder / "validation.json").read_bytes()
+    bad = (
         ["validate", str(tmp_path / "nowhere")],
         ["validate", str(folder), "--rate", "500"],
         ["validate", str(folder), "--noise", "-1"],
-    ):
-        before = (folder / "validation.json").read_bytes()
-        proc = dcaswarm(*args)
+    )
+    with ThreadPoolExecutor(len(bad)) as pool:
+        procs = list(pool.map(lambda args: dcaswarm(*args), bad))
+    for args, proc in zip(bad, procs, strict=True):
         assert proc.returncode == 2, (args, proc.stdout, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
-        assert (folder / "validation.json").read_bytes() == before
+    assert (folder / "validation.json").read_bytes() == before
 
 
 def test_monte_carlo_is_reproducible(mission_plans, tmp_path) -> None:
@@ -161,10 +165,15 @@ def test_cli_sim_vehicles_runs_and_stops(tmp_path) -> None:
 
 
 def test_cli_micp_and_disturbed_validation_examples(mission_plans, tmp_path) -> None:
-    """The README's MICP and Monte Carlo command lines, on the quick mission."""
+    """The README's MICP and Monte Carlo command lines, on the quick mission.
+
+    SCIP finds demo_3's first incumbent in ~2 s but needs ~40 s to prove it optimal; 15 s
+    is enough for a feasible plan ending at the time limit (optimal MICP solves are
+    tested in test_micp.py).
+    """
     root = Path(__file__).parents[1]
     out = tmp_path / "micp"
-    proc = dcaswarm("plan", "missions/demo_3.yaml", "--method", "micp", "--time-limit", "120",
+    proc = dcaswarm("plan", "missions/demo_3.yaml", "--method", "micp", "--time-limit", "15",
                     "-o", str(out), cwd=root)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     doc = json.loads((out / "plan.json").read_text())

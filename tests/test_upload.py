@@ -208,7 +208,7 @@ def test_total_loss_fails_cleanly_and_bounded(peers):
         peers(31, f"udpout://127.0.0.1:{relay_port}")
         t0 = time.monotonic()
         res = upload_missions_sync(missions, {"uav7": f"udpin://127.0.0.1:{up}"},
-                                   timeout_s=20, discovery_timeout_s=4)
+                                   timeout_s=20, discovery_timeout_s=2)
         elapsed = time.monotonic() - t0
     r = res["uav7"]
     assert not r.ok and r.items_sent == 0 and r.items_verified == 0
@@ -226,8 +226,9 @@ def test_uplink_loss_after_discovery_is_an_upload_timeout(peers):
         # to_client = uploader → vehicle here (the vehicle is the relay's client)
         peer = peers(32, f"udpout://127.0.0.1:{relay_port}")
         t0 = time.monotonic()
+        # MAVSDK gives up on a transfer after ~3 s: one attempt, then the deadline
         res = upload_missions_sync(missions, {"uav8": f"udpin://127.0.0.1:{up}"},
-                                   timeout_s=9, discovery_timeout_s=5, transfer_timeout_s=5)
+                                   timeout_s=5, discovery_timeout_s=3, transfer_timeout_s=3.5)
         elapsed = time.monotonic() - t0
     r = res["uav8"]
     assert not r.ok, r
