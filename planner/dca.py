@@ -26,7 +26,7 @@ import numpy as np
 from planner.cuts import CutSet, Linearisation, straight_line_state
 from planner.dynamics import objective_terms
 from planner.errors import SolverError
-from planner.lazy import PairScreen, Screened, merge
+from planner.lazy import CUT_MARGIN_FRACTION, PairScreen, Screened, merge
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import CutPolicy, Intersample, PairSelection, Scenario
 from planner.subproblem import Subproblem, SubproblemStatus, make_subproblem
@@ -93,7 +93,8 @@ class _ScreenedPairs:
         self.scenario = scenario
         self.intersample = intersample
         self.screen = PairScreen(
-            scenario, intersample, margin_m=scenario.separation_m, all_pairs=not lazy
+            scenario, intersample, margin_m=scenario.separation_m, all_pairs=not lazy,
+            cut_margin_m=CUT_MARGIN_FRACTION * scenario.separation_m,
         )
         self.resolves = 0
         self.max_active = 0

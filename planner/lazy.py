@@ -17,6 +17,14 @@ vehicle i between x̂ and x on the step, the cut value obeys
 
 so a row with ``LB_r(x̂) − E_i − E_j ≥ d`` is met without computing its linearisation; only
 the remaining rows are linearised at x̂ and evaluated exactly.
+
+Two distances define the rows. The *bank* margin (``margin_m``, d in the DCA) says which
+pair-steps are close enough to record their closest-approach times; together with the bank it
+fixes the full problem, so it is kept as it was. The *cut* margin (``cut_margin_m``, smaller)
+says which of them start in the subproblem; close pair-steps left out are checked after the
+solve at σ* and at every banked time, like any other omitted row. The KKT fill grows much faster
+than the row count, so starting lean and re-solving now and then is cheaper: on the 15-UAV
+circle swap, ``0.2·d`` takes 3× less solver time than ``d`` for the same iterates.
 """
 
 from __future__ import annotations
@@ -31,6 +39,10 @@ from planner.trajectory import PairSteps, closest_on_rows, distance_lower_bound
 
 #: Cut value shortfall [m] tolerated before a row counts as violated (solver accuracy).
 VIOLATION_TOL_M = 1e-7
+#: Cut margin of lazy subproblems as a fraction of d (see the module docstring). Measured on the
+#: 15-UAV scaling scenarios (solver CPU time, margin 1.0 / 0.5 / 0.2 / 0 · d): circle swap
+#: 11.3 / 5.0 / 3.6 / 7.1 s, random box 2.1 / 1.8 / 1.8 / 4.1 s; at 0 most iterations re-solve.
+CUT_MARGIN_FRACTION = 0.2
 
 
 @dataclass(frozen=True)
@@ -57,24 +69,38 @@ class PairScreen:
     Args:
         scenario: the problem.
         intersample: cuts between plan points, or at plan points only.
-        margin_m: a pair-step is *close* when its distance at x̂ is below ``d + margin_m``.
+        margin_m: a pair-step is *close* when its distance at x̂ is below ``d + margin_m``;
+            close pair-steps bank their closest-approach times.
         all_pairs: cut every pair-step (far ones at their σ* only) instead of the close ones.
+        cut_margin_m: close pair-steps below ``d + cut_margin_m`` start in the subproblem, the
+            rest only when :meth:`violated` finds them (default ``margin_m``; ≤ ``margin_m``;
+            ignored with ``all_pairs``).
     """
 
     #: Cap on the cut times banked per pair-step.
     MAX_SAMPLES_PER_STEP = 24
 
     def __init__(
-        self, scenario: Scenario, intersample: bool, margin_m: float, all_pairs: bool = False
+        self,
+        scenario: Scenario,
+        intersample: bool,
+        margin_m: float,
+        all_pairs: bool = False,
+        cut_margin_m: float | None = None,
     ) -> None:
         self.scenario = scenario
         self.intersample = intersample
         self.margin_m = float(margin_m)
+        self.cut_margin_m = self.margin_m if cut_margin_m is None else float(cut_margin_m)
+        if self.cut_margin_m > self.margin_m:
+            raise ValueError("cut_margin_m must not exceed margin_m")
         self.all_pairs = all_pairs
         self.full = CutSet.full_rows(scenario, intersample)
         self._probe = CutSet(scenario, intersample, PairSteps(*(np.zeros(0, int),) * 3))
         self._bank: dict[int, list[float]] = {}
         self._min_gap_s = scenario.horizon.dt_s / 64.0
+        self._band = np.zeros(0, dtype=np.int64)
+        """Sorted keys of the close pair-steps left out of the subproblem at the last x̂."""
 
     def _lower_bound(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
         """(Q,) lower bounds on every full row's distance at (p, v, f) [m]."""
@@ -95,30 +121,45 @@ class PairScreen:
         n, steps = self.scenario.n_vehicles, self.scenario.horizon.steps
         return (rows.i * n + rows.j) * steps + rows.k
 
-    def bank(self, rows: PairSteps, sigma: np.ndarray) -> Screened:
-        """Record ``sigma`` for close ``rows`` and expand each into its banked cut times."""
+    def _times(self, key: int, k: int, s: float, record: bool) -> list[float]:
+        """Cut times of pair-step ``key`` (on step ``k``) with current σ* ``s`` [s].
+
+        With ``record`` the bank first keeps ``s`` (if distinct and not full); without, the
+        bank is only read (the expansion :meth:`bank` gave or would give for this ``s``).
+        """
+        times = self._bank.get(key)
+        if times is None:
+            times = [0.0] if k > 0 else []
+            if record:
+                self._bank[key] = times
+        distinct = all(abs(s - t) > self._min_gap_s for t in times)
+        if record and distinct and len(times) < self.MAX_SAMPLES_PER_STEP:
+            times.append(s)
+        # The current σ* is always cut, banked or not: at a fixed point that is the cut
+        # at the exact minimiser, which makes the limit safe at every instant.
+        return times if s in times else [*times, s]
+
+    def bank(
+        self, rows: PairSteps, sigma: np.ndarray, record: bool = True
+    ) -> tuple[Screened, np.ndarray]:
+        """Record ``sigma`` for close ``rows`` and expand each into its banked cut times.
+
+        Returns:
+            ``(screened, owner)``: the expanded rows and, for each, the index (into ``rows``)
+            of the pair-step it came from. ``record=False`` only expands.
+        """
         if not self.intersample:
-            return Screened(rows, sigma)
-        out_i, out_j, out_k, out_s = [], [], [], []
-        for q, key in enumerate(self._key(rows).tolist()):
-            times = self._bank.get(key)
-            if times is None:
-                times = self._bank[key] = [0.0] if rows.k[q] > 0 else []
-            s = float(sigma[q])
-            distinct = all(abs(s - t) > self._min_gap_s for t in times)
-            if distinct and len(times) < self.MAX_SAMPLES_PER_STEP:
-                times.append(s)
-            # The current σ* is always cut, banked or not: at a fixed point that is the cut
-            # at the exact minimiser, which makes the limit safe at every instant.
-            cut = times if s in times else [*times, s]
-            out_i += [rows.i[q]] * len(cut)
-            out_j += [rows.j[q]] * len(cut)
-            out_k += [rows.k[q]] * len(cut)
+            return Screened(rows, sigma), np.arange(len(rows))
+        out_s: list[float] = []
+        counts = np.empty(len(rows), dtype=np.intp)
+        for q, (key, k, s) in enumerate(
+            zip(self._key(rows).tolist(), rows.k.tolist(), sigma.tolist(), strict=True)
+        ):
+            cut = self._times(key, k, s, record)
+            counts[q] = len(cut)
             out_s += cut
-        as_int = lambda x: np.asarray(x, dtype=np.intp)  # noqa: E731
-        return Screened(
-            PairSteps(as_int(out_i), as_int(out_j), as_int(out_k)), np.asarray(out_s, float)
-        )
+        owner = np.repeat(np.arange(len(rows)), counts)
+        return Screened(rows.subset(owner), np.asarray(out_s, float)), owner
 
     def select(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> Screened:
         """The cut rows at the linearisation point (p, v, f)."""
@@ -129,10 +170,14 @@ class PairScreen:
             candidates = self.full.subset(self._lower_bound(p, v, f) < limit)
         sigma, dist = self._exact(candidates, p, v, f)
         close = dist < limit
-        chosen = self.bank(candidates.subset(close), sigma[close])
         if self.all_pairs:
-            chosen = merge(chosen, Screened(candidates.subset(~close), sigma[~close]))
-        return chosen
+            chosen, _ = self.bank(candidates.subset(close), sigma[close])
+            return merge(chosen, Screened(candidates.subset(~close), sigma[~close]))
+        start = dist < limit - self.margin_m + self.cut_margin_m
+        band = close & ~start
+        self.bank(candidates.subset(band), sigma[band])  # record only; cut if violated
+        self._band = np.sort(self._key(candidates.subset(band)))
+        return self.bank(candidates.subset(start), sigma[start])[0]
 
     def violated(
         self,
@@ -159,10 +204,18 @@ class PairScreen:
         if not len(rows):
             return Screened(rows, np.zeros(0))
         sigma, _ = self._exact(rows, p0, v0, f0)
-        cuts = CutSet(self.scenario, self.intersample, rows)
-        lin: Linearisation = cuts.linearise(p0, v0, f0, sigma)
-        bad = cuts.cut_values(lin, p1, v1, f1) < lin.target_m - VIOLATION_TOL_M
-        return self.bank(rows.subset(bad), sigma[bad])
+        # A close pair-step left out would have been cut at all its banked times: check them
+        # all. Any other omitted pair-step stands for its cut at σ* only.
+        in_band = np.isin(self._key(rows), self._band)
+        expanded, owner = self.bank(rows.subset(in_band), sigma[in_band], record=False)
+        owner = np.concatenate([np.flatnonzero(in_band)[owner], np.flatnonzero(~in_band)])
+        check = merge(expanded, Screened(rows.subset(~in_band), sigma[~in_band]))
+        cuts = CutSet(self.scenario, self.intersample, check.rows)
+        lin: Linearisation = cuts.linearise(p0, v0, f0, check.sigma_s)
+        failed = cuts.cut_values(lin, p1, v1, f1) < lin.target_m - VIOLATION_TOL_M
+        bad = np.zeros(len(rows), dtype=bool)
+        bad[owner[failed]] = True
+        return self.bank(rows.subset(bad), sigma[bad])[0]
 
     def _displacement(self, hat, new) -> np.ndarray:
         """Largest displacement of each vehicle between x̂ and x on each step/point [m]."""
