@@ -46,14 +46,36 @@ STATUS_MAP: dict[str, SubproblemStatus] = {
 }
 
 #: Settings applied on top of Clarabel's defaults. Presolve must be off for data updates (it
-#: would only drop rows with infinite bounds, of which there are none).
-#: QDLDL rather than Clarabel 0.11's default (faer): measured on the 15-UAV circle swap (2 cores),
-#: 13 s against 56 s for the same 42 iterations and objective; 8 s against 13 s on paper_15.
+#: would only drop rows with infinite bounds, of which there are none). Iterative refinement
+#: off: on all 43 subproblems of the 15-UAV circle swap it changed no IPM iteration count and
+#: no objective beyond 7e-10 (relative), and took 18 % of the solve time; termination is still
+#: judged on Clarabel's exact residuals. The factorisation is chosen per problem
+#: (:func:`solve_method`) unless ``direct_solve_method`` is overridden.
 DEFAULT_SETTINGS: dict[str, Any] = {
     "verbose": False,
     "presolve_enable": False,
-    "direct_solve_method": "qdldl",
+    "iterative_refinement_enable": False,
 }
+#: :func:`solve_method` picks faer (supernodal) from this many variables and cut rows on.
+#: Per IPM iteration, first subproblem of each scaling scenario (same run, 2 shared cores),
+#: qdldl / faer: circle swap 15 UAVs 21 / 52 ms, 25 UAVs 141 / 108 ms, 50 UAVs 2.8 / 0.57 s,
+#: 100 UAVs (K = 40) 14.2 / 1.8 s; random box 25 UAVs 26 / 61 ms, 50 UAVs 0.39 / 0.32 s,
+#: 100 UAVs 2.1 / 0.58 s; continuous-safe circle swap 25 UAVs 94 / 199 ms.
+FAER_MIN_VARIABLES = 15_000
+FAER_MIN_CUT_ROWS = 2_000
+
+
+def solve_method(cuts: CutSet) -> str:
+    """Clarabel ``direct_solve_method`` for a subproblem with these cut rows.
+
+    QDLDL (simplicial) is several times faster while the KKT factor is small; once many cut
+    rows couple many vehicles per step the factor has large dense fronts, which faer's
+    supernodal factorisation handles up to 8× faster (see :data:`FAER_MIN_VARIABLES`).
+    """
+    sc = cuts.scenario
+    n_x = 11 * sc.n_vehicles * sc.horizon.steps + len(cuts)
+    big = n_x >= FAER_MIN_VARIABLES and len(cuts) >= FAER_MIN_CUT_ROWS
+    return "faer" if big else "qdldl"
 
 
 def _csc(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> tuple[sp.csc_matrix,
@@ -278,7 +300,9 @@ class _ClarabelSubproblem:
     def __init__(self, scenario: Scenario, cuts: CutSet,
                  settings: Mapping[str, Any] | None = None) -> None:
         self.layout = ConicLayout(scenario, cuts)
-        self.settings = make_settings(settings)
+        self.settings = make_settings(
+            {"direct_solve_method": solve_method(cuts), **(settings or {})}
+        )
         self.last_wall_s = 0.0
         """Wall time [s] of the last solve call (update/setup + solve + unpack)."""
         self.last_iterations = 0
