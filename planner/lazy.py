@@ -24,7 +24,12 @@ fixes the full problem, so it is kept as it was. The *cut* margin (``cut_margin_
 says which of them start in the subproblem; close pair-steps left out are checked after the
 solve at σ* and at every banked time, like any other omitted row. The KKT fill grows much faster
 than the row count, so starting lean and re-solving now and then is cheaper: on the 15-UAV
-circle swap, ``0.2·d`` takes 3× less solver time than ``d`` for the same iterates.
+circle swap, ``0.2·d`` takes 3× less solver time than ``d``. At plan points (no banks) the
+iterates are the same. With intersample cuts a far pair-step found violated banks its σ*, and
+which ones are found depends on the intermediate solves of the constraint-generation rounds
+(as it did before), so the continuous-safe iterates can drift apart at solver-tolerance level:
+same final objective to 4e-7 (relative) on the 10- and 15-UAV scaling scenarios, the stopping
+test passed one iteration later on the 10-UAV circle swap.
 """
 
 from __future__ import annotations

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from planner import PlanStatus, load_scenario, plan
+from planner import PlanStatus, load_scenario, plan, scenario_from_dict
 from planner.backend_clarabel import (
     STATUS_MAP,
     AccumulateClarabelSubproblem,
     LatestClarabelSubproblem,
+    solve_method,
 )
 from planner.backend_cvxpy import AccumulateCvxpySubproblem, LatestCvxpySubproblem
 from planner.cuts import CutSet, Linearisation, straight_line_state
@@ -21,6 +23,9 @@ from planner.scenario import Backend, Scenario
 from planner.subproblem import SubproblemSolution, SubproblemStatus, make_subproblem
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from scenarios import make  # noqa: E402
+
 CASES = {
     "demo_3": ROOT / "missions" / "demo_3.yaml",
     "paper_5": ROOT / "missions" / "paper_5.yaml",
@@ -87,6 +92,26 @@ def test_accumulate_matches_cvxpy(case: tuple[Scenario, CutSet, Linearisation]) 
     assert first.p is not None
     lin2 = cuts.linearise(first.p, first.v, first.f)
     _assert_same(sc, ref.solve([lin1, lin2], 2.0), got.solve([lin1, lin2], 2.0), 2.0)
+
+
+def test_faer_factorisation_matches_cvxpy(case: tuple[Scenario, CutSet, Linearisation]) -> None:
+    """Large cut-dense subproblems use faer (:func:`solve_method`): same answers as QDLDL's."""
+    sc, cuts, lin1 = case
+    got = LatestClarabelSubproblem(sc, cuts, settings={"direct_solve_method": "faer"})
+    assert got.settings.direct_solve_method == "faer"
+    _assert_same(sc, LatestCvxpySubproblem(sc, cuts).solve([lin1], 1.0), got.solve([lin1], 1.0),
+                 1.0)
+
+
+def test_solve_method_is_qdldl_when_small_and_faer_when_large_and_cut_dense() -> None:
+    small = load_scenario(CASES["paper_5"])
+    assert solve_method(CutSet(small, intersample=True)) == "qdldl"
+    assert LatestClarabelSubproblem(small, CutSet(small, intersample=True)).settings \
+        .direct_solve_method == "qdldl"
+    big = scenario_from_dict(make("circle_swap", 50))
+    full = CutSet(big, intersample=False)
+    assert solve_method(full) == "faer"
+    assert solve_method(CutSet(big, False, full.rows.subset(np.arange(100)))) == "qdldl"
 
 
 def test_make_subproblem_selects_clarabel() -> None:

@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import PlanStatus, plan, scenario_from_dict
+from planner import PlanStatus, dca, plan, scenario_from_dict
 from planner.dynamics import closest_approach
+from planner.lazy import PairScreen
 from planner.scenario import PairSelection
 from planner.trajectory import SwarmTrajectory
 
@@ -53,3 +54,33 @@ def test_lazy_and_all_pairs_reach_the_same_plan(family: str, model: str, n: int)
     assert lazy.objective.total == pytest.approx(full.objective.total, rel=1e-6)
     # Positions agree to solver accuracy along directions where the optimum is flat.
     assert np.abs(lazy.positions_m - full.positions_m).max() < 1e-2
+
+
+@pytest.mark.parametrize(("family", "model", "n"),
+                         [("circle_swap", "default", 10), ("random_box", "paper", 10)])
+def test_cut_margin_changes_the_subproblems_not_the_plan(
+    monkeypatch: pytest.MonkeyPatch, family: str, model: str, n: int
+) -> None:
+    """Starting lean (close pair-steps within 0.2·d) re-solves more but reaches the same plan
+    as starting with every close pair-step: banked times of the ones left out are checked.
+
+    At plan points the iterates are the same. With intersample cuts the banks of far rows
+    found violated depend on the intermediate solves, so the stopping test may pass an
+    iteration apart (see :mod:`planner.lazy`); the plan's objective still agrees."""
+    sc = scenario_from_dict(make(family, n, model=model))
+    lean = plan(sc)
+    monkeypatch.setattr(dca, "CUT_MARGIN_FRACTION", 1.0)
+    wide = plan(sc)
+    assert lean.status is wide.status is PlanStatus.CONVERGED
+    assert lean.solver_info["max_cut_rows"] < wide.solver_info["max_cut_rows"]
+    assert abs(lean.iterations - wide.iterations) <= (1 if model == "default" else 0)
+    assert lean.objective.total == pytest.approx(wide.objective.total, rel=1e-6)
+    # An iteration apart, positions still agree to centimetres (largest seen: 1.01 cm).
+    tol_m = 5e-2 if model == "default" else 1e-2
+    assert np.abs(lean.positions_m - wide.positions_m).max() < tol_m
+
+
+def test_cut_margin_cannot_exceed_bank_margin() -> None:
+    sc = scenario_from_dict(make("circle_swap", 3, model="default"))
+    with pytest.raises(ValueError, match="cut_margin_m"):
+        PairScreen(sc, True, margin_m=1.0, cut_margin_m=2.0)
