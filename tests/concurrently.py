@@ -16,12 +16,17 @@ from typing import Any
 
 
 class Concurrent:
-    """``Concurrent({name: body})`` runs every body at once and waits for all of them."""
+    """``Concurrent({name: body})`` runs every body at once and waits for all of them.
 
-    def __init__(self, bodies: Mapping[str, Callable[[], Any]]) -> None:
+    ``at_most``: run no more than this many at a time (in the given order), for bodies heavy
+    enough that all of them at once would starve each other on a small machine.
+    """
+
+    def __init__(self, bodies: Mapping[str, Callable[[], Any]], at_most: int | None = None) -> None:
         self._elapsed: dict[str, float] = {}
         self._futures: dict[str, Future] = {}
-        with ThreadPoolExecutor(max(1, len(bodies)), thread_name_prefix="test-job") as pool:
+        workers = max(1, min(len(bodies), at_most or len(bodies)))
+        with ThreadPoolExecutor(workers, thread_name_prefix="test-job") as pool:
             for name, body in bodies.items():
                 self._futures[name] = pool.submit(self._timed, name, body)
 

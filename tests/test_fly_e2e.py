@@ -117,13 +117,12 @@ def outs(paper5: Path, demo: Path, tmp_path_factory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def flights(outs: dict[str, Path]) -> Concurrent:
-    """Every real-time flight of this module, flown at the same time.
+    """Every real-time flight of this module, flown three at a time.
 
     Each flight has its own UDP ports and output folder (:func:`outs`), so they do not
-    interfere; they spend their time waiting for setpoint ticks and physics steps (a few % of
-    a core each), so flying them together takes about as long as the longest one instead of
-    the sum of all. ``flights[name]`` is what the flight returned (its error is raised there,
-    in its test).
+    interfere; they spend their time waiting for setpoint ticks and physics steps (5–10 % of
+    a core each), so flying them three at a time takes well under half the sum.
+    ``flights[name]`` is what the flight returned (its error is raised there, in its test).
     """
     # The kill comes well after the vehicles' closest approach (stream t ≈ 5 s; the stream
     # starts 8–11 s into the simulation, after the climb) and before the stream ends (19 s):
@@ -132,16 +131,19 @@ def flights(outs: dict[str, Path]) -> Concurrent:
     killed = Faults(per_vehicle={2: VehicleFaults(kill_at_s=KILL_AT_S)})
     lossy = VehicleFaults(drop_in=0.2, drop_out=0.2)
     lossy_faults = Faults(seed=3, per_vehicle={i: lossy for i in range(1, 4)})
+    # Three at a time, longest first (~40, 34, 32 s, then 31, 21, 10 s): all six at once
+    # (five pybullet swarms at 240 Hz and the CLI's planning in one go) starved the paper_5
+    # flight into tracking-error aborts on a loaded 2-core machine.
     return Concurrent({
         "paper5": lambda: fly(outs["paper5"], PORTS["paper5"]),
+        "signing": lambda: _unsigned_then_signed(outs["signing"], PORTS["signing"]),
         "cli": lambda: dcaswarm(
             "fly", "missions/demo_3.yaml", "-o", str(outs["cli"]), "--sim",
             "--sim-base-port", str(PORTS["cli"]), cwd=ROOT),
-        "killed": lambda: fly(outs["killed"], PORTS["killed"], sim_options={"faults": killed}),
         "lossy": lambda: fly(outs["lossy"], PORTS["lossy"], sim_options={"faults": lossy_faults}),
+        "killed": lambda: fly(outs["killed"], PORTS["killed"], sim_options={"faults": killed}),
         "missing": lambda: _missing_vehicle(outs["missing"], PORTS["missing"]),
-        "signing": lambda: _unsigned_then_signed(outs["signing"], PORTS["signing"]),
-    })
+    }, at_most=3)
 
 
 def test_paper5_flies_end_to_end(flights, outs) -> None:

@@ -371,16 +371,16 @@ def bodies(tmp_path_factory) -> Concurrent:
     thread, after these.)
     """
     tmp = tmp_path_factory.mktemp("signing")
-    return Concurrent({
-        "heartbeats": _heartbeats_from_two_vehicles_on_px4_sitl_ports,
+    return Concurrent({  # longest first, four swarms at a time at most
         "offboard": _arm_offboard_track_and_hold_on_setpoint_loss,
-        "mission": _mission_upload_download_round_trip_and_clear,
         "faults": _fault_drop_and_kill,
         "signing": lambda: _signing_rejects_unsigned_and_accepts_signed(tmp),
-        "config": _config_errors_and_clean_stop,
-        "mavsdk": _mavsdk_discovers_a_simulated_vehicle,
         "takeoff": _takeoff_then_mission_flown_at_five_times_real_time,
-    })
+        "mavsdk": _mavsdk_discovers_a_simulated_vehicle,
+        "mission": _mission_upload_download_round_trip_and_clear,
+        "heartbeats": _heartbeats_from_two_vehicles_on_px4_sitl_ports,
+        "config": _config_errors_and_clean_stop,
+    }, at_most=4)
 
 
 def test_heartbeats_from_two_vehicles_on_px4_sitl_ports(bodies):
