@@ -13,6 +13,14 @@ With ``intersample: on`` (default) the cuts sit at each pair's closest approach 
 points instead (see :mod:`planner.cuts`), which makes the plan safe in continuous time.
 τ grows as ``τ_{m+1} = min(μ τ_m, τ_max)``; the loop stops when ``τ = τ_max`` and
 ``|δ_m| ≤ ε`` with ``δ_m`` the change of ``f0 + τ Σ s`` between consecutive iterations.
+
+``schedule: paper`` is exactly that. ``schedule: adaptive`` (default) keeps the stopping rule
+and changes two things (see :func:`next_tau` and :func:`_extrapolated`): τ jumps to τ_max as soon
+as an iterate has zero slack (the penalty is exact there, so larger τ changes nothing), and at
+τ_max, while the zero-slack iterates keep improving, each subproblem is linearised at the
+extrapolated point ``x_m + (x_m − x_{m−1})`` instead of ``x_m``, which shortens the slow tail.
+``initial`` picks the first linearisation point: :func:`initial_guess` (``straight``) or the
+repulsion warm start of :mod:`planner.warm_start` (default).
 """
 
 from __future__ import annotations
@@ -28,9 +36,17 @@ from planner.dynamics import objective_terms
 from planner.errors import SolverError
 from planner.lazy import PairScreen, Screened, merge
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
-from planner.scenario import CutPolicy, Intersample, PairSelection, Scenario
+from planner.scenario import (
+    CutPolicy,
+    InitialPoint,
+    Intersample,
+    PairSelection,
+    Scenario,
+    Schedule,
+)
 from planner.subproblem import Subproblem, SubproblemStatus, make_subproblem
 from planner.trajectory import SwarmTrajectory, continuous_min_separation
+from planner.warm_start import repulsion_start
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +56,10 @@ SLACK_TOL_M = 1e-6
 PERTURBATION_FRACTION = 0.01
 #: Seed of the deterministic perturbation directions.
 PERTURBATION_SEED = 20231
+#: β of the adaptive schedule's extrapolated linearisation point ``x_m + β (x_m − x_{m−1})``
+#: (measured on swaps and random boxes, 5–15 UAVs: 1.0 needs the fewest iterations; 0.7 and 0.5
+#: more, with no better objective).
+EXTRAPOLATION = 1.0
 
 def initial_guess(scenario: Scenario) -> np.ndarray:
     """Straight lines start→goal, bent by a small deterministic bump that breaks symmetry.
@@ -58,6 +78,56 @@ def initial_guess(scenario: Scenario) -> np.ndarray:
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
     bump = PERTURBATION_FRACTION * scenario.separation_m * np.sin(np.pi * s)
     return line + bump[None, :, None] * direction[:, None, :]
+
+
+def initial_point(scenario: Scenario) -> np.ndarray:
+    """The first linearisation point chosen by ``planner.initial``: (N, K, 3) positions [m].
+
+    ``straight`` is :func:`initial_guess`; ``repulsion`` bends those lines apart first
+    (:func:`planner.warm_start.repulsion_start`).
+    """
+    straight = initial_guess(scenario)
+    if scenario.planner.initial is InitialPoint.STRAIGHT:
+        return straight
+    return repulsion_start(scenario, straight)
+
+
+def next_tau(scenario: Scenario, tau: float, max_slack_m: float) -> float:
+    """τ for the next iteration under ``planner.schedule``.
+
+    ``paper``: ``min(μ τ, τ_max)``. ``adaptive``: the same while some slack is positive, and
+    ``τ_max`` as soon as the iterate has zero slack (≤ :data:`SLACK_TOL_M`). Why that loses
+    nothing: at a zero-slack solution the slack's KKT condition reads ``τ = λ + ν`` with ``ν ≥ 0``
+    (λ the cut multipliers), so ``λ ≤ τ`` and the same point stays optimal for every larger τ —
+    the penalty is exact, the τ ramp only decides what happens while the slack is positive. The
+    iterate also meets its own linearised cuts with zero slack (‖·‖ is convex), so the next
+    subproblem at ``τ_max`` starts from a zero-penalty point and the paper's stopping rule
+    (``τ = τ_max`` and ``|δ| ≤ ε``) applies from the next iteration on, with ``δ`` the change
+    of ``f0`` alone.
+    """
+    opts = scenario.planner
+    if opts.schedule is Schedule.ADAPTIVE and max_slack_m <= SLACK_TOL_M:
+        return opts.tau_max
+    return min(opts.mu * tau, opts.tau_max)
+
+
+def _extrapolated(
+    current: tuple[np.ndarray, np.ndarray, np.ndarray],
+    previous: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The linearisation point ``x_m + β (x_m − x_{m−1})`` of the adaptive tail (β = EXTRAPOLATION).
+
+    An affine combination of two iterates, so it meets the dynamics and boundary equalities; it
+    may leave the speed/force limits, which does not matter for a linearisation point: every
+    subproblem still solves over Ω, and a zero-slack cut with *any* unit normal implies the true
+    separation (``n̂·(p_i − p_j) ≤ ‖p_i − p_j‖``), so safety never depends on the point. Fixed
+    points are those of the plain DCA (the step vanishes there). This is the extrapolated
+    ("accelerated") DCA of Nhat Phan, Le & Le Thi (IJCAI 2018) with a restart whenever an
+    iterate fails to improve.
+    """
+    (p, v, f), (p0, v0, f0) = current, previous
+    b = EXTRAPOLATION
+    return p + b * (p - p0), v + b * (v - v0), f + b * (f - f0)
 
 
 class _AllPairs:
@@ -172,7 +242,8 @@ def solve_dca(
     else:
         manager = _ScreenedPairs(scenario, intersample, lazy)
 
-    p = initial_guess(scenario)
+    t_start = time.perf_counter()
+    p = initial_point(scenario)
     v, f = straight_line_state(p, scenario.horizon.dt_s)
     history: list[IterationRecord] = []
     tau = opts.tau0
@@ -184,12 +255,21 @@ def solve_dca(
         "intersample": opts.intersample.value,
         "pairs": "lazy" if lazy else "all",
         "pair_steps": len(CutSet.full_rows(scenario, intersample)),
+        "schedule": opts.schedule.value,
+        "initial": opts.initial.value,
+        "initial_point_s": time.perf_counter() - t_start,
     }
     max_slack = 0.0
 
+    adaptive = opts.schedule is Schedule.ADAPTIVE
+    prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    extrapolate = False
     for m in range(opts.max_iterations):
+        hat = (p, v, f)
+        if extrapolate and prev_sol is not None:
+            hat = _extrapolated(hat, prev_sol)
         try:
-            sol, n_cuts = manager.solve((p, v, f), tau)
+            sol, n_cuts = manager.solve(hat, tau)
         except SolverError as err:
             raise SolverError(err.solver, err.status, m + 1) from err
         if not sol.usable:
@@ -204,6 +284,7 @@ def solve_dca(
             break
         if sol.status is SubproblemStatus.INACCURATE:
             log.warning("iteration %d: the solver reports an inaccurate solution", m + 1)
+        prev_sol = (p, v, f) if m > 0 else None
         p, v, f = sol.p, sol.v, sol.f
         solution = (p, v, f)
         slack = sol.slack
@@ -227,6 +308,14 @@ def solve_dca(
             progress(record)
         log.debug("iteration %d: tau=%.4g f0=%.6g max_slack=%.3g", m + 1, tau, f0, max_slack)
         prev_merit = merit
+        # Adaptive tail: extrapolate while the safe iterates keep improving; restart otherwise.
+        extrapolate = (
+            adaptive
+            and tau >= opts.tau_max
+            and max_slack <= SLACK_TOL_M
+            and delta is not None
+            and delta <= 0.0
+        )
         if tau >= opts.tau_max and delta is not None and abs(delta) <= opts.epsilon:
             # With intersample cuts the iterate must also be safe between plan points; the
             # cuts move to the new closest approaches, so keep iterating until it is.
@@ -236,7 +325,7 @@ def solve_dca(
         if time_limit_s is not None and time.perf_counter() - t0 > time_limit_s:
             status = PlanStatus.TIME_LIMIT
             break
-        tau = min(opts.mu * tau, opts.tau_max)
+        tau = next_tau(scenario, tau, max_slack)
 
     info["resolves"] = manager.resolves
     if isinstance(manager, _ScreenedPairs):

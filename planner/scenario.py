@@ -96,6 +96,26 @@ class PairSelection(str, Enum):
     ALL = "all"
 
 
+class Schedule(str, Enum):
+    """How the DCA's penalty weight τ evolves between iterations."""
+
+    #: The paper's ramp: τ ← min(μ τ, τ_max) every iteration, whatever the slack.
+    PAPER = "paper"
+    #: The paper's ramp until an iterate has zero slack, then τ = τ_max at once (default): a
+    #: zero-slack iterate's subproblem has the same solution for every larger τ.
+    ADAPTIVE = "adaptive"
+
+
+class InitialPoint(str, Enum):
+    """The trajectories the first DCA subproblem is linearised at."""
+
+    #: Straight lines start→goal at constant speed, bent by a 0.01·d bump (the paper's start).
+    STRAIGHT = "straight"
+    #: Straight lines pushed apart until (nearly) separated, every vehicle giving way to its
+    #: right (:mod:`planner.warm_start`); the default.
+    REPULSION = "repulsion"
+
+
 class Horizon(_Model):
     """Time grid of the plan: K points k = 1..K spaced ``dt_s`` apart."""
 
@@ -195,6 +215,10 @@ class PlannerOptions(_Model):
     """Lazy collision pairs (same iterates, far fewer rows) or every pair."""
     backend: Backend = Backend.CLARABEL
     """Subproblem backend: direct Clarabel (default, fast) or the cvxpy reference."""
+    schedule: Schedule = Schedule.ADAPTIVE
+    """τ schedule: ``adaptive`` (jump to τ_max once the slack is zero) or ``paper``."""
+    initial: InitialPoint = InitialPoint.REPULSION
+    """Initial point: ``repulsion`` warm start or ``straight`` lines (the paper's)."""
 
 
 class Scenario(_Model):

@@ -108,6 +108,8 @@ DOC_CASES = [
     ("tau", _edit(("planner", "tau_max"), 0.5), "planner.tau_max", "planner.tau0"),
     ("enum", _edit(("discretization",), "rk4"), "discretization", "'zoh' or 'euler'"),
     ("cuts", _edit(("planner", "cuts"), "all"), "planner.cuts", "'latest' or 'accumulate'"),
+    ("schedule", _edit(("planner", "schedule"), "fast"), "planner.schedule", "'paper' or"),
+    ("initial", _edit(("planner", "initial"), "zero"), "planner.initial", "'straight' or"),
 ]
 
 

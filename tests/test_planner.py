@@ -11,7 +11,7 @@ from conftest import MISSIONS
 
 from planner import Method, PlanResult, PlanStatus, load_scenario, plan
 from planner.dynamics import boundary_residual, closest_approach, dynamics_residual
-from planner.scenario import CutPolicy, Intersample, Scenario
+from planner.scenario import CutPolicy, InitialPoint, Intersample, Scenario, Schedule
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).parent / "data"
@@ -68,6 +68,8 @@ def test_shipped_mission_plan_is_physical_and_safe(mission_plans, name: str) -> 
     assert last.tau == opts.tau_max and abs(last.delta) <= opts.epsilon
     assert last.max_slack <= 1e-6
     assert len(doc["history"]) == result.iterations
+    # Issue 6: the default schedule and warm start need at most 40 iterations on every mission.
+    assert result.iterations <= 40
 
 
 def test_straight_lines_collide_in_every_shipped_mission() -> None:
@@ -79,6 +81,11 @@ def test_straight_lines_collide_in_every_shipped_mission() -> None:
         assert closest_approach(lines).distance_m < sc.separation_m, path.name
 
 
+#: The paper's algorithm exactly: its τ ramp and the straight-line start.
+PAPER_DCA = {"schedule": Schedule.PAPER, "initial": InitialPoint.STRAIGHT}
+
+
+@pytest.mark.parametrize("options", [{}, PAPER_DCA], ids=["default", "paper-schedule"])
 @pytest.mark.parametrize(
     ("name", "reference_objective"),
     [
@@ -88,13 +95,45 @@ def test_straight_lines_collide_in_every_shipped_mission() -> None:
         ("ref_swap_N5", 289.65),
     ],
 )
-def test_paper_mode_matches_reference_runs(name: str, reference_objective: float) -> None:
-    sc = load_scenario(DATA / f"{name}.yaml")
+def test_paper_mode_matches_reference_runs(
+    name: str, reference_objective: float, options: dict[str, object]
+) -> None:
+    sc = with_planner(load_scenario(DATA / f"{name}.yaml"), **options)
     assert sc.planner.intersample is Intersample.OFF
     result = plan(sc)
     assert result.status is PlanStatus.CONVERGED
     assert_physical(result)
     assert result.objective.total == pytest.approx(reference_objective, rel=0.01)
+    if options:
+        # The paper's ramp: τ0 μ^m up to τ_max, at least until τ_max is reached.
+        opts = sc.planner
+        taus = [h.tau for h in result.history]
+        assert taus == [min(opts.tau0 * opts.mu**m, opts.tau_max) for m in range(len(taus))]
+
+
+@pytest.mark.parametrize(
+    "source",
+    [DATA / "ref_random_N5.yaml", DATA / "ref_swap_N5.yaml", ROOT / "missions" / "demo_3.yaml",
+     ROOT / "missions" / "paper_5.yaml"],
+    ids=lambda p: p.stem,
+)
+def test_default_schedule_is_faster_and_no_worse_than_the_papers(source: Path) -> None:
+    """Adaptive τ + repulsion warm start: fewer iterations, objective within 1 % (or better)."""
+    sc = load_scenario(source)
+    paper = plan(with_planner(sc, **PAPER_DCA))
+    default = plan(sc)
+    for result in (paper, default):
+        assert result.status is PlanStatus.CONVERGED
+        assert_physical(result)
+        assert result.history[-1].max_slack <= 1e-6
+    assert default.iterations < paper.iterations
+    assert default.objective.total <= 1.01 * paper.objective.total
+    if sc.planner.intersample is Intersample.ON:
+        assert default.min_separation_continuous_m >= sc.separation_m - TOL
+    # τ jumps to τ_max right after the first zero-slack iterate and stays there.
+    first_safe = next(h.iteration for h in default.history if h.max_slack <= 1e-6)
+    assert all(h.tau == sc.planner.tau_max for h in default.history[first_safe:])
+    assert all(h.tau < sc.planner.tau_max for h in default.history[:first_safe])
 
 
 def test_paper_mode_can_pass_closer_between_samples_and_default_cannot() -> None:

@@ -328,6 +328,19 @@ BAD_CASES: list[tuple[str, Mutation, str, str]] = [
     ("discretization-rk4", set_(("discretization",), "rk4"), "discretization", "'zoh' or 'euler'"),
     ("discretization-int", set_(("discretization",), 4), "discretization", "'zoh' or 'euler'"),
     ("cuts-all", set_(("planner", "cuts"), "all"), "planner.cuts", "'latest' or 'accumulate'"),
+    (
+        "schedule-fast",
+        set_(("planner", "schedule"), "fast"),
+        "planner.schedule",
+        "'paper' or 'adaptive'",
+    ),
+    ("schedule-int", set_(("planner", "schedule"), 1), "planner.schedule", "'paper' or 'adaptive'"),
+    (
+        "initial-random",
+        set_(("planner", "initial"), "random"),
+        "planner.initial",
+        "'straight' or 'repulsion'",
+    ),
     # top level not a mapping
     ("top-list", replace_doc([_BASE_DOC]), "", "top level must be a mapping"),
     ("top-str", replace_doc("name: x"), "", "top level must be a mapping"),
@@ -434,6 +447,8 @@ def test_defaults_fill_optional_sections() -> None:
     sc = scenario_from_dict(minimal)
     assert sc.discretization.value == "zoh"
     assert sc.planner.cuts.value == "latest"
+    assert sc.planner.schedule.value == "adaptive"
+    assert sc.planner.initial.value == "repulsion"
     assert sc.home is None
     np.testing.assert_array_equal(sc.mass_kg, [1.0])
     np.testing.assert_array_equal(sc.max_speed_m_s, [4.0])

@@ -1,0 +1,142 @@
+"""Repulsion warm start: an initial DCA point whose paths already (nearly) keep apart.
+
+The DCA linearises ``−‖p_i − p_j‖`` at its current iterate, so the first iterate decides on which
+side every pair passes: from straight lines that meet head-on the first cut normals come from a
+tiny symmetry-breaking bump, pairs dodge in arbitrary directions, and the penalty needs many
+iterations (and large τ) to sort the swarm out. This module bends the straight lines apart first,
+with a cheap elastic-band relaxation on positions only (no optimisation, no dynamics):
+
+1. every pair-step closer than the clearance ``r = (1 + CLEARANCE_FRACTION)·(d + margin)`` pushes
+   both vehicles apart by half the shortfall, along their separation plus a sideways term that
+   makes every vehicle give way to its **right** (relative to its start→goal heading) in head-on
+   encounters — a roundabout instead of random dodges;
+2. a few Laplacian smoothing passes along time spread each dodge over the neighbouring steps
+   (start and goal stay fixed);
+3. positions are clipped to the geofence.
+
+The result is only a linearisation point: the first subproblem projects it onto the dynamics,
+limits and the linearised cuts, so it does not need to be dynamically feasible.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.scenario import Scenario
+
+#: Clearance the relaxation aims for, beyond ``d + margin``, as a fraction of it.
+CLEARANCE_FRACTION = 0.1
+#: Weight of the give-way-to-the-right term in a head-on push (relative to the unit normal).
+SIDEWAYS_WEIGHT = 1.0
+#: Relaxation sweeps (push + smooth); the loop stops earlier once every pair is clear.
+MAX_SWEEPS = 300
+#: Laplacian smoothing passes per sweep, and their step (≤ 0.5 keeps the pass stable).
+SMOOTHING_PASSES = 2
+SMOOTHING_STEP = 0.25
+#: Pairs within this multiple of the clearance are pushed; the list is rebuilt every
+#: CANDIDATE_REFRESH sweeps (a sweep moves a point by less than half the clearance).
+CANDIDATE_FACTOR = 2.0
+CANDIDATE_REFRESH = 10
+
+
+def _right_of_heading(scenario: Scenario) -> np.ndarray:
+    """(N, 3) unit vectors to the right of each vehicle's start→goal heading, horizontal.
+
+    A vertical (or zero-length) heading gets the right of +x, so the vector is always defined.
+    """
+    heading = scenario.goals_m - scenario.starts_m
+    right = np.cross(heading, np.array([0.0, 0.0, 1.0]))
+    norm = np.linalg.norm(right, axis=1, keepdims=True)
+    fallback = np.array([0.0, -1.0, 0.0])
+    return np.where(norm > 1e-9, right / np.maximum(norm, 1e-12), fallback)
+
+
+def _candidates(p: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``(i, j)``, i < j, that come within ``reach`` [m] at some step."""
+    i, j = np.triu_indices(p.shape[0], k=1)
+    near = np.zeros(len(i), dtype=bool)
+    for start in range(0, len(i), 4096):  # bounded memory at 100+ vehicles
+        sl = slice(start, start + 4096)
+        near[sl] = (np.linalg.norm(p[i[sl]] - p[j[sl]], axis=2) < reach).any(axis=1)
+    return i[near], j[near]
+
+
+def _push(
+    p: np.ndarray,
+    pairs: tuple[np.ndarray, np.ndarray],
+    right: np.ndarray,
+    heading: np.ndarray,
+    clearance: float,
+) -> float:
+    """Move every too-close pair-step of ``pairs`` apart, in place; returns the worst shortfall."""
+    i, j = pairs
+    if not len(i):
+        return 0.0
+    diff = p[i] - p[j]  # (P, K, 3)
+    dist = np.linalg.norm(diff, axis=2)
+    dist[:, 0] = dist[:, -1] = np.inf  # start and goal are fixed: never pushed
+    short = clearance - dist
+    close = short > 0.0
+    if not np.any(close):
+        return 0.0
+    pi, kk = np.nonzero(close)
+    ii, jj = i[pi], j[pi]
+    normal = diff[pi, kk] / np.maximum(dist[pi, kk], 1e-9)[:, None]
+    # Head-on (headings opposed): both give way to their own right. The sideways term is the
+    # same vector for i and (negated) for j, so the push stays antisymmetric.
+    opposed = np.clip(-np.einsum("ij,ij->i", heading[ii], heading[jj]), 0.0, 1.0)
+    side = 0.5 * (right[ii] - right[jj]) * (SIDEWAYS_WEIGHT * opposed)[:, None]
+    direction = normal + side
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
+    step = 0.5 * short[pi, kk][:, None] * direction
+    move = np.zeros_like(p)
+    count = np.zeros(p.shape[:2])
+    np.add.at(move, (ii, kk), step)
+    np.add.at(move, (jj, kk), -step)
+    np.add.at(count, (ii, kk), 1.0)
+    np.add.at(count, (jj, kk), 1.0)
+    # Average (Jacobi) rather than sum, so a vehicle in a crowd is not thrown far out.
+    p += move / np.maximum(count, 1.0)[:, :, None]
+    return float(short.max())
+
+
+def _smooth(p: np.ndarray) -> None:
+    """Laplacian smoothing along time, in place; first and last points stay fixed."""
+    for _ in range(SMOOTHING_PASSES):
+        p[:, 1:-1] += SMOOTHING_STEP * (p[:, :-2] - 2.0 * p[:, 1:-1] + p[:, 2:])
+
+
+def repulsion_start(scenario: Scenario, straight: np.ndarray) -> np.ndarray:
+    """Bend ``straight`` (N, K, 3) apart until every pair keeps the clearance, or give up.
+
+    Args:
+        scenario: the problem (separation, margin, geofence, starts and goals).
+        straight: the straight-line initial point, ENU [m]; not modified.
+
+    Returns:
+        (N, K, 3) positions [m] with the same first and last points as ``straight``, inside the
+        geofence; pair-steps may still be closer than ``d`` where the relaxation could not
+        separate them within :data:`MAX_SWEEPS` sweeps (e.g. two starts closer than the
+        clearance), which the DCA then resolves as usual.
+    """
+    p = np.array(straight, dtype=float, copy=True)
+    if scenario.n_vehicles < 2:
+        return p
+    d = scenario.separation_m + scenario.planner.margin_m
+    clearance = (1.0 + CLEARANCE_FRACTION) * d
+    heading = scenario.goals_m - scenario.starts_m
+    heading /= np.maximum(np.linalg.norm(heading, axis=1, keepdims=True), 1e-9)
+    right = _right_of_heading(scenario)
+    lo, hi = np.array(scenario.bounds_m.min), np.array(scenario.bounds_m.max)
+    first, last = p[:, 0].copy(), p[:, -1].copy()
+    pairs = _candidates(p, CANDIDATE_FACTOR * clearance)
+    for sweep in range(MAX_SWEEPS):
+        if sweep and sweep % CANDIDATE_REFRESH == 0:
+            pairs = _candidates(p, CANDIDATE_FACTOR * clearance)
+        worst = _push(p, pairs, right, heading, clearance)
+        _smooth(p)
+        p[:, 0], p[:, -1] = first, last
+        np.clip(p, lo, hi, out=p)
+        if worst <= 0.0:
+            break
+    return p
