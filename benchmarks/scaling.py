@@ -143,7 +143,7 @@ def _run_dccp(sc) -> dict[str, Any]:
     # for dccp than one scalar constraint per pair-step: 0.9 s vs 14.6 s at 5 UAVs).
     sep = cp.norm(model.P[rows_i] - model.P[rows_j], 2, axis=1) >= sc.separation_m
     prob = cp.Problem(cp.Minimize(model.f0), [*model.constraints, sep])
-    # Same straight-line initial point as dcaswarm and the naive DCA.
+    # Same straight-line initial point as the naive DCA (dcaswarm's `initial: straight`).
     p0 = initial_guess(sc)
     v0, f0 = straight_line_state(p0, sc.horizon.dt_s)
     model.P.value, model.V.value, model.F.value = (
@@ -402,8 +402,11 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
         "",
         "**Paper model** (rows dcaswarm, dcaswarm cvxpy, naive, dccp): forward-Euler dynamics, "
         "separation d = 5 m at the K plan points only, no margin; m = 1 kg, v_max = 5 m/s, "
-        "F_max = 2 N, ρ^f = 1, a = 0.01; τ0 = 1, μ = 1.5, τ_max = 1e4, ε = 1e-3; same "
-        "straight-line initial point. dccp uses its own stopping rule (|Δcost| ≤ ep, slack ≤ "
+        "F_max = 2 N, ρ^f = 1, a = 0.01; τ0 = 1, μ = 1.5, τ_max = 1e4, ε = 1e-3. naive and "
+        "dccp ramp τ every iteration from the straight-line initial point (the paper); the "
+        "dcaswarm rows use dcaswarm's defaults `schedule: adaptive` (τ_max once the slack is "
+        "zero, extrapolated tail) and `initial: repulsion` (warm start), so they may reach "
+        "another local optimum. dccp uses its own stopping rule (|Δcost| ≤ ep, slack ≤ "
         "1e-3). **dcaswarm default (continuous-safe)**: zero-order hold and intersample cuts, "
         "a different (safer) problem, so its objective is not compared.",
         "",
