@@ -57,8 +57,8 @@ PERTURBATION_FRACTION = 0.01
 #: Seed of the deterministic perturbation directions.
 PERTURBATION_SEED = 20231
 #: β of the adaptive schedule's extrapolated linearisation point ``x_m + β (x_m − x_{m−1})``
-#: (measured on swaps and random boxes, 5–15 UAVs: 1.0 needs the fewest iterations; 0.7 and 0.5
-#: more, with no better objective).
+#: (measured on swaps, random boxes and the shipped missions, 5–25 UAVs: 1.0 needed the fewest
+#: iterations overall; 0.5, 0.7 and 1.5 more on most, objectives within 0.7 % of each other).
 EXTRAPOLATION = 1.0
 
 def initial_guess(scenario: Scenario) -> np.ndarray:
