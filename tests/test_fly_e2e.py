@@ -93,7 +93,10 @@ def test_cli_fly_demo_on_simulated_vehicles(tmp_path: Path) -> None:
 
 
 def test_killed_vehicle_aborts_all_to_hold(demo: Path) -> None:
-    faults = Faults(per_vehicle={2: VehicleFaults(kill_at_s=12.0)})
+    # Killed after the swap (the frozen vehicle must not sit in another's path, or the
+    # separation monitor rightly aborts first, naming that vehicle): demo_3's vehicles pass
+    # each other in the first ~6 s of the stream and are > 20 m apart after 8 s.
+    faults = Faults(per_vehicle={2: VehicleFaults(kill_at_s=17.0)})
     t0 = time.monotonic()
     report, _, _ = fly(demo, BASE_PORT + 40, sim_options={"faults": faults})
     assert report.aborted and report.abort_reason is not None
