@@ -27,7 +27,7 @@ if str(REPO) not in sys.path:
 from planner import PlanResult, Scenario, load_scenario, plan  # noqa: E402
 from planner.figures import plot_plan  # noqa: E402
 from planner.plan import IterationRecord, write_text_atomic  # noqa: E402
-from planner.scenario import CutPolicy, Intersample  # noqa: E402
+from planner.scenario import CutPolicy, InitialPoint, Intersample, Schedule  # noqa: E402
 
 log = logging.getLogger("paper_table")
 
@@ -65,11 +65,13 @@ class MissionRuns:
 
 
 def with_cuts(scenario: Scenario, cuts: CutPolicy) -> Scenario:
-    """The paper's problem (separation at the plan points only, no margin) with ``cuts``.
+    """The paper's problem (separation at the plan points only, no margin) with ``cuts``,
+    solved by the paper's algorithm (its τ ramp, from straight lines).
 
     That is the problem the MICP solves too, so the costs compare like the paper's Table I.
     """
-    update = {"cuts": cuts, "intersample": Intersample.OFF, "margin_m": 0.0}
+    update = {"cuts": cuts, "intersample": Intersample.OFF, "margin_m": 0.0,
+              "schedule": Schedule.PAPER, "initial": InitialPoint.STRAIGHT}
     return scenario.model_copy(
         update={"planner": scenario.planner.model_copy(update=update)}
     )
@@ -176,7 +178,8 @@ def render(missions: Sequence[MissionRuns], micp_time_limit_s: float) -> str:
         "recomputed from each plan's trajectories. MICP uses the cubic (L = 2) polyhedral",
         f"collision approximation with a {micp_time_limit_s:g} s time limit; {DASH} = no plan.",
         "Both solve the paper's problem: separation at the plan points only, no planning margin",
-        "(`intersample: off`, `margin_m: 0`), i.e. exactly what the MICP constrains.",
+        "(`intersample: off`, `margin_m: 0`), i.e. exactly what the MICP constrains, and the DCA",
+        "runs the paper's algorithm (`schedule: paper`, `initial: straight`).",
         "",
         "## DCA (cuts `latest`) vs. MICP, on the paper's problem",
         "",
