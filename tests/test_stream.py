@@ -241,9 +241,14 @@ def test_wire_format(flight):
         acc = np.array([[m.afx, m.afy, m.afz] for _, m in sp])
         np.testing.assert_allclose(acc, s.acceleration_m_s2[:, [1, 0, 2]] * [1, 1, -1],
                                    atol=1e-5)
-        times = [t for t, _ in sp]
-        rate = (len(times) - 1) / (times[-1] - times[0])
-        assert abs(rate - RATE_HZ) / RATE_HZ < 0.05
+        # Sent on an absolute RATE_HZ grid (time_boot_ms is the stream clock at the send): the
+        # typical lateness stays under a period and does not grow — no drift from first to
+        # last quarter. Receive times are not used: other flights share these 2 cores.
+        stamps = np.array([m.time_boot_ms for _, m in sp], dtype=float) / 1000.0
+        lag = stamps - stamps[0] - np.arange(len(stamps)) / RATE_HZ
+        quarter = len(lag) // 4
+        assert abs(float(np.median(lag))) < 1.0 / RATE_HZ
+        assert abs(float(np.median(lag[-quarter:]) - np.median(lag[:quarter]))) < 1.0 / RATE_HZ
 
 
 def test_sequence_and_common_start(flight):
