@@ -7,6 +7,7 @@ Every stage reads and writes files in one output folder ``OUT``:
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,8 +112,8 @@ class MissionMargin:
         try:
             value = float(word)
         except ValueError:
-            value = float("nan")
-        if not (value >= 0.0 and value != float("inf")):
+            value = math.nan
+        if not (math.isfinite(value) and value >= 0.0):
             raise OptionError("--mission-margin", f"{text!r}: expected auto, off or metres ≥ 0")
         return cls(auto=False, minimum_m=value)
 
