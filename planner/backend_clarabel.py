@@ -3,12 +3,16 @@
 The same SOCP as :mod:`planner.backend_cvxpy`, written straight into Clarabel's standard form
 ``min qᵀx  s.t.  A x + s_c = b,  s_c ∈ K`` with no modelling layer in the hot path.
 
-Variable vector (``R = N·K`` plan rows, row ``r = i·K + k``; ``M`` cut rows)::
+The rows are written over the full vector (``R = N·K`` plan rows, row ``r = i·K + k``; ``M``
+cut rows)::
 
     x = [P (3R), V (3R), F (3R), t_f (R), t_g (R), s (M)]
 
 with ``P[r, axis]`` at ``3r + axis`` (so ``x[:3R].reshape(N, K, 3)`` is p), ``t_f ≥ ‖f_r‖``
-and ``t_g ≥ ‖p_r − goal_i‖`` the objective's epigraph variables. Constraint rows, in order:
+and ``t_g ≥ ‖p_r − goal_i‖`` the objective's epigraph variables, and then handed to Clarabel
+over the reduced vector ``y`` with ``x = T y`` (:mod:`planner.elimination`: forces, and with
+``euler`` velocities, are differences of the states; the rows defining them are dropped).
+Constraint rows, in order:
 
 * zero cone: boundary states, ``f[K−1] = 0``, dynamics;
 * nonnegative cone: box bounds, ``s ≥ 0``;
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import clarabel
@@ -33,6 +38,7 @@ import scipy.sparse as sp
 
 from planner.cuts import CutSet, Linearisation
 from planner.dynamics import force_gains, goal_weights
+from planner.elimination import expand, substitution
 from planner.errors import SolverError
 from planner.scenario import Scenario
 from planner.subproblem import SubproblemSolution, SubproblemStatus
@@ -49,52 +55,63 @@ STATUS_MAP: dict[str, SubproblemStatus] = {
 #: would only drop rows with infinite bounds, of which there are none). Iterative refinement
 #: off: on all 43 subproblems of the 15-UAV circle swap it changed no IPM iteration count and
 #: no objective beyond 7e-10 (relative), and took 18 % of the solve time; termination is still
-#: judged on Clarabel's exact residuals. The factorisation is chosen per problem
-#: (:func:`solve_method`) unless ``direct_solve_method`` is overridden.
+#: judged on Clarabel's exact residuals. Equilibration off: on the reduced problem
+#: (:mod:`planner.elimination`) it cost 4–16 % more IPM iterations (circle swap 15 UAVs 708 vs
+#: 609 over a plan, random box 15: 390 vs 342, random box 50: 1025 vs 898, continuous-safe
+#: circle swap 15: 590 vs 565) for the same plans; paper_5, paper_10 and demo_3 with masses
+#: ×0.05 to ×30 plan the same with and without it. QDLDL, not faer: after the elimination the
+#: factor has no large dense fronts left and QDLDL was as fast or faster on every scaling
+#: scenario's first subproblem (5 to 100 UAVs; 100-UAV circle swap 147 vs 302 ms per IPM
+#: iteration; all 34,300 pair-steps of the 50-UAV circle swap 4.6 vs 8.2 s per solve).
 DEFAULT_SETTINGS: dict[str, Any] = {
     "verbose": False,
     "presolve_enable": False,
     "iterative_refinement_enable": False,
+    "equilibrate_enable": False,
+    "direct_solve_method": "qdldl",
 }
-#: :func:`solve_method` picks faer (supernodal) from this many variables and cut rows on.
-#: Per IPM iteration, first subproblem of each scaling scenario (same run, 2 shared cores),
-#: qdldl / faer: circle swap 15 UAVs 21 / 52 ms, 25 UAVs 141 / 108 ms, 50 UAVs 2.8 / 0.57 s,
-#: 100 UAVs (K = 40) 14.2 / 1.8 s; random box 25 UAVs 26 / 61 ms, 50 UAVs 0.39 / 0.32 s,
-#: 100 UAVs 2.1 / 0.58 s; continuous-safe circle swap 25 UAVs 94 / 199 ms.
-FAER_MIN_VARIABLES = 15_000
-FAER_MIN_CUT_ROWS = 2_000
-
-
-def solve_method(cuts: CutSet) -> str:
-    """Clarabel ``direct_solve_method`` for a subproblem with these cut rows.
-
-    QDLDL (simplicial) is several times faster while the KKT factor is small; once many cut
-    rows couple many vehicles per step the factor has large dense fronts, which faer's
-    supernodal factorisation handles up to 8× faster (see :data:`FAER_MIN_VARIABLES`).
-    """
-    sc = cuts.scenario
-    n_x = 11 * sc.n_vehicles * sc.horizon.steps + len(cuts)
-    big = n_x >= FAER_MIN_VARIABLES and len(cuts) >= FAER_MIN_CUT_ROWS
-    return "faer" if big else "qdldl"
 
 
 def _csc(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> tuple[sp.csc_matrix,
                                                                             np.ndarray]:
-    """CSC pattern of COO entries without duplicates, and where each entry lands in ``data``.
+    """CSC pattern of COO entries (repeats allowed), and where each entry lands in ``data``.
 
     Returns
     -------
     (matrix, where)
-        ``matrix`` has the pattern (values still to fill); ``where`` is ``(nnz,)`` with
-        ``matrix.data[where[e]]`` the slot of COO entry ``e``.
+        ``matrix`` has the pattern (values still to fill); ``where`` is ``(E,)`` with
+        ``matrix.data[where[e]]`` the slot of COO entry ``e`` (repeated entries share a slot;
+        fill with :func:`_scatter`).
     """
     order = np.lexsort((rows, cols))
-    indptr = np.zeros(shape[1] + 1, dtype=np.int64)
-    np.cumsum(np.bincount(cols, minlength=shape[1]), out=indptr[1:])
+    r, c = rows[order], cols[order]
+    new = np.ones(len(order), dtype=bool)
+    new[1:] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
     where = np.empty(len(order), dtype=np.int64)
-    where[order] = np.arange(len(order))
-    mat = sp.csc_matrix((np.zeros(len(order)), rows[order], indptr), shape=shape)
+    where[order] = np.cumsum(new) - 1
+    indptr = np.zeros(shape[1] + 1, dtype=np.int64)
+    np.cumsum(np.bincount(c[new], minlength=shape[1]), out=indptr[1:])
+    mat = sp.csc_matrix((np.zeros(int(new.sum())), r[new], indptr), shape=shape)
     return mat, where
+
+
+def _scatter(where: np.ndarray, values: np.ndarray, n_slots: int) -> np.ndarray:
+    """(n_slots,) sums of ``values`` per slot ``where`` (the matrix data of those entries)."""
+    return np.bincount(where, weights=values, minlength=n_slots)
+
+
+@dataclass(frozen=True)
+class CutSlots:
+    """Where the cut entries of ``A`` live in ``A.data``, for in-place value updates."""
+
+    ids: np.ndarray
+    """(S,) slots of ``A.data`` holding cut coefficients (disjoint from the fixed rows')."""
+    inverse: np.ndarray
+    """(E,) index into ``ids`` of each expanded cut entry (repeats sum)."""
+
+    def write(self, data: np.ndarray, values: np.ndarray) -> None:
+        """Set the cut slots of ``data`` from the expanded entry ``values`` (E,)."""
+        data[self.ids] = _scatter(self.inverse, values, len(self.ids))
 
 
 class ConicLayout:
@@ -103,9 +120,9 @@ class ConicLayout:
     Attributes
     ----------
     n_x : int
-        Number of variables, ``11·N·K + M``.
+        Number of solver variables (the reduced vector ``y``, see :mod:`planner.elimination`).
     rows, cols, vals : numpy.ndarray
-        ``(nnz,)`` COO entries of the fixed rows of ``A``.
+        ``(E,)`` COO entries of the fixed rows of ``A`` over ``y`` (repeats sum).
     b : numpy.ndarray
         ``(n_fixed,)`` right-hand side of the fixed rows.
     cones : list
@@ -120,7 +137,6 @@ class ConicLayout:
         self.m = m = len(cuts)
         self.off_p, self.off_v, self.off_f = 0, r3, 2 * r3
         self.off_tf, self.off_tg, self.off_s = 3 * r3, 3 * r3 + nr, 3 * r3 + 2 * nr
-        self.n_x = self.off_s + m
         self.scenario, self.cuts = scenario, cuts
         ax = np.arange(3)
 
@@ -142,15 +158,17 @@ class ConicLayout:
         # Zero cone: boundary states and f[K-1] = 0.
         first = np.arange(n) * k
         last = first + k - 1
-        fixed = [(self.off_p, first, scenario.starts_m),
-                 (self.off_v, first, scenario.start_velocities_m_s),
-                 (self.off_p, last, scenario.goals_m),
-                 (self.off_v, last, scenario.goal_velocities_m_s),
-                 (self.off_f, last, np.zeros((n, 3)))]
-        for off, plan_rows, value in fixed:
+        fixed = [("start_p", self.off_p, first, scenario.starts_m),
+                 ("start_v", self.off_v, first, scenario.start_velocities_m_s),
+                 ("goal_p", self.off_p, last, scenario.goals_m),
+                 ("goal_v", self.off_v, last, scenario.goal_velocities_m_s),
+                 ("f_last", self.off_f, last, np.zeros((n, 3)))]
+        blocks: dict[str, tuple[int, int]] = {}
+        for name, off, plan_rows, value in fixed:
             idx = np.arange(3 * n)
             add(idx, xyz(off, plan_rows), 1.0)
             b.append(np.asarray(value, dtype=float).ravel())
+            blocks[name] = (top, top + 3 * n)
             top += 3 * n
         # Zero cone: dynamics, one row per (vehicle, step < K-1, axis).
         cur = (first[:, None] + np.arange(k - 1)[None, :]).ravel()
@@ -163,6 +181,7 @@ class ConicLayout:
         for c, v in ((xyz(self.off_v, nxt), 1.0), (xyz(self.off_v, cur), -1.0),
                      (xyz(self.off_f, cur), -vg)):
             add(idx, c, v)
+        blocks["dyn_v"] = (top, top + n_dyn)
         top += n_dyn
         b.append(np.zeros(n_dyn))
         terms = [(xyz(self.off_p, nxt), 1.0), (xyz(self.off_p, cur), -1.0),
@@ -171,6 +190,7 @@ class ConicLayout:
             terms.append((xyz(self.off_f, cur), -pg))
         for c, v in terms:
             add(idx, c, v)
+        blocks["dyn_p"] = (top, top + n_dyn)
         top += n_dyn
         b.append(np.zeros(n_dyn))
         n_zero = top
@@ -207,16 +227,28 @@ class ConicLayout:
                 rhs[:, 1:] = -centre
             b.append(rhs.ravel())
             top += 4 * nr
-        self.n_fixed = top
-        self.rows = np.concatenate(rows)
-        self.cols = np.concatenate(cols)
-        self.vals = np.concatenate(vals)
-        self.b = np.concatenate(b)
+        # Hand the solver y with x = T y (planner.elimination): drop the defining rows and
+        # map every remaining entry through T.
+        self.sub = substitution(scenario, m)
+        keep = np.ones(top, dtype=bool)
+        for name in self.sub.dropped_rows:
+            keep[slice(*blocks[name])] = False
+        n_zero -= int((~keep).sum())
+        new_row = np.cumsum(keep) - 1
+        rows_x, cols_x = np.concatenate(rows), np.concatenate(cols)
+        vals_x = np.concatenate(vals)
+        kept = keep[rows_x]
+        r_y, c_y, factor, src = expand(new_row[rows_x[kept]], cols_x[kept], self.sub.t)
+        self.rows, self.cols, self.vals = r_y, c_y, factor * vals_x[kept][src]
+        self.b = np.concatenate(b)[keep]
+        self.n_fixed = len(self.b)
+        self.n_x = self.sub.n_y
         self.cones: list[Any] = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
         self.cones += [clarabel.SecondOrderConeT(4) for _ in range(4 * nr)]
-        self.q_base = np.zeros(self.n_x)
-        self.q_base[self.off_tf:self.off_tg] = scenario.weights.force
-        self.q_base[self.off_tg:self.off_s] = np.tile(goal_weights(scenario), n)
+        q_full = np.zeros(self.off_s + m)
+        q_full[self.off_tf:self.off_tg] = scenario.weights.force
+        q_full[self.off_tg:self.off_s] = np.tile(goal_weights(scenario), n)
+        self.q_base = self.sub.t.T @ q_full
         self._cut_pattern()
 
     def _cut_pattern(self) -> None:
@@ -237,25 +269,35 @@ class ConicLayout:
         row_parts = [np.repeat(diff.row, 3) for _ in terms] + [np.arange(m)]
         col_parts = [(off + 3 * diff.col[:, None] + ax[None, :]).ravel() for _, off, _ in terms]
         col_parts.append(self.off_s + np.arange(m))
-        self.cut_rows = np.concatenate(row_parts)
-        self.cut_cols = np.concatenate(col_parts)
+        self.cut_rows, self.cut_cols, self._cut_factor, self._cut_entry = expand(
+            np.concatenate(row_parts), np.concatenate(col_parts), self.sub.t
+        )
 
     def cut_values(self, lin: Linearisation) -> np.ndarray:
         """Values of one cut block's entries, in the order of ``cut_rows``/``cut_cols``."""
         parts = [(-w[:, None] * getattr(lin, name)[self.cut_src]).ravel()
                  for name, w in self.cut_terms]
         parts.append(-np.ones(self.m))
-        return np.concatenate(parts)
+        return self._cut_factor * np.concatenate(parts)[self._cut_entry]
 
-    def assemble(self, n_blocks: int) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray, list[Any]]:
+    def unpack(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(p, v, f, slack)`` of a solver vector ``y``: each ``(N, K, 3)``, slack ``(M,)``."""
+        x = self.sub.t @ y
+        shape = (self.scenario.n_vehicles, self.scenario.horizon.steps, 3)
+        p = x[self.off_p:self.off_v].reshape(shape)
+        v = x[self.off_v:self.off_f].reshape(shape)
+        f = x[self.off_f:self.off_tf].reshape(shape)
+        return p, v, f, np.maximum(y[self.sub.off_s_y:], 0.0)
+
+    def assemble(self, n_blocks: int) -> tuple[sp.csc_matrix, CutSlots, np.ndarray, list[Any]]:
         """Pattern of ``A`` with ``n_blocks`` cut blocks, and ``b`` and the cones.
 
         Returns
         -------
-        (A, where, b, cones)
+        (A, slots, b, cones)
             ``A`` is ``(n_fixed + n_blocks·M, n_x)`` with the fixed values filled and the cut
-            values zero; ``where`` maps the COO entries (fixed first, then each block in turn)
-            to slots of ``A.data``.
+            values zero; ``slots`` writes the cut entries (each block's :meth:`cut_values`,
+            concatenated in block order) into ``A.data``.
         """
         block = np.arange(n_blocks)
         rows = np.concatenate([self.rows, (self.n_fixed + self.m * block[:, None]
@@ -263,18 +305,21 @@ class ConicLayout:
         cols = np.concatenate([self.cols, np.tile(self.cut_cols, n_blocks)])
         n_rows = self.n_fixed + n_blocks * self.m
         mat, where = _csc(rows, cols, (n_rows, self.n_x))
-        mat.data[where[: len(self.vals)]] = self.vals
+        nf = len(self.vals)
+        mat.data[:] = _scatter(where[:nf], self.vals, len(mat.data))
+        ids, inverse = np.unique(where[nf:], return_inverse=True)
+        slots = CutSlots(ids, inverse.ravel())
         # Cut rows' right-hand sides −d are overwritten per solve from Linearisation.target_m.
         b = np.concatenate([self.b, np.full(n_blocks * self.m, -self.scenario.separation_m)])
         cones = list(self.cones)
         if n_blocks * self.m:
             cones.append(clarabel.NonnegativeConeT(n_blocks * self.m))
-        return mat, where, b, cones
+        return mat, slots, b, cones
 
     def q(self, tau: float) -> np.ndarray:
         """(n_x,) objective vector for penalty weight τ."""
         q = self.q_base.copy()
-        q[self.off_s:] = tau
+        q[self.sub.off_s_y:] = tau
         return q
 
 
@@ -300,9 +345,7 @@ class _ClarabelSubproblem:
     def __init__(self, scenario: Scenario, cuts: CutSet,
                  settings: Mapping[str, Any] | None = None) -> None:
         self.layout = ConicLayout(scenario, cuts)
-        self.settings = make_settings(
-            {"direct_solve_method": solve_method(cuts), **(settings or {})}
-        )
+        self.settings = make_settings(settings)
         self.last_wall_s = 0.0
         """Wall time [s] of the last solve call (update/setup + solve + unpack)."""
         self.last_iterations = 0
@@ -319,13 +362,7 @@ class _ClarabelSubproblem:
         if status not in (SubproblemStatus.SOLVED, SubproblemStatus.INACCURATE):
             self.last_wall_s = time.perf_counter() - t0
             return SubproblemSolution(status, name, solve_time)
-        lay = self.layout
-        x = np.asarray(sol.x)
-        shape = (lay.scenario.n_vehicles, lay.scenario.horizon.steps, 3)
-        p = x[lay.off_p:lay.off_v].reshape(shape)
-        v = x[lay.off_v:lay.off_f].reshape(shape)
-        f = x[lay.off_f:lay.off_tf].reshape(shape)
-        slack = np.maximum(x[lay.off_s:], 0.0)
+        p, v, f, slack = self.layout.unpack(np.asarray(sol.x))
         self.last_wall_s = time.perf_counter() - t0
         return SubproblemSolution(status, name, solve_time, p, v, f, slack)
 
@@ -345,8 +382,7 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
                  settings: Mapping[str, Any] | None = None) -> None:
         super().__init__(scenario, cuts, settings)
         lay = self.layout
-        self.a, where, self.b, self.cones = lay.assemble(1 if lay.m else 0)
-        self.cut_slots = where[len(lay.vals):]
+        self.a, self.cut_slots, self.b, self.cones = lay.assemble(1 if lay.m else 0)
         self.solver: Any = None
 
     def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
@@ -354,7 +390,7 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
         t0 = time.perf_counter()
         lay = self.layout
         if lay.m:
-            self.a.data[self.cut_slots] = lay.cut_values(lins[-1])
+            self.cut_slots.write(self.a.data, lay.cut_values(lins[-1]))
             self.b[lay.n_fixed:] = -lins[-1].target_m
         q = lay.q(tau)
         if (self.solver is None or not hasattr(self.solver, "update")
@@ -377,9 +413,9 @@ class AccumulateClarabelSubproblem(_ClarabelSubproblem):
         t0 = time.perf_counter()
         lay = self.layout
         n_blocks = len(lins) if lay.m else 0
-        a, where, b, cones = lay.assemble(n_blocks)
+        a, slots, b, cones = lay.assemble(n_blocks)
         if n_blocks:
-            a.data[where[len(lay.vals):]] = np.concatenate([lay.cut_values(lin) for lin in lins])
+            slots.write(a.data, np.concatenate([lay.cut_values(lin) for lin in lins]))
             b[lay.n_fixed:] = -np.concatenate([lin.target_m for lin in lins])
         solver = self._new_solver(a, lay.q(tau), b, cones)
         return self._finish(solver, t0)

@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from planner import PlanStatus, load_scenario, plan, scenario_from_dict
+from planner import PlanStatus, load_scenario, plan
 from planner.backend_clarabel import (
     STATUS_MAP,
     AccumulateClarabelSubproblem,
     LatestClarabelSubproblem,
-    solve_method,
 )
 from planner.backend_cvxpy import AccumulateCvxpySubproblem, LatestCvxpySubproblem
 from planner.cuts import CutSet, Linearisation, straight_line_state
@@ -23,8 +21,6 @@ from planner.scenario import Backend, Scenario
 from planner.subproblem import SubproblemSolution, SubproblemStatus, make_subproblem
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "benchmarks"))
-from scenarios import make  # noqa: E402
 
 CASES = {
     "demo_3": ROOT / "missions" / "demo_3.yaml",
@@ -95,7 +91,7 @@ def test_accumulate_matches_cvxpy(case: tuple[Scenario, CutSet, Linearisation]) 
 
 
 def test_faer_factorisation_matches_cvxpy(case: tuple[Scenario, CutSet, Linearisation]) -> None:
-    """Large cut-dense subproblems use faer (:func:`solve_method`): same answers as QDLDL's."""
+    """faer (``direct_solve_method`` override) gives the same answers as the default QDLDL."""
     sc, cuts, lin1 = case
     got = LatestClarabelSubproblem(sc, cuts, settings={"direct_solve_method": "faer"})
     assert got.settings.direct_solve_method == "faer"
@@ -103,15 +99,12 @@ def test_faer_factorisation_matches_cvxpy(case: tuple[Scenario, CutSet, Linearis
                  1.0)
 
 
-def test_solve_method_is_qdldl_when_small_and_faer_when_large_and_cut_dense() -> None:
-    small = load_scenario(CASES["paper_5"])
-    assert solve_method(CutSet(small, intersample=True)) == "qdldl"
-    assert LatestClarabelSubproblem(small, CutSet(small, intersample=True)).settings \
-        .direct_solve_method == "qdldl"
-    big = scenario_from_dict(make("circle_swap", 50))
-    full = CutSet(big, intersample=False)
-    assert solve_method(full) == "faer"
-    assert solve_method(CutSet(big, False, full.rows.subset(np.arange(100)))) == "qdldl"
+def test_default_factorisation_is_qdldl_and_overrides_apply() -> None:
+    sc = load_scenario(CASES["paper_5"])
+    cuts = CutSet(sc, intersample=True)
+    assert LatestClarabelSubproblem(sc, cuts).settings.direct_solve_method == "qdldl"
+    assert LatestClarabelSubproblem(sc, cuts, settings={"direct_solve_method": "faer"}) \
+        .settings.direct_solve_method == "faer"
 
 
 def test_make_subproblem_selects_clarabel() -> None:
