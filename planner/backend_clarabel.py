@@ -59,17 +59,34 @@ STATUS_MAP: dict[str, SubproblemStatus] = {
 #: (:mod:`planner.elimination`) it cost 4–16 % more IPM iterations (circle swap 15 UAVs 708 vs
 #: 609 over a plan, random box 15: 390 vs 342, random box 50: 1025 vs 898, continuous-safe
 #: circle swap 15: 590 vs 565) for the same plans; paper_5, paper_10 and demo_3 with masses
-#: ×0.05 to ×30 plan the same with and without it. QDLDL, not faer: after the elimination the
-#: factor has no large dense fronts left and QDLDL was as fast or faster on every scaling
-#: scenario's first subproblem (5 to 100 UAVs; 100-UAV circle swap 147 vs 302 ms per IPM
-#: iteration; all 34,300 pair-steps of the 50-UAV circle swap 4.6 vs 8.2 s per solve).
+#: ×0.05 to ×30 plan the same with and without it. The factorisation is chosen per problem
+#: (:func:`solve_method`) unless ``direct_solve_method`` is overridden.
 DEFAULT_SETTINGS: dict[str, Any] = {
     "verbose": False,
     "presolve_enable": False,
     "iterative_refinement_enable": False,
     "equilibrate_enable": False,
-    "direct_solve_method": "qdldl",
 }
+#: :func:`solve_method` picks faer (supernodal) from this many intersample cut rows on. Per IPM
+#: iteration on the reduced problem, QDLDL / faer [ms]: paper model (cuts at plan points)
+#: circle swap 15 UAVs (293 rows) 3.1 / 3.5, 50 UAVs (1,616) 29 / 83, 100 UAVs (4,226)
+#: 147 / 302, random box 100 UAVs (1,031) 43 / 39; all 34,300 pair-steps of the 50-UAV swap
+#: 4.6 / 8.2 s per solve. Intersample cuts (they couple velocities and forces too): circle swap
+#: 25 UAVs (1,268) 32 / 66, 50 UAVs (3,344) 145 / 223, random box 100 UAVs (2,010) 50 / 79 but
+#: (8,949) 1,805 / 755.
+FAER_MIN_INTERSAMPLE_ROWS = 6_000
+
+
+def solve_method(cuts: CutSet) -> str:
+    """Clarabel ``direct_solve_method`` for a subproblem with these cut rows.
+
+    QDLDL (simplicial) wins while the KKT factor has no large dense fronts, which after the
+    dynamics elimination covers every paper-model subproblem measured; thousands of intersample
+    cut rows (each ties two vehicles' states across a step) bring the fronts back, and faer's
+    supernodal factorisation is then up to 2.4× faster (see :data:`FAER_MIN_INTERSAMPLE_ROWS`).
+    """
+    dense = cuts.uses_velocity and len(cuts) >= FAER_MIN_INTERSAMPLE_ROWS
+    return "faer" if dense else "qdldl"
 
 
 def _csc(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> tuple[sp.csc_matrix,
@@ -345,7 +362,9 @@ class _ClarabelSubproblem:
     def __init__(self, scenario: Scenario, cuts: CutSet,
                  settings: Mapping[str, Any] | None = None) -> None:
         self.layout = ConicLayout(scenario, cuts)
-        self.settings = make_settings(settings)
+        self.settings = make_settings(
+            {"direct_solve_method": solve_method(cuts), **(settings or {})}
+        )
         self.last_wall_s = 0.0
         """Wall time [s] of the last solve call (update/setup + solve + unpack)."""
         self.last_iterations = 0

@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from planner import PlanStatus, load_scenario, plan
+from planner import PlanStatus, load_scenario, plan, scenario_from_dict
 from planner.backend_clarabel import (
+    FAER_MIN_INTERSAMPLE_ROWS,
     STATUS_MAP,
     AccumulateClarabelSubproblem,
     LatestClarabelSubproblem,
+    solve_method,
 )
 from planner.backend_cvxpy import AccumulateCvxpySubproblem, LatestCvxpySubproblem
 from planner.cuts import CutSet, Linearisation, straight_line_state
@@ -21,6 +24,8 @@ from planner.scenario import Backend, Scenario
 from planner.subproblem import SubproblemSolution, SubproblemStatus, make_subproblem
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from scenarios import make  # noqa: E402
 
 CASES = {
     "demo_3": ROOT / "missions" / "demo_3.yaml",
@@ -99,12 +104,20 @@ def test_faer_factorisation_matches_cvxpy(case: tuple[Scenario, CutSet, Linearis
                  1.0)
 
 
-def test_default_factorisation_is_qdldl_and_overrides_apply() -> None:
+def test_solve_method_is_qdldl_unless_thousands_of_intersample_rows() -> None:
     sc = load_scenario(CASES["paper_5"])
     cuts = CutSet(sc, intersample=True)
+    assert solve_method(cuts) == "qdldl"
     assert LatestClarabelSubproblem(sc, cuts).settings.direct_solve_method == "qdldl"
     assert LatestClarabelSubproblem(sc, cuts, settings={"direct_solve_method": "faer"}) \
         .settings.direct_solve_method == "faer"
+    big = scenario_from_dict(make("circle_swap", 25, model="default"))
+    dense = CutSet(big, intersample=True)
+    assert len(dense) >= FAER_MIN_INTERSAMPLE_ROWS and solve_method(dense) == "faer"
+    few = CutSet(big, True, dense.rows.subset(np.arange(FAER_MIN_INTERSAMPLE_ROWS - 1)))
+    assert solve_method(few) == "qdldl"
+    paper = scenario_from_dict(make("circle_swap", 25))  # cuts at plan points only
+    assert solve_method(CutSet(paper, intersample=False)) == "qdldl"
 
 
 def test_make_subproblem_selects_clarabel() -> None:
