@@ -67,14 +67,19 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "iterative_refinement_enable": False,
     "equilibrate_enable": False,
 }
-#: :func:`solve_method` picks faer (supernodal) from this many intersample cut rows on. Per IPM
-#: iteration on the reduced problem, QDLDL / faer [ms]: paper model (cuts at plan points)
-#: circle swap 15 UAVs (293 rows) 3.1 / 3.5, 50 UAVs (1,616) 29 / 83, 100 UAVs (4,226)
-#: 147 / 302, random box 100 UAVs (1,031) 43 / 39; all 34,300 pair-steps of the 50-UAV swap
-#: 4.6 / 8.2 s per solve. Intersample cuts (they couple velocities and forces too): circle swap
-#: 25 UAVs (1,268) 32 / 66, 50 UAVs (3,344) 145 / 223, random box 100 UAVs (2,010) 50 / 79 but
-#: (8,949) 1,805 / 755.
+#: :func:`solve_method` picks faer (supernodal) from this many intersample cut rows on, in
+#: problems with at least :data:`FAER_MIN_PLAN_ROWS` plan rows (N·K). Per IPM iteration on the
+#: reduced problem, QDLDL / faer [ms]: paper model (cuts at plan points) circle swap 15 UAVs
+#: (293 rows) 3.1 / 3.5, 50 UAVs (1,616) 29 / 83, 100 UAVs (4,226) 147 / 302, random box 100
+#: UAVs (1,031) 43 / 39; all 34,300 pair-steps of the 50-UAV swap 4.6 / 8.2 s per solve.
+#: Intersample cuts (they couple velocities and forces too): circle swap 25 UAVs (1,268)
+#: 32 / 66, 50 UAVs (3,344) 145 / 223, random box 100 UAVs (2,010) 50 / 79 but (8,949)
+#: 1,805 / 755. Whole plans: the 50-UAV continuous-safe swap (N·K = 1,500, up to 8,747 rows)
+#: converged in 185 s with QDLDL but reached only 34 iterations in 300 s with faer from 6,000
+#: rows; the 100-UAV continuous-safe random box (N·K = 4,000) converged in 236 s with faer from
+#: 6,000 rows and did 3 iterations in 308 s with QDLDL only.
 FAER_MIN_INTERSAMPLE_ROWS = 6_000
+FAER_MIN_PLAN_ROWS = 3_000
 
 
 def solve_method(cuts: CutSet) -> str:
@@ -82,10 +87,13 @@ def solve_method(cuts: CutSet) -> str:
 
     QDLDL (simplicial) wins while the KKT factor has no large dense fronts, which after the
     dynamics elimination covers every paper-model subproblem measured; thousands of intersample
-    cut rows (each ties two vehicles' states across a step) bring the fronts back, and faer's
-    supernodal factorisation is then up to 2.4× faster (see :data:`FAER_MIN_INTERSAMPLE_ROWS`).
+    cut rows (each ties two vehicles' states across a step) in a large problem bring the fronts
+    back, and faer's supernodal factorisation is then up to 2.4× faster (see
+    :data:`FAER_MIN_INTERSAMPLE_ROWS`).
     """
-    dense = cuts.uses_velocity and len(cuts) >= FAER_MIN_INTERSAMPLE_ROWS
+    sc = cuts.scenario
+    large = sc.n_vehicles * sc.horizon.steps >= FAER_MIN_PLAN_ROWS
+    dense = large and cuts.uses_velocity and len(cuts) >= FAER_MIN_INTERSAMPLE_ROWS
     return "faer" if dense else "qdldl"
 
 

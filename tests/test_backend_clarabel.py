@@ -11,6 +11,7 @@ import pytest
 from planner import PlanStatus, load_scenario, plan, scenario_from_dict
 from planner.backend_clarabel import (
     FAER_MIN_INTERSAMPLE_ROWS,
+    FAER_MIN_PLAN_ROWS,
     STATUS_MAP,
     AccumulateClarabelSubproblem,
     LatestClarabelSubproblem,
@@ -111,13 +112,18 @@ def test_solve_method_is_qdldl_unless_thousands_of_intersample_rows() -> None:
     assert LatestClarabelSubproblem(sc, cuts).settings.direct_solve_method == "qdldl"
     assert LatestClarabelSubproblem(sc, cuts, settings={"direct_solve_method": "faer"}) \
         .settings.direct_solve_method == "faer"
-    big = scenario_from_dict(make("circle_swap", 25, model="default"))
-    dense = CutSet(big, intersample=True)
-    assert len(dense) >= FAER_MIN_INTERSAMPLE_ROWS and solve_method(dense) == "faer"
-    few = CutSet(big, True, dense.rows.subset(np.arange(FAER_MIN_INTERSAMPLE_ROWS - 1)))
+    big = scenario_from_dict(make("circle_swap", 100, model="default"))
+    assert big.n_vehicles * big.horizon.steps >= FAER_MIN_PLAN_ROWS
+    rows = CutSet.full_rows(big, True)
+    dense = CutSet(big, True, rows.subset(np.arange(FAER_MIN_INTERSAMPLE_ROWS)))
+    assert solve_method(dense) == "faer"
+    few = CutSet(big, True, rows.subset(np.arange(FAER_MIN_INTERSAMPLE_ROWS - 1)))
     assert solve_method(few) == "qdldl"
-    paper = scenario_from_dict(make("circle_swap", 25))  # cuts at plan points only
-    assert solve_method(CutSet(paper, intersample=False)) == "qdldl"
+    mid = scenario_from_dict(make("circle_swap", 50, model="default"))  # N·K = 1500
+    assert solve_method(CutSet(mid, intersample=True)) == "qdldl"
+    paper = scenario_from_dict(make("circle_swap", 100))  # cuts at plan points only
+    paper_rows = CutSet.full_rows(paper, False)
+    assert solve_method(CutSet(paper, False, paper_rows.subset(np.arange(20_000)))) == "qdldl"
 
 
 def test_make_subproblem_selects_clarabel() -> None:
