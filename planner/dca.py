@@ -210,11 +210,15 @@ def _canonical(chosen: Screened) -> Screened:
 
 
 def _continuous_gap(scenario: Scenario, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> float:
-    """How far [m] the continuous trajectories of an iterate fall short of ``d`` (≤ 0: safe)."""
+    """How far [m] the continuous trajectories of an iterate fall short of ``d + margin_m``.
+
+    ≤ 0 means the iterate keeps the planned clearance (the cuts' target) at every instant.
+    """
     traj = SwarmTrajectory(
         scenario.ids, scenario.horizon.dt_s, scenario.discretization, p, v, f, scenario.mass_kg
     )
-    return scenario.separation_m - continuous_min_separation(traj)[0]
+    clearance = scenario.separation_m + scenario.planner.margin_m
+    return clearance - continuous_min_separation(traj)[0]
 
 
 def solve_dca(

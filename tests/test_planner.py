@@ -212,3 +212,12 @@ def test_dca_beats_cube_micp(mission_plans) -> None:
         if sc.planner.margin_m == 0.0:
             # Even continuous-time safe, DCA stays below the cube MICP here.
             assert mission_plans[name][0].objective.total <= micp.objective.total + 1e-6
+
+
+@pytest.mark.parametrize(("mission", "margin_m"), [("demo_3", 0.5), ("paper_10", 1.0)])
+def test_margin_is_kept_in_continuous_time(mission: str, margin_m: float) -> None:
+    """``planner.margin_m`` is clearance at every instant, not only at plan points and cut times."""
+    sc = with_planner(load_scenario(ROOT / "missions" / f"{mission}.yaml"), margin_m=margin_m)
+    res = plan(sc)
+    assert res.status is PlanStatus.CONVERGED
+    assert res.min_separation_continuous_m >= sc.separation_m + margin_m - 1e-6
