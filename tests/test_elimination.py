@@ -55,7 +55,7 @@ def test_substituted_states_meet_the_dropped_rows(discretization: str) -> None:
     else:
         assert sub.dropped_rows == {"dyn_v", "f_last"}
         assert np.abs(rp).max() > 1.0  # zoh keeps its position rows as constraints
-    # slacks (and the epigraph variables before them) are copied unchanged
+    # the slacks are copied unchanged
     assert np.array_equal((sub.t @ y)[-4:], y[sub.off_s_y:])
 
 
