@@ -15,8 +15,8 @@ over the reduced vector ``y`` with ``x = T y`` (:mod:`planner.elimination`: forc
 Constraint rows, in order:
 
 * zero cone: boundary states, ``f[K−1] = 0``, dynamics;
-* nonnegative cone: box bounds, ``s ≥ 0``;
-* SOC(4) cones: ``‖v‖ ≤ vmax``, ``‖f‖ ≤ fmax``, ``‖f‖ ≤ t_f``, ``‖p − goal‖ ≤ t_g``;
+* nonnegative cone: box bounds, ``t_f ≤ fmax``, ``s ≥ 0``;
+* SOC(4) cones: ``‖v‖ ≤ vmax``, ``‖f‖ ≤ t_f``, ``‖p − goal‖ ≤ t_g``;
 * nonnegative cone (last, so the rest never moves): cut rows
   ``−(a_p·ΔP + a_v·ΔV + a_f·ΔF/m) − s ≤ −d``, one block per kept linearisation.
 
@@ -230,6 +230,13 @@ class ConicLayout:
         add(idx, xyz(self.off_p, all_rows), 1.0)
         b.append(hi)
         top += 3 * nr
+        # t_f ≤ F_max: with ‖f‖ ≤ t_f (the objective's epigraph cone below) this is exactly
+        # ‖f‖ ≤ F_max (some t_f fits between them iff it holds), one nonnegative row instead
+        # of a second SOC(4) on the same force. On the 15-UAV circle swap's first subproblem
+        # an IPM iteration is 1.2–1.7× cheaper for ~10 % more of them (16–20 → 17–22).
+        add(all_rows, self.off_tf + all_rows, 1.0)
+        b.append(np.repeat(np.asarray(scenario.max_force_n, dtype=float), k))
+        top += nr
         add(np.arange(m), self.off_s + np.arange(m), -1.0)
         b.append(np.zeros(m))
         top += m
@@ -237,7 +244,6 @@ class ConicLayout:
         # SOC(4) cones [t; x]: s_c = b − A x, so t enters as −t_col or as a constant in b.
         goal_rows = np.repeat(scenario.goals_m, k, axis=0)
         socs = [(self.off_v, None, np.repeat(scenario.max_speed_m_s, k), None),
-                (self.off_f, None, np.repeat(scenario.max_force_n, k), None),
                 (self.off_f, self.off_tf, np.zeros(nr), None),
                 (self.off_p, self.off_tg, np.zeros(nr), goal_rows)]
         head = 4 * all_rows
@@ -269,7 +275,7 @@ class ConicLayout:
         self.n_fixed = len(self.b)
         self.n_x = self.sub.n_y
         self.cones: list[Any] = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
-        self.cones += [clarabel.SecondOrderConeT(4) for _ in range(4 * nr)]
+        self.cones += [clarabel.SecondOrderConeT(4) for _ in range(3 * nr)]
         q_full = np.zeros(self.off_s + m)
         q_full[self.off_tf:self.off_tg] = scenario.weights.force
         q_full[self.off_tg:self.off_s] = np.tile(goal_weights(scenario), n)
