@@ -34,7 +34,7 @@ import numpy as np
 from planner.cuts import CutSet, Linearisation, straight_line_state
 from planner.dynamics import objective_terms
 from planner.errors import SolverError
-from planner.lazy import CUT_MARGIN_FRACTION, PairScreen, Screened, merge
+from planner.lazy import CUT_MARGIN_FRACTION, KEEP_MARGIN_FRACTION, PairScreen, Screened, merge
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import (
     CutPolicy,
@@ -165,6 +165,7 @@ class _ScreenedPairs:
         self.screen = PairScreen(
             scenario, intersample, margin_m=scenario.separation_m, all_pairs=not lazy,
             cut_margin_m=CUT_MARGIN_FRACTION * scenario.separation_m,
+            keep_margin_m=max(KEEP_MARGIN_FRACTION, CUT_MARGIN_FRACTION) * scenario.separation_m,
         )
         self.resolves = 0
         self.max_active = 0
@@ -196,9 +197,7 @@ class _ScreenedPairs:
         else:
             raise SolverError("CLARABEL", "lazy pairs: violated rows kept appearing")
         self.max_active = max(self.max_active, len(chosen.rows))
-        keys = (chosen.rows.i * self.scenario.n_vehicles + chosen.rows.j) * \
-            self.scenario.horizon.steps + chosen.rows.k
-        self.max_pair_steps = max(self.max_pair_steps, len(np.unique(keys)))
+        self.max_pair_steps = max(self.max_pair_steps, self.screen.hold(chosen.rows))
         return sol, len(chosen.rows)
 
 

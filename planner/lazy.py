@@ -30,6 +30,13 @@ which ones are found depends on the intermediate solves of the constraint-genera
 (as it did before), so the continuous-safe iterates can drift apart at solver-tolerance level:
 same final objective to 4e-7 (relative) on the 10- and 15-UAV scaling scenarios, the stopping
 test passed one iteration later on the 10-UAV circle swap.
+
+A third, the *keep* margin (``keep_margin_m``, between the two), is hysteresis: a pair-step that
+was in the last solved subproblem (:meth:`PairScreen.hold`) starts again while it is within
+``d + keep_margin_m``. Any row set that contains the cut-margin rows gives the same subproblem
+optimum (the rest are checked), so this changes no iterate beyond solver tolerance; it only
+makes consecutive row sets repeat, and a repeated set reuses its solver (data update) instead
+of a new setup.
 """
 
 from __future__ import annotations
@@ -48,6 +55,11 @@ VIOLATION_TOL_M = 1e-7
 #: 15-UAV scaling scenarios (solver CPU time, margin 1.0 / 0.5 / 0.2 / 0 · d): circle swap
 #: 11.3 / 5.0 / 3.6 / 7.1 s, random box 2.1 / 1.8 / 1.8 / 4.1 s; at 0 most iterations re-solve.
 CUT_MARGIN_FRACTION = 0.2
+#: Keep margin (hysteresis, see the module docstring) as a fraction of d. Paper model, 15 UAVs,
+#: keep margin 0.2 (none) / 0.35 / 0.7 / 1.0 · d: solver setups on the circle swap 32 / 19 /
+#: 18 / 18 (31 solves), on the random box 14 / 12 / 12 / 12 (18 → 16 solves, fewer re-solves);
+#: from 0.7 on the larger rows cost more per IPM iteration than the setups save.
+KEEP_MARGIN_FRACTION = 0.35
 
 
 @dataclass(frozen=True)
@@ -80,6 +92,9 @@ class PairScreen:
         cut_margin_m: close pair-steps below ``d + cut_margin_m`` start in the subproblem, the
             rest only when :meth:`violated` finds them (default ``margin_m``; ≤ ``margin_m``;
             ignored with ``all_pairs``).
+        keep_margin_m: pair-steps of the last held row set (:meth:`hold`) start while below
+            ``d + keep_margin_m`` (default ``cut_margin_m``, i.e. no hysteresis; between
+            ``cut_margin_m`` and ``margin_m``).
     """
 
     #: Cap on the cut times banked per pair-step.
@@ -92,6 +107,7 @@ class PairScreen:
         margin_m: float,
         all_pairs: bool = False,
         cut_margin_m: float | None = None,
+        keep_margin_m: float | None = None,
     ) -> None:
         self.scenario = scenario
         self.intersample = intersample
@@ -99,6 +115,9 @@ class PairScreen:
         self.cut_margin_m = self.margin_m if cut_margin_m is None else float(cut_margin_m)
         if self.cut_margin_m > self.margin_m:
             raise ValueError("cut_margin_m must not exceed margin_m")
+        self.keep_margin_m = self.cut_margin_m if keep_margin_m is None else float(keep_margin_m)
+        if not self.cut_margin_m <= self.keep_margin_m <= self.margin_m:
+            raise ValueError("keep_margin_m must lie between cut_margin_m and margin_m")
         self.all_pairs = all_pairs
         self.full = CutSet.full_rows(scenario, intersample)
         self._probe = CutSet(scenario, intersample, PairSteps(*(np.zeros(0, int),) * 3))
@@ -106,6 +125,8 @@ class PairScreen:
         self._min_gap_s = scenario.horizon.dt_s / 64.0
         self._band = np.zeros(0, dtype=np.int64)
         """Sorted keys of the close pair-steps left out of the subproblem at the last x̂."""
+        self._held = np.zeros(0, dtype=np.int64)
+        """Sorted keys of the pair-steps of the last solved subproblem (:meth:`hold`)."""
 
     def _lower_bound(self, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
         """(Q,) lower bounds on every full row's distance at (p, v, f) [m]."""
@@ -125,6 +146,15 @@ class PairScreen:
     def _key(self, rows: PairSteps) -> np.ndarray:
         n, steps = self.scenario.n_vehicles, self.scenario.horizon.steps
         return (rows.i * n + rows.j) * steps + rows.k
+
+    def hold(self, rows: PairSteps) -> int:
+        """Remember the rows of the subproblem just solved (for the keep margin).
+
+        Returns:
+            How many distinct pair-steps they are.
+        """
+        self._held = np.unique(self._key(rows))
+        return len(self._held)
 
     def _times(self, key: int, k: int, s: float, record: bool) -> list[float]:
         """Cut times of pair-step ``key`` (on step ``k``) with current σ* ``s`` [s].
@@ -179,6 +209,9 @@ class PairScreen:
             chosen, _ = self.bank(candidates.subset(close), sigma[close])
             return merge(chosen, Screened(candidates.subset(~close), sigma[~close]))
         start = dist < limit - self.margin_m + self.cut_margin_m
+        if len(self._held):
+            held = dist < limit - self.margin_m + self.keep_margin_m
+            start |= held & np.isin(self._key(candidates), self._held)
         band = close & ~start
         self.bank(candidates.subset(band), sigma[band])  # record only; cut if violated
         self._band = np.sort(self._key(candidates.subset(band)))

@@ -80,6 +80,43 @@ def test_cut_margin_changes_the_subproblems_not_the_plan(
     assert np.abs(lean.positions_m - wide.positions_m).max() < tol_m
 
 
+@pytest.mark.parametrize(("family", "model", "n"),
+                         [("circle_swap", "paper", 15), ("random_box", "default", 10)])
+def test_keep_margin_reuses_solvers_and_keeps_the_iterates(
+    monkeypatch: pytest.MonkeyPatch, family: str, model: str, n: int
+) -> None:
+    """Hysteresis (held rows start while within d + keep margin) makes consecutive row sets
+    repeat, so fewer subproblems are set up, and the iterates are those without it."""
+    sc = scenario_from_dict(make(family, n, model=model))
+    builds: list[int] = []
+    real = dca.make_subproblem
+
+    def counting(*args, **kwargs):
+        builds.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(dca, "make_subproblem", counting)
+    held = plan(sc)
+    n_held = len(builds)
+    builds.clear()
+    monkeypatch.setattr(dca, "KEEP_MARGIN_FRACTION", dca.CUT_MARGIN_FRACTION)
+    plain = plan(sc)
+    assert held.status is plain.status is PlanStatus.CONVERGED
+    assert n_held < len(builds)
+    assert held.iterations == plain.iterations
+    assert [r.objective for r in held.history] == pytest.approx(
+        [r.objective for r in plain.history], rel=1e-6)  # solver tolerance (seen: 1.8e-7)
+    assert np.abs(held.positions_m - plain.positions_m).max() < 1e-3  # seen: 0.14 mm
+
+
+def test_keep_margin_must_lie_between_cut_and_bank_margins() -> None:
+    sc = scenario_from_dict(make("circle_swap", 3, model="default"))
+    with pytest.raises(ValueError, match="keep_margin_m"):
+        PairScreen(sc, True, margin_m=2.0, cut_margin_m=1.0, keep_margin_m=0.5)
+    with pytest.raises(ValueError, match="keep_margin_m"):
+        PairScreen(sc, True, margin_m=2.0, cut_margin_m=1.0, keep_margin_m=3.0)
+
+
 def test_cut_margin_cannot_exceed_bank_margin() -> None:
     sc = scenario_from_dict(make("circle_swap", 3, model="default"))
     with pytest.raises(ValueError, match="cut_margin_m"):
