@@ -165,7 +165,7 @@ class _ScreenedPairs:
         self.screen = PairScreen(
             scenario, intersample, margin_m=scenario.separation_m, all_pairs=not lazy,
             cut_margin_m=CUT_MARGIN_FRACTION * scenario.separation_m,
-            keep_margin_m=max(KEEP_MARGIN_FRACTION, CUT_MARGIN_FRACTION) * scenario.separation_m,
+            keep_margin_m=_keep_fraction(intersample) * scenario.separation_m,
         )
         self.resolves = 0
         self.max_active = 0
@@ -199,6 +199,16 @@ class _ScreenedPairs:
         self.max_active = max(self.max_active, len(chosen.rows))
         self.max_pair_steps = max(self.max_pair_steps, self.screen.hold(chosen.rows))
         return sol, len(chosen.rows)
+
+
+def _keep_fraction(intersample: bool) -> float:
+    """Keep margin of the lazy rows as a fraction of d: hysteresis at plan points only.
+
+    With intersample cuts the banked cut times change the row set almost every iteration
+    anyway (25-UAV continuous-safe swap: 48 setups in 48 solves with or without it), so held
+    rows only add rows: 4,973 instead of 4,053 and 1.6× the time per IPM iteration.
+    """
+    return CUT_MARGIN_FRACTION if intersample else max(KEEP_MARGIN_FRACTION, CUT_MARGIN_FRACTION)
 
 
 def _canonical(chosen: Screened) -> Screened:

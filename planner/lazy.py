@@ -36,7 +36,8 @@ was in the last solved subproblem (:meth:`PairScreen.hold`) starts again while i
 ``d + keep_margin_m``. Any row set that contains the cut-margin rows gives the same subproblem
 optimum (the rest are checked), so this changes no iterate beyond solver tolerance; it only
 makes consecutive row sets repeat, and a repeated set reuses its solver (data update) instead
-of a new setup.
+of a new setup. The DCA uses it at plan points only: with intersample cuts the banks change the
+row set almost every iteration anyway.
 """
 
 from __future__ import annotations

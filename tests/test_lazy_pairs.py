@@ -81,7 +81,7 @@ def test_cut_margin_changes_the_subproblems_not_the_plan(
 
 
 @pytest.mark.parametrize(("family", "model", "n"),
-                         [("circle_swap", "paper", 15), ("random_box", "default", 10)])
+                         [("circle_swap", "paper", 15), ("random_box", "paper", 15)])
 def test_keep_margin_reuses_solvers_and_keeps_the_iterates(
     monkeypatch: pytest.MonkeyPatch, family: str, model: str, n: int
 ) -> None:
