@@ -396,8 +396,9 @@ class _ClarabelSubproblem:
             self.last_wall_s = time.perf_counter() - t0
             return SubproblemSolution(status, name, solve_time)
         p, v, f, slack = self.layout.unpack(np.asarray(sol.x))
+        multipliers = np.maximum(np.asarray(sol.z)[self.layout.n_fixed:], 0.0)
         self.last_wall_s = time.perf_counter() - t0
-        return SubproblemSolution(status, name, solve_time, p, v, f, slack)
+        return SubproblemSolution(status, name, solve_time, p, v, f, slack, multipliers)
 
     def _new_solver(self, a: sp.csc_matrix, q: np.ndarray, b: np.ndarray,
                     cones: list[Any]) -> Any:

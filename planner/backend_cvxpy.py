@@ -63,8 +63,13 @@ class _CvxpySubproblem:
         if status not in (SubproblemStatus.SOLVED, SubproblemStatus.INACCURATE):
             return SubproblemSolution(status, problem.status, solve_time)
         p, v, f = self.model.unstack()
-        slack = np.maximum(np.asarray(self.slack.value), 0.0) if len(self.cuts) else np.zeros(0)
-        return SubproblemSolution(status, problem.status, solve_time, p, v, f, slack)
+        slack = np.zeros(0)
+        multipliers = np.zeros(0)
+        if len(self.cuts):  # the cut rows are the last constraint of either policy
+            slack = np.maximum(np.asarray(self.slack.value), 0.0)
+            multipliers = np.maximum(np.asarray(problem.constraints[-1].dual_value), 0.0)
+        return SubproblemSolution(status, problem.status, solve_time, p, v, f, slack,
+                                  multipliers)
 
 
 class LatestCvxpySubproblem(_CvxpySubproblem):

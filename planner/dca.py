@@ -60,6 +60,12 @@ PERTURBATION_SEED = 20231
 #: (measured on swaps, random boxes and the shipped missions, 5–25 UAVs: 1.0 needed the fewest
 #: iterations overall; 0.5, 0.7 and 1.5 more on most, objectives within 0.7 % of each other).
 EXTRAPOLATION = 1.0
+#: The adaptive tail hands the solver τ' = this × the largest cut multiplier of the previous
+#: subproblem (at least τ0) when that is below τ_max (see :func:`solver_tau`). IPM iterations
+#: over a plan with τ_max itself / 10·λ / 5·λ / 3·λ (λ ≈ 2.5–3, so τ' ≈ 25–30 at 10·λ): paper
+#: model, circle swap 15 UAVs 627 / 547 / 526 / 524, random box 15 UAVs 322 / 291 / 299 / 303,
+#: random box 50 UAVs 858 / 763 / 749 / –; the same iterates, and no τ_max re-solve in any.
+TAIL_TAU_FACTOR = 10.0
 
 def initial_guess(scenario: Scenario) -> np.ndarray:
     """Straight lines start→goal, bent by a small deterministic bump that breaks symmetry.
@@ -109,6 +115,25 @@ def next_tau(scenario: Scenario, tau: float, max_slack_m: float) -> float:
     if opts.schedule is Schedule.ADAPTIVE and max_slack_m <= SLACK_TOL_M:
         return opts.tau_max
     return min(opts.mu * tau, opts.tau_max)
+
+
+def solver_tau(scenario: Scenario, tau: float, multipliers: np.ndarray | None) -> float:
+    """The penalty weight handed to the solver for the subproblem P_τ (adaptive tail only).
+
+    At ``τ = τ_max`` the adaptive schedule solves ``P_τ'`` with ``τ' = min(τ, max(τ0,
+    TAIL_TAU_FACTOR·λ))``, λ the largest cut multiplier of the previous subproblem. A
+    zero-slack solution of ``P_τ'`` solves ``P_τ`` for every ``τ ≥ τ'``: its KKT conditions
+    differ only in the slack's ``τ = λ + ν``, which stays true with ``ν`` raised by ``τ − τ'``.
+    The caller re-solves with τ itself whenever the slack is not zero, so every iterate solves
+    the paper's ``P_τ``; the smaller weight only spares the interior-point method a penalty
+    four orders of magnitude above the objective's own weights, which cost it iterations.
+    ``paper`` always gets τ.
+    """
+    opts = scenario.planner
+    if (opts.schedule is not Schedule.ADAPTIVE or tau < opts.tau_max or multipliers is None
+            or not len(multipliers)):
+        return tau
+    return min(tau, max(opts.tau0, TAIL_TAU_FACTOR * float(multipliers.max())))
 
 
 def _extrapolated(
@@ -278,12 +303,18 @@ def solve_dca(
     adaptive = opts.schedule is Schedule.ADAPTIVE
     prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     extrapolate = False
+    multipliers: np.ndarray | None = None
+    penalty_resolves = 0
     for m in range(opts.max_iterations):
         hat = (p, v, f)
         if extrapolate and prev_sol is not None:
             hat = _extrapolated(hat, prev_sol)
+        tau_solve = solver_tau(scenario, tau, multipliers)
         try:
-            sol, n_cuts = manager.solve(hat, tau)
+            sol, n_cuts = manager.solve(hat, tau_solve)
+            if tau_solve < tau and not (sol.usable and sol.slack.max(initial=0.0) <= SLACK_TOL_M):
+                penalty_resolves += 1  # τ' was below a multiplier: solve P_τ itself
+                sol, n_cuts = manager.solve(hat, tau)
         except SolverError as err:
             raise SolverError(err.solver, err.status, m + 1) from err
         if not sol.usable:
@@ -299,6 +330,7 @@ def solve_dca(
         if sol.status is SubproblemStatus.INACCURATE:
             log.warning("iteration %d: the solver reports an inaccurate solution", m + 1)
         prev_sol = (p, v, f) if m > 0 else None
+        multipliers = sol.multipliers
         p, v, f = sol.p, sol.v, sol.f
         solution = (p, v, f)
         slack = sol.slack
@@ -342,6 +374,7 @@ def solve_dca(
         tau = next_tau(scenario, tau, max_slack)
 
     info["resolves"] = manager.resolves
+    info["penalty_resolves"] = penalty_resolves
     if isinstance(manager, _ScreenedPairs):
         info["max_cut_rows"] = manager.max_active  # rows: a pair-step may have several cut times
         info["max_active_pair_steps"] = manager.max_pair_steps

@@ -48,6 +48,8 @@ class SubproblemSolution:
     """(N, K, 3) forces [N]."""
     slack: np.ndarray | None = None
     """(M,) slacks s ≥ 0 [m], one per cut row."""
+    multipliers: np.ndarray | None = None
+    """Multipliers λ ≥ 0 of the cut rows (every block) [cost units per m]; None if unknown."""
 
     @property
     def usable(self) -> bool:

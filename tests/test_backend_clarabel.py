@@ -86,6 +86,29 @@ def test_latest_matches_cvxpy(case: tuple[Scenario, CutSet, Linearisation]) -> N
     _assert_same(sc, ref.solve([lin2], 1.5), got.solve([lin2], 1.5), 1.5)
 
 
+def _assert_kkt_multipliers(cuts: CutSet, lin: Linearisation, sol: SubproblemSolution,
+                            tau: float) -> None:
+    """The reported cut multipliers satisfy the subproblem's KKT conditions for the cut rows:
+    0 ≤ λ ≤ τ, (τ − λ)·s = 0 (so λ = τ where the slack is clearly positive) and λ · (cut
+    residual) = 0, to the solver's accuracy."""
+    lam, s = sol.multipliers, sol.slack
+    assert lam is not None and s is not None and lam.shape == s.shape == (len(cuts),)
+    assert np.all(lam >= 0) and np.all(lam <= tau * (1 + 1e-6) + 1e-8)
+    assert np.abs((tau - lam) * s).max(initial=0.0) <= 1e-5 * max(1.0, tau)  # slack's ν·s = 0
+    np.testing.assert_allclose(lam[s > 1e-3], tau, rtol=1e-4)
+    residual = cuts.cut_values(lin, sol.p, sol.v, sol.f) - (lin.target_m - s)
+    assert np.all(residual >= -1e-6)
+    assert np.abs(lam * residual).max(initial=0.0) <= 1e-5 * max(1.0, tau)
+
+
+def test_cut_multipliers_are_kkt_multipliers(case: tuple[Scenario, CutSet, Linearisation]) -> None:
+    """Both backends report multipliers the adaptive tail can size τ' from (planner.dca)."""
+    sc, cuts, lin1 = case
+    for sub in (LatestCvxpySubproblem(sc, cuts), LatestClarabelSubproblem(sc, cuts)):
+        for tau in (1.0, 1e4):
+            _assert_kkt_multipliers(cuts, lin1, sub.solve([lin1], tau), tau)
+
+
 def test_accumulate_matches_cvxpy(case: tuple[Scenario, CutSet, Linearisation]) -> None:
     sc, cuts, lin1 = case
     ref, got = AccumulateCvxpySubproblem(sc, cuts), AccumulateClarabelSubproblem(sc, cuts)

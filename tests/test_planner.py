@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import MISSIONS
 
-from planner import Method, PlanResult, PlanStatus, load_scenario, plan
+from planner import Method, PlanResult, PlanStatus, dca, load_scenario, plan
 from planner.dynamics import boundary_residual, closest_approach, dynamics_residual
 from planner.scenario import CutPolicy, InitialPoint, Intersample, Scenario, Schedule
 
@@ -221,3 +221,40 @@ def test_margin_is_kept_in_continuous_time(mission: str, margin_m: float) -> Non
     res = plan(sc)
     assert res.status is PlanStatus.CONVERGED
     assert res.min_separation_continuous_m >= sc.separation_m + margin_m - 1e-6
+
+
+def test_solver_tau_is_reduced_only_in_the_adaptive_tail() -> None:
+    sc = load_scenario(ROOT / "missions" / "paper_5.yaml")
+    opts = sc.planner
+    lam = np.array([0.2, 0.5])
+    assert dca.solver_tau(sc, opts.tau_max, lam) == pytest.approx(
+        max(opts.tau0, dca.TAIL_TAU_FACTOR * 0.5))
+    assert dca.solver_tau(sc, opts.tau0, lam) == opts.tau0  # the ramp gets τ itself
+    assert dca.solver_tau(sc, opts.tau_max, None) == opts.tau_max
+    assert dca.solver_tau(sc, opts.tau_max, np.zeros(0)) == opts.tau_max
+    assert dca.solver_tau(sc, opts.tau_max, np.array([1e9])) == opts.tau_max
+    paper = sc.model_copy(update={"planner": opts.model_copy(update={"schedule": Schedule.PAPER})})
+    assert dca.solver_tau(paper, opts.tau_max, lam) == opts.tau_max
+
+
+@pytest.mark.parametrize("mission", ["paper_5", "paper_10"])
+def test_reduced_tail_penalty_gives_the_iterates_of_tau_max(
+    monkeypatch: pytest.MonkeyPatch, mission: str
+) -> None:
+    """τ' from the multipliers (and a τ' far too small, which must fall back to τ_max) give the
+    same DCA iterates as handing the solver τ_max itself."""
+    sc = load_scenario(ROOT / "missions" / f"{mission}.yaml")
+    reduced = plan(sc)
+    monkeypatch.setattr(dca, "TAIL_TAU_FACTOR", 1e12)  # τ' = τ_max
+    plain = plan(sc)
+    tau_max = sc.planner.tau_max
+    monkeypatch.setattr(dca, "solver_tau", lambda s, tau, lam: 1e-6 if tau >= tau_max else tau)
+    fallback = plan(sc)
+    assert fallback.solver_info["penalty_resolves"] > 0
+    assert reduced.solver_info["penalty_resolves"] == plain.solver_info["penalty_resolves"] == 0
+    for res in (reduced, fallback):
+        assert res.status is plain.status is PlanStatus.CONVERGED
+        assert res.iterations == plain.iterations
+        assert [r.objective for r in res.history] == pytest.approx(
+            [r.objective for r in plain.history], rel=1e-6)
+        assert res.min_separation_m >= sc.separation_m - 1e-6
