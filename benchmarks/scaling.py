@@ -47,6 +47,8 @@ for _p in (str(REPO), str(HERE)):
 
 import scenarios  # noqa: E402
 
+from planner.scenario import PlannerOptions  # noqa: E402
+
 log = logging.getLogger("scaling")
 
 DEFAULT_OUT = HERE / "results"
@@ -73,6 +75,8 @@ CAP_S = {"dcaswarm": 300.0, "dcaswarm_safe": 300.0, "dcaswarm_cvxpy": 300.0, "na
          "dccp": 300.0}
 #: Address-space limit of every worker [bytes] (the machine is shared; dccp OOMs at 25 UAVs).
 MEMORY_LIMIT_B = 8 * 1024**3
+#: ε of the stopping rule in every scaling scenario (the planner default; the paper's value).
+EPSILON = PlannerOptions().epsilon
 #: Extra time a worker gets past its cap to finish the iteration in flight and report.
 GRACE_S = 60.0
 SEPARATION_TOL_M = 1e-6
@@ -469,7 +473,10 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
                          f"{_ratio_cell(idx, fam, n, 'dccp', rd)} | {_fmt(rc, '.1f')} | "
                          f"{who or '—'} | {_fmt(_gap(idx, fam, n), '+.3f')} |")
         lines.append("")
-    lines += ["## Targets", ""] + _targets(idx, families) + [""]
+    lines += ["## Targets", ""] + _targets(idx, families) + [
+        "", "Times on this shared machine vary by up to a third between runs of the same plan. "
+        "Why the missed targets are missed, with per-iteration traces: README, *Performance*.",
+        ""]
     odd = doc.get("notes") or []
     if odd:
         lines += ["## Notes", ""] + [f"- {x}" for x in odd] + [""]
@@ -529,11 +536,13 @@ def _targets(idx: dict, families: list[str]) -> list[str]:
             ok = conv and safe and t is not None and t < 60.0 and mem is not None and mem < 2048
             tag = "" if m == "dcaswarm_safe" else " (paper model, for information: not safe "\
                 "between plan points by design)"
+            its = r.get("iterations")
+            per = f" ({t / its:.1f} s per iteration)" if t and its else ""
             out.append(
                 f"- 100 UAVs K=40, {fam}, {SHORT[m]}{tag}: converged, continuous-safe, < 60 s, "
                 f"< 2 GiB: {met(ok) if m == 'dcaswarm_safe' else '—'} — status {r['status']}, "
                 f"min sep. {_fmt(sep, '.3f')} m, {_fmt(t, '.1f')} s, "
-                f"{_fmt(mem, '.0f')} MiB, {_fmt(r.get('iterations'), 'd')} iterations"
+                f"{_fmt(mem, '.0f')} MiB, {_fmt(its, 'd')} iterations{per}"
             )
     # 3. objective gap
     gaps = [(fam, n, _gap(idx, fam, n)) for fam in families for n in (5, 10, 15, 25)]
@@ -546,11 +555,14 @@ def _targets(idx: dict, families: list[str]) -> list[str]:
     else:
         out.append("- objective ≤ 1 % above the better of naive/dccp: n/a (no comparison)")
     # 4. iterations
-    its = [(fam, n, m, r.get("iterations")) for (fam, n, m), r in idx.items()
+    its = [(fam, n, m, r.get("iterations"), r.get("objective")) for (fam, n, m), r in idx.items()
            if m in ("dcaswarm", "dcaswarm_safe") and r.get("iterations") is not None]
     if its:
         worst = max(its, key=lambda x: x[3])
-        over = [f"{f} N={n} {SHORT[m]}: {i}" for f, n, m, i in its if i > 40]
+        # The stopping rule's ε is absolute: say what it is relative to each row's objective.
+        over = [f"{f} N={n} {SHORT[m]}: {i}" + (f" (ε = {EPSILON / obj:.1e} of its objective)"
+                                               if obj else "")
+                for f, n, m, i, obj in its if i > 40]
         out.append(f"- iterations ≤ 40 (dcaswarm, both models): {met(not over)} — max "
                    f"{worst[3]} ({worst[0]} N={worst[1]} {SHORT[worst[2]]})"
                    + (f"; over 40: {', '.join(over)}" if over else ""))
