@@ -127,11 +127,12 @@ def solver_tau(scenario: Scenario, tau: float, multipliers: np.ndarray | None) -
     The caller re-solves with τ itself whenever the slack is not zero, so every iterate solves
     the paper's ``P_τ``; the smaller weight only spares the interior-point method a penalty
     four orders of magnitude above the objective's own weights, which cost it iterations.
-    ``paper`` always gets τ.
+    ``paper`` always gets τ, and so does ``cuts: accumulate`` (its re-solve would stack the
+    same linearisation twice).
     """
     opts = scenario.planner
-    if (opts.schedule is not Schedule.ADAPTIVE or tau < opts.tau_max or multipliers is None
-            or not len(multipliers)):
+    if (opts.schedule is not Schedule.ADAPTIVE or opts.cuts is not CutPolicy.LATEST
+            or tau < opts.tau_max or multipliers is None or not len(multipliers)):
         return tau
     return min(tau, max(opts.tau0, TAIL_TAU_FACTOR * float(multipliers.max())))
 
@@ -230,8 +231,9 @@ def _keep_fraction(intersample: bool) -> float:
     """Keep margin of the lazy rows as a fraction of d: hysteresis at plan points only.
 
     With intersample cuts the banked cut times change the row set almost every iteration
-    anyway (25-UAV continuous-safe swap: 48 setups in 48 solves with or without it), so held
-    rows only add rows: 4,973 instead of 4,053 and 1.6× the time per IPM iteration.
+    anyway (25-UAV continuous-safe swap: a setup for each of 48 solves without it, of 50 with
+    it), so held rows only add rows: up to 4,973 instead of 4,053, and 1.6× the time per IPM
+    iteration.
     """
     return CUT_MARGIN_FRACTION if intersample else max(KEEP_MARGIN_FRACTION, CUT_MARGIN_FRACTION)
 

@@ -233,8 +233,9 @@ def test_solver_tau_is_reduced_only_in_the_adaptive_tail() -> None:
     assert dca.solver_tau(sc, opts.tau_max, None) == opts.tau_max
     assert dca.solver_tau(sc, opts.tau_max, np.zeros(0)) == opts.tau_max
     assert dca.solver_tau(sc, opts.tau_max, np.array([1e9])) == opts.tau_max
-    paper = sc.model_copy(update={"planner": opts.model_copy(update={"schedule": Schedule.PAPER})})
-    assert dca.solver_tau(paper, opts.tau_max, lam) == opts.tau_max
+    for change in ({"schedule": Schedule.PAPER}, {"cuts": CutPolicy.ACCUMULATE}):
+        other = sc.model_copy(update={"planner": opts.model_copy(update=change)})
+        assert dca.solver_tau(other, opts.tau_max, lam) == opts.tau_max
 
 
 @pytest.mark.parametrize("mission", ["paper_5", "paper_10"])
