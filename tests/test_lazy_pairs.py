@@ -30,7 +30,7 @@ def dense_min_separation(result) -> float:
 
 
 @pytest.mark.parametrize("family", ["circle_swap", "random_box"])
-@pytest.mark.parametrize("n", [5, 10, 15])
+@pytest.mark.parametrize("n", [5, 10, 15, 25])
 def test_lazy_plan_is_collision_free_under_all_pairs_check(family: str, n: int) -> None:
     sc = scenario_from_dict(make(family, n, model="default"))
     result = plan(sc)
