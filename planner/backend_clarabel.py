@@ -158,7 +158,7 @@ class ConicLayout:
         n, k = scenario.n_vehicles, scenario.horizon.steps
         dt = scenario.horizon.dt_s
         r3 = 3 * n * k
-        self.n_rows_plan = nr = n * k
+        nr = n * k
         self.m = m = len(cuts)
         self.off_p, self.off_v, self.off_f = 0, r3, 2 * r3
         self.off_tf, self.off_tg, self.off_s = 3 * r3, 3 * r3 + nr, 3 * r3 + 2 * nr

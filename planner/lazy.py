@@ -273,11 +273,7 @@ class PairScreen:
 
     def _membership(self, rows: PairSteps) -> np.ndarray:
         """(Q,) bool: which full rows are in ``rows``."""
-        steps = self.scenario.horizon.steps
-        n = self.scenario.n_vehicles
-        key_full = (self.full.i * n + self.full.j) * steps + self.full.k
-        key = (rows.i * n + rows.j) * steps + rows.k
-        return np.isin(key_full, key)
+        return np.isin(self._key(self.full), self._key(rows))
 
 
 def merge(a: Screened, b: Screened) -> Screened:
