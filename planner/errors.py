@@ -37,6 +37,21 @@ class ScenarioError(PlannerError):
         return ScenarioError(self.field, self.reason, source)
 
 
+class DocumentError(PlannerError):
+    """A file (or text) is not a readable document: missing, not YAML/JSON, a duplicate key,
+    nested too deeply, an unconvertible number.
+
+    Attributes:
+        source: the file (empty when the text came from elsewhere).
+        reason: what is wrong with it.
+    """
+
+    def __init__(self, source: str, reason: str) -> None:
+        self.source = source
+        self.reason = reason
+        super().__init__(f"{source}: {reason}" if source else reason)
+
+
 class OptionError(PlannerError):
     """An unknown or invalid planner option (method, solver setting)."""
 

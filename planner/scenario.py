@@ -7,17 +7,16 @@ Every document is validated completely before any solve; the first problem found
 
 from __future__ import annotations
 
-import json
 import re
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
-from planner.errors import ScenarioError
+from planner.documents import read_document
+from planner.errors import DocumentError, ScenarioError
 
 #: Relative tolerance used when checking user geometry against limits (not a solver tolerance).
 _GEOMETRY_RTOL = 1e-9
@@ -409,24 +408,6 @@ def _check_physics_unguarded(sc: Scenario) -> None:
         raise ScenarioError("planner.tau_max", "must be at least planner.tau0")
 
 
-class _Yaml12FloatLoader(yaml.SafeLoader):
-    """SafeLoader that reads ``1.0e4`` / ``1e-3`` as floats (YAML 1.2), not strings (YAML 1.1)."""
-
-
-_Yaml12FloatLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(
-        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
-        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
-        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
-        |[-+]?\.(?:inf|Inf|INF)
-        |\.(?:nan|NaN|NAN))$""",
-        re.X,
-    ),
-    list("-+0123456789."),
-)
-
-
 def scenario_from_dict(doc: Any) -> Scenario:
     """Validate a parsed document and return the scenario.
 
@@ -452,25 +433,9 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError("", "no such file", str(path)) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ScenarioError("", f"cannot read: {err.__class__.__name__}", str(path)) from None
-    try:
-        if path.suffix.lower() == ".json":
-            doc = json.loads(text)
-        else:
-            doc = yaml.load(text, Loader=_Yaml12FloatLoader)  # noqa: S506 (safe loader)
-    except RecursionError:
-        raise ScenarioError("", "not valid YAML/JSON (nested too deeply)", str(path)) from None
-    except (json.JSONDecodeError, yaml.YAMLError) as err:
-        line = getattr(getattr(err, "problem_mark", None), "line", None)
-        if line is None:
-            line = getattr(err, "lineno", None)
-            line = None if line is None else line - 1
-        where = f" (line {line + 1})" if line is not None else ""
-        raise ScenarioError("", f"not valid YAML/JSON{where}", str(path)) from None
+        doc = read_document(path)
+    except DocumentError as err:
+        raise ScenarioError("", err.reason, str(path)) from None
     try:
         return scenario_from_dict(doc)
     except ScenarioError as err:

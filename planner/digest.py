@@ -1,0 +1,54 @@
+"""Content hashes that bind what was validated to what is sent.
+
+Each hash is SHA-256 over a canonical JSON form (sorted keys, no whitespace, floats in Python's
+shortest round-trip repr), so a document read back from its file hashes exactly as the object
+that was written: ``plan.json`` saved and loaded gives the same :func:`plan_sha256`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from planner.plan import PlanResult
+    from planner.scenario import Scenario
+
+
+def canonical_json(doc: Any) -> bytes:
+    """``doc`` as canonical JSON bytes (sorted keys, compact, NaN/inf refused)."""
+    return json.dumps(
+        doc, sort_keys=True, separators=(",", ":"), allow_nan=False, ensure_ascii=True
+    ).encode("ascii")
+
+
+def document_sha256(doc: Any) -> str:
+    """SHA-256 (hex) of :func:`canonical_json` of ``doc``."""
+    return hashlib.sha256(canonical_json(doc)).hexdigest()
+
+
+def scenario_sha256(scenario: Scenario) -> str:
+    """Hash of the whole normalised scenario (every default filled in, limits resolved)."""
+    return document_sha256(scenario.normalised())
+
+
+def plan_sha256(plan: PlanResult) -> str:
+    """Hash of everything in a plan that decides where vehicles go and what is safe: the
+    normalised scenario, method, status and every trajectory array."""
+    return document_sha256(
+        {
+            "scenario": plan.scenario.normalised(),
+            "method": plan.method.value,
+            "status": plan.status.value,
+            "vehicles": [
+                {
+                    "id": t.id,
+                    "position_m": t.position_m.tolist(),
+                    "velocity_m_s": t.velocity_m_s.tolist(),
+                    "force_n": t.force_n.tolist(),
+                }
+                for t in plan.trajectories
+            ],
+        }
+    )
