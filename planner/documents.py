@@ -30,6 +30,7 @@ from planner.errors import DocumentError
 MAX_DEPTH = 32
 #: Largest document read [bytes]; far above any real scenario, plan or report.
 MAX_BYTES = 512 * 1024 * 1024
+_TOO_DEEP = f"not valid YAML/JSON (nested more than {MAX_DEPTH} levels deep)"
 
 
 class DocumentFormat(str, Enum):
@@ -94,7 +95,7 @@ def _check_depth(doc: Any) -> None:
         else:
             continue
         if depth > MAX_DEPTH:
-            raise DocumentError("", f"nested more than {MAX_DEPTH} levels deep")
+            raise DocumentError("", _TOO_DEEP)
         stack.extend((child, depth + 1) for child in children)
 
 
@@ -117,7 +118,7 @@ def parse_document(text: str, fmt: DocumentFormat, source: str = "") -> Any:
     except DocumentError as err:
         raise DocumentError(source, err.reason) from None
     except RecursionError:
-        raise DocumentError(source, f"nested more than {MAX_DEPTH} levels deep") from None
+        raise DocumentError(source, _TOO_DEEP) from None
     except json.JSONDecodeError as err:
         raise DocumentError(source, f"not valid YAML/JSON (line {err.lineno})") from None
     except yaml.YAMLError as err:
@@ -152,7 +153,7 @@ def read_document(path: str | Path, fmt: DocumentFormat | None = None) -> Any:
     except FileNotFoundError:
         raise DocumentError(source, "no such file") from None
     except IsADirectoryError:
-        raise DocumentError(source, "is a folder, expected a file") from None
+        raise DocumentError(source, "cannot read: a folder, expected a file") from None
     except UnicodeDecodeError:
         raise DocumentError(source, "cannot read: not UTF-8 text") from None
     except OSError as err:
