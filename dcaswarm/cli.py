@@ -17,12 +17,22 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from dcaswarm.errors import InputError, JobFailedError
 from mavlink_bridge.errors import BridgeError
 from planner.errors import PlannerError
 from sim.errors import SimError
 
+# click's exceptions, from wherever this typer takes click (vendored in typer ≥ 0.26).
+_click_errors = sys.modules[typer.BadParameter.__module__]
+ClickException: type[Exception] = _click_errors.ClickException
+NoArgsIsHelpError: type[Exception] = getattr(  # type: ignore[assignment]
+    _click_errors, "NoArgsIsHelpError", ()
+)
+
 #: Library errors that mean "bad input": reported in one line with exit code 2.
-USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError, BridgeError)
+USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError, BridgeError, InputError)
+#: Errors of a job that ran and failed (its result is written): one line, exit code 1.
+JOB_ERRORS: tuple[type[Exception], ...] = (JobFailedError,)
 
 app = typer.Typer(
     add_completion=False,
@@ -47,12 +57,17 @@ def fail_bad_input(message: str) -> typer.Exit:
 
 
 def user_errors(func: F) -> F:
-    """Turn deliberate library errors into one line on stderr and exit code 2."""
+    """Turn deliberate library errors into one line on stderr: exit code 2 for bad input,
+    1 for a job that failed (:data:`JOB_ERRORS`)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
+        except JOB_ERRORS as err:
+            err_console.print(f"[bold red]error:[/] {escape(str(err))}", highlight=False,
+                              soft_wrap=True)
+            raise typer.Exit(EXIT_FAILED) from None
         except USER_ERRORS as err:
             raise fail_bad_input(str(err)) from None
 
@@ -79,10 +94,30 @@ def _register() -> None:
     )
 
 
-def main() -> None:
-    """Console-script entry point."""
+def usage_line(err: Any) -> str:
+    """A click usage error as one line: which command, what is wrong, where to look."""
+    ctx = getattr(err, "ctx", None)
+    where = f"{ctx.command_path}: " if ctx is not None else ""
+    text = " ".join(err.format_message().split())
+    hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+    return f"{where}{text}{hint}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point: every usage error is one line on stderr and exit code 2."""
     _register()
-    app()
+    command = typer.main.get_command(app)
+    try:
+        code = command.main(args=argv, prog_name="dcaswarm", standalone_mode=False)
+    except NoArgsIsHelpError as err:
+        console.print(err.format_message(), highlight=False, markup=False)  # type: ignore[attr-defined]
+        sys.exit(EXIT_BAD_INPUT)  # as click: a command line without a command is a usage error
+    except ClickException as err:
+        raise SystemExit(fail_bad_input(usage_line(err)).exit_code) from None
+    except typer.Abort:
+        err_console.print("aborted", highlight=False)
+        sys.exit(EXIT_FAILED)
+    sys.exit(code if isinstance(code, int) else EXIT_OK)
 
 
 def default_out_dir(scenario_name: str) -> Path:

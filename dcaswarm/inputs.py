@@ -1,0 +1,94 @@
+"""Checks every command runs on its inputs before its first stage.
+
+A command that is going to fail on an input must fail before it plans, validates or connects:
+one line naming the option or file (exit code 2) and nothing written. These are the checks
+that are not already part of reading a file (scenario, plan, records: ``planner.documents``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+
+from dcaswarm.errors import InputError, OutputLocationError
+
+#: Longest file or folder name most file systems take (bytes).
+NAME_MAX_BYTES = 255
+
+
+def _nearest_existing(path: Path) -> Path:
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    return probe
+
+
+def _probe_writable(folder: Path, shown: Path) -> None:
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".dcaswarm-probe-", dir=folder)
+    except OSError as err:
+        raise OutputLocationError(str(shown), f"cannot write there ({err.strerror})") from None
+    os.close(fd)
+    Path(tmp).unlink(missing_ok=True)
+
+
+def check_out_dir(out_dir: Path, files: Iterable[str] = ()) -> None:
+    """``out_dir`` can take the command's outputs; nothing is created.
+
+    It must be a folder, or not exist yet below a folder that can be written (the probe file
+    used to find out is removed at once); each of ``files`` (names inside it) must not be a
+    folder; no name along the path may be longer than :data:`NAME_MAX_BYTES`.
+
+    Raises:
+        OutputLocationError: naming the folder or file.
+    """
+    for part in out_dir.parts:
+        if len(part.encode("utf-8", "surrogateescape")) > NAME_MAX_BYTES:
+            raise OutputLocationError(str(out_dir), f"a name longer than {NAME_MAX_BYTES} bytes")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputLocationError(str(out_dir), "exists and is not a folder")
+    base = _nearest_existing(out_dir)
+    if not base.is_dir():
+        raise OutputLocationError(str(out_dir), f"{base} is not a folder")
+    _probe_writable(base, out_dir)
+    for name in files:
+        target = out_dir / name
+        if target.is_dir() and not name.endswith("/"):
+            raise OutputLocationError(str(target), "is a folder, expected a file")
+        if name.endswith("/") and target.exists() and not target.is_dir():
+            raise OutputLocationError(str(target), "exists and is not a folder")
+
+
+def check_number(name: str, value: float, low: float, high: float,
+                 low_inclusive: bool = False) -> float:
+    """``value`` is finite and within (low, high] (or [low, high]); returns it.
+
+    Raises:
+        InputError: naming the option and the accepted range.
+    """
+    ok = math.isfinite(value) and (value >= low if low_inclusive else value > low)
+    if not (ok and value <= high):
+        bracket = "[" if low_inclusive else "("
+        raise InputError(name, f"{value!r} outside {bracket}{low:g}, {high:g}]")
+    return value
+
+
+def check_udp_ports_free(name: str, ports: Iterable[int], host: str = "127.0.0.1") -> None:
+    """Every port in ``ports`` is a valid UDP port nobody on ``host`` holds yet.
+
+    Raises:
+        InputError: naming the option and the first port in use or out of range.
+    """
+    for port in ports:
+        if not 1 <= port <= 65535:
+            raise InputError(name, f"UDP port {port} outside 1–65535")
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind((host, port))
+            except OSError as err:
+                raise InputError(name, f"UDP port {port} on {host} is in use ({err.strerror})"
+                                 ) from None
