@@ -9,10 +9,17 @@ import typer
 
 from dcaswarm.cli import EXIT_FAILED, app, console, err_console, user_errors
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
+from dcaswarm.inputs import check_number, check_out_dir
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.export import ExportFormat, ExportResult
 from mavlink_bridge.missions import Autopilot, EndAction
 from sim.validate import ValidationReport
+
+#: What ``export`` writes in OUT (a folder in a file's place is refused before the gate).
+EXPORT_OUTPUTS = ("mission_validation.json", "manifest.json", "missions/", "setpoints/")
+UPLOAD_FILE = "upload.json"
+#: Longest per-vehicle ``--timeout`` of ``upload`` [s].
+MAX_UPLOAD_TIMEOUT_S = 3600.0
 
 AutopilotOpt = Annotated[Autopilot, typer.Option("--autopilot", help="Target firmware.")]
 FormatsOpt = Annotated[
@@ -51,14 +58,9 @@ def load_origins_file(path: Path | None) -> dict | None:
     """Read a per-vehicle origin mapping (``{id: {enu_offset_m: [..]} | {lat_deg,..}}``)."""
     if path is None:
         return None
-    import yaml
+    from planner.documents import read_document
 
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise BridgeError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
-        raise BridgeError(f"{path}: not valid YAML/JSON") from None
+    doc = read_document(path)
     if not isinstance(doc, dict):
         raise BridgeError(f"{path}: expected a mapping of vehicle id → origin")
     return doc
@@ -106,6 +108,7 @@ def export_command(
     origins: OriginsOpt = None,
 ) -> None:
     """Write QGC .plan, WPL 110 .waypoints and NED setpoint CSV files for a validated plan."""
+    check_out_dir(out, EXPORT_OUTPUTS)
     options = MissionOptions(
         autopilot=autopilot, end=end, waypoint_every_s=waypoint_every,
         max_deviation_m=max_deviation, origins=load_origins_file(origins),
@@ -132,6 +135,8 @@ def upload_command(
     ] = None,
 ) -> None:
     """Upload each vehicle's exported mission with MAVSDK and verify it by downloading it back."""
+    check_number("--timeout", timeout, 0.0, MAX_UPLOAD_TIMEOUT_S)
+    check_out_dir(out, [UPLOAD_FILE])
     from dcaswarm.delivery import missions_for_upload
     from mavlink_bridge.endpoints import parse_endpoints
     from mavlink_bridge.upload import summarize, upload_missions_sync
@@ -159,6 +164,6 @@ def upload_command(
                  "error": r.error, "elapsed_s": r.elapsed_s} for vid, r in results.items()}
     from planner.plan import write_json_atomic
 
-    write_json_atomic(out / "upload.json", {"format": "dcaswarm-upload/1", "vehicles": doc})
+    write_json_atomic(out / UPLOAD_FILE, {"format": "dcaswarm-upload/1", "vehicles": doc})
     if not all(r.ok for r in results.values()):
         raise typer.Exit(EXIT_FAILED)

@@ -9,9 +9,14 @@ import typer
 from rich.table import Table
 
 from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
+from dcaswarm.inputs import check_number, check_out_dir
 from dcaswarm.progress import IterationPrinter
 from planner import Method, PlanResult, load_scenario
 from planner import plan as run_plan
+
+PLAN_FILE = "plan.json"
+#: Longest --time-limit accepted [s] (a day).
+MAX_TIME_LIMIT_S = 86_400.0
 
 
 def print_plan_summary(result: PlanResult, path: Path) -> None:
@@ -50,12 +55,15 @@ def plan_command(
         float | None, typer.Option("--time-limit", help="Wall-time limit [s].", min=0.001)
     ] = None,
     micp_levels: Annotated[
-        int, typer.Option("--micp-levels", help="MICP polyhedral level L (2 = cube).", min=2)
+        int, typer.Option("--micp-levels", help="MICP polyhedral level L (2 = cube).", min=2, max=6)
     ] = 2,
 ) -> None:
     """Plan a scenario and write OUT/plan.json."""
     sc = load_scenario(scenario)
     out_dir = out if out is not None else default_out_dir(sc.name)
+    check_out_dir(out_dir, [PLAN_FILE])
+    if time_limit is not None:
+        check_number("--time-limit", time_limit, 0.0, MAX_TIME_LIMIT_S)
     with IterationPrinter(console, enabled=method is Method.DCA) as printer:
         result = run_plan(
             sc, method, time_limit_s=time_limit, progress=printer.update, micp_levels=micp_levels
@@ -75,9 +83,10 @@ def plot_command(
     from planner.figures import plot_plan
 
     result = PlanResult.load(out)
+    folder = Path(out) if Path(out).is_dir() else Path(out).parent
+    check_out_dir(folder, ["figures/"])
     if not result.has_trajectories:
         console.print(f"plan has no trajectories (status {result.status.value}); nothing to plot")
         raise typer.Exit(EXIT_FAILED)
-    folder = Path(out) if Path(out).is_dir() else Path(out).parent
     for path in plot_plan(result, folder / "figures"):
         console.print(str(path))

@@ -12,6 +12,8 @@ from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
 from dcaswarm.commands_deliver import print_export, print_export_failure
 from dcaswarm.commands_plan import print_plan_summary
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
+from dcaswarm.errors import InputError
+from dcaswarm.inputs import check_number, check_out_dir
 from dcaswarm.pipeline import (
     MAX_CLEARANCE_REPLANS,
     VALIDATION_FILE,
@@ -24,11 +26,22 @@ from dcaswarm.pipeline import (
 from dcaswarm.progress import IterationPrinter
 from mavlink_bridge.export import ExportFormat
 from mavlink_bridge.missions import Autopilot
-from planner import PlanResult, load_scenario
+from planner import PlanResult, Scenario, load_scenario
+from planner.errors import ScenarioError
 from planner.trajectory import sample_times
 from sim.disturbances import Disturbances
 from sim.replay import ReplayMode
 from sim.validate import ValidationReport
+
+#: Most seeded replays one ``--monte-carlo`` runs.
+MAX_MONTE_CARLO_RUNS = 10_000
+#: Longest ``--latency`` accepted [s]; a setpoint later than this flies nothing that was planned.
+MAX_LATENCY_S = 10.0
+#: Files ``validate`` writes in OUT (a folder in their place is refused before the replay).
+VALIDATE_OUTPUTS = (VALIDATION_FILE, "figures/")
+#: Files ``run`` writes in OUT.
+RUN_OUTPUTS = ("plan.json", *VALIDATE_OUTPUTS, "mission_validation.json", "manifest.json",
+               "missions/", "setpoints/")
 
 ModeOpt = Annotated[ReplayMode, typer.Option("--mode", help="Replay mode.")]
 RateOpt = Annotated[float, typer.Option("--rate", help="Setpoint rate [Hz], 1–400.")]
@@ -61,10 +74,9 @@ def _options(
     seed: int,
     gravity: bool,
 ) -> ValidateOptions:
-    if monte_carlo < 0:
-        from sim.errors import ReplayInputError
-
-        raise ReplayInputError("--monte-carlo", f"{monte_carlo} must be ≥ 0")
+    if not 0 <= monte_carlo <= MAX_MONTE_CARLO_RUNS:
+        raise InputError("--monte-carlo", f"{monte_carlo} outside 0–{MAX_MONTE_CARLO_RUNS}")
+    check_number("--latency", latency, 0.0, MAX_LATENCY_S, low_inclusive=True)
     dist = Disturbances(
         wind_n=wind, force_noise_std_n=noise, latency_s=latency, drop_probability=drop, seed=seed
     )
@@ -76,6 +88,13 @@ def _options(
         disturbances=dist,
         monte_carlo_runs=monte_carlo,
     )
+
+
+def require_home(scenario: Scenario, path: Path, command: str) -> None:
+    """Mission files need the scenario's geodetic ``home``: refuse before planning without it."""
+    if scenario.home is None:
+        raise ScenarioError("home", f"required by `dcaswarm {command}` to write mission files "
+                            "(lat_deg, lon_deg, alt_m of the ENU origin)", str(path))
 
 
 def print_report(report: ValidationReport, path: Path) -> None:
@@ -128,6 +147,7 @@ def validate_command(
                        gravity)
     result = PlanResult.load(out)
     folder = out if out.is_dir() else out.parent
+    check_out_dir(folder, VALIDATE_OUTPUTS)
     if not result.has_trajectories:
         from planner.errors import PlanFileError
 
@@ -169,6 +189,8 @@ def run_command(
     out_dir = out if out is not None else default_out_dir(sc.name)
     options = ValidateOptions(mode=mode, rate_hz=rate)
     sample_times(1.0, rate)  # refuse a bad --rate before the (long) planning stage
+    require_home(sc, scenario, "run")
+    check_out_dir(out_dir, RUN_OUTPUTS)
     for attempt in range(MAX_CLEARANCE_REPLANS + 1):
         with IterationPrinter(console) as printer:
             outcome = run_pipeline(sc, out_dir, options, progress=printer.update)
