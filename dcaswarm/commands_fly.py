@@ -12,8 +12,18 @@ from rich.table import Table
 
 from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
 from dcaswarm.commands_deliver import load_origins_file, run_export
+from dcaswarm.commands_plan import print_plan_summary
+from dcaswarm.commands_validate import RUN_OUTPUTS, print_report, require_home
 from dcaswarm.delivery import MissionOptions, validated_streams
+from dcaswarm.errors import InputError
 from dcaswarm.flight import SIM_BASE_PORT, fly_plan, sim_layout
+from dcaswarm.inputs import (
+    check_number,
+    check_out_dir,
+    check_udp_ports_free,
+    check_vehicle_ids,
+    resolve_delivery_origins,
+)
 from dcaswarm.pipeline import ValidateOptions, run_pipeline
 from dcaswarm.progress import IterationPrinter
 from mavlink_bridge.export import ExportFormat
@@ -21,6 +31,25 @@ from mavlink_bridge.flight_log import FlightReport
 from mavlink_bridge.missions import Autopilot, EndAction
 from planner import PlanResult, load_scenario
 from planner.trajectory import SetpointStream
+
+FLIGHT_FILE = "flight.json"
+#: Highest ``--rate`` of ``stream`` [Hz] (the validated rate must equal it anyway).
+MAX_RATE_HZ = 400.0
+#: Fastest ``--speed-factor`` of ``sim-vehicles`` (simulated seconds per second).
+MAX_SPEED_FACTOR = 100.0
+#: Longest ``--duration`` of ``sim-vehicles`` [s] (a week).
+MAX_SIM_DURATION_S = 7 * 86_400.0
+
+
+def sim_ports(count: int, base_port: int, streamer: bool = True) -> list[int]:
+    """UDP ports the simulated swarm binds (its vehicles' own sockets) and, with
+    ``streamer``, those the streamer listens on (``base_port + i``)."""
+    from sim.mavlink_swarm import source_offset
+
+    own = base_port + source_offset(count)
+    ports = list(range(own, own + count))
+    return [*range(base_port, base_port + count), *ports] if streamer else ports
+
 
 VehicleOpt = Annotated[
     list[str] | None,
@@ -109,11 +138,11 @@ def _key(path: Path | None) -> bytes | None:
 
 
 def _fly_and_print(plan: PlanResult, streams: tuple[SetpointStream, ...],
-                   endpoints: dict[str, str], out_dir: Path, signing_key_file: Path | None,
+                   endpoints: dict[str, str], out_dir: Path, signing_key: bytes | None,
                    **options: Any) -> None:
     """Fly (:func:`~dcaswarm.flight.fly_plan`) with the live monitor, print the flight summary,
     and exit with ``EXIT_FAILED`` unless the flight completed."""
-    report = fly_plan(plan, streams, endpoints, out_dir, signing_key=_key(signing_key_file),
+    report = fly_plan(plan, streams, endpoints, out_dir, signing_key=signing_key,
                       monitor_factory=LiveMonitor, **options)
     print_flight(report, out_dir)
     if report.aborted or not report.completed:
@@ -139,10 +168,17 @@ def stream_command(
     if not vehicle:
         raise typer.BadParameter("give at least one --vehicle ID=URL", param_hint="--vehicle")
     endpoints = parse_endpoints(vehicle)
+    check_out_dir(out, [FLIGHT_FILE])
+    if rate is not None:
+        check_number("--rate", rate, 0.0, MAX_RATE_HZ)
+    key = _key(signing_key_file)
     plan = PlanResult.load(out)
+    check_vehicle_ids("--vehicle", endpoints, plan.scenario.ids)
+    origin_cfg = load_origins_file(origins)
+    resolve_delivery_origins(plan.scenario, origin_cfg)
     streams = validated_streams(plan, out)
-    _fly_and_print(plan, streams, endpoints, out, signing_key_file, autopilot=autopilot,
-                   end=end, origins=load_origins_file(origins), rate_hz=rate)
+    _fly_and_print(plan, streams, endpoints, out, key, autopilot=autopilot, end=end,
+                   origins=origin_cfg, rate_hz=rate)
 
 
 @app.command("fly")
@@ -169,16 +205,22 @@ def fly_command(
         raise typer.BadParameter("give either --sim or --vehicle ID=URL", param_hint="--vehicle")
     sc = load_scenario(scenario)
     out_dir = out if out is not None else default_out_dir(sc.name)
+    require_home(sc, scenario, "fly")
+    check_out_dir(out_dir, (*RUN_OUTPUTS, FLIGHT_FILE))
     endpoints = parse_endpoints(vehicle or [])
+    key = _key(signing_key_file)
     origin_cfg = load_origins_file(origins)
+    if sim and origins is not None:
+        raise InputError("--origins", "not with --sim: the simulated vehicles boot at the "
+                         "scenario's origin_enu_m, else on the ground below their starts")
     if sim:
+        check_udp_ports_free("--sim-base-port", sim_ports(sc.n_vehicles, sim_base_port))
         layout = sim_layout(sc, sim_base_port)
         endpoints, origin_cfg = layout.endpoints, layout.origins
+    check_vehicle_ids("--vehicle", endpoints, sc.ids)
+    resolve_delivery_origins(sc, origin_cfg)
     with IterationPrinter(console) as printer:
         outcome = run_pipeline(sc, out_dir, ValidateOptions(), progress=printer.update)
-    from dcaswarm.commands_plan import print_plan_summary
-    from dcaswarm.commands_validate import print_report
-
     print_plan_summary(outcome.plan, outcome.plan_path)
     if outcome.report is None or not outcome.report.passed:
         if outcome.report is not None:
@@ -191,7 +233,7 @@ def fly_command(
     except typer.Exit:
         console.print("continuing with the stream: it rests on the stream validation")
     streams = validated_streams(outcome.plan, out_dir)
-    _fly_and_print(outcome.plan, streams, endpoints, out_dir, signing_key_file,
+    _fly_and_print(outcome.plan, streams, endpoints, out_dir, key,
                    autopilot=autopilot, end=end, origins=origin_cfg, simulate=sim,
                    base_port=sim_base_port)
 
@@ -199,7 +241,7 @@ def fly_command(
 @app.command("sim-vehicles")
 @user_errors
 def sim_vehicles_command(
-    count: Annotated[int, typer.Option("--count", help="Number of vehicles.", min=1)],
+    count: Annotated[int, typer.Option("--count", help="Number of vehicles.", min=1, max=254)],
     base_port: Annotated[
         int, typer.Option("--base-port", help="Vehicle i sends to this + i (PX4 SITL: 14540).")
     ] = SIM_BASE_PORT,
@@ -218,6 +260,9 @@ def sim_vehicles_command(
     """Run N simulated PX4-like MAVLink vehicles (pybullet) until Ctrl-C."""
     from sim.mavlink_swarm import run_swarm_until_interrupted, source_offset
 
+    check_number("--speed-factor", speed_factor, 0.0, MAX_SPEED_FACTOR)
+    if duration is not None:
+        check_number("--duration", duration, 0.0, MAX_SIM_DURATION_S)
     kwargs: dict[str, Any] = {}
     if scenario is not None:
         layout = sim_layout(load_scenario(scenario), base_port)
@@ -226,7 +271,8 @@ def sim_vehicles_command(
                                      param_hint="--count")
         kwargs.update(layout.swarm_kwargs())
     if signing_key_file is not None:
-        kwargs["signing_key"] = signing_key_file
+        kwargs["signing_key"] = _key(signing_key_file)
+    check_udp_ports_free("--base-port", sim_ports(count, base_port, streamer=False))
     console.print(f"{count} simulated vehicles: system ids 1..{count}, sending to UDP "
                   f"{base_port}..{base_port + count - 1} from {base_port + source_offset(count)}.."
                   f"{base_port + source_offset(count) + count - 1}; Ctrl-C stops")

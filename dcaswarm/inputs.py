@@ -11,10 +11,14 @@ import math
 import os
 import socket
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 from dcaswarm.errors import InputError, OutputLocationError
+from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
+from mavlink_bridge.missions import check_takeoff_altitude
+from planner import Scenario
 
 #: Longest file or folder name most file systems take (bytes).
 NAME_MAX_BYTES = 255
@@ -92,3 +96,38 @@ def check_udp_ports_free(name: str, ports: Iterable[int], host: str = "127.0.0.1
             except OSError as err:
                 raise InputError(name, f"UDP port {port} on {host} is in use ({err.strerror})"
                                  ) from None
+
+
+def check_vehicle_ids(option: str, given: Iterable[str], ids: Iterable[str]) -> None:
+    """``given`` (e.g. the ``--vehicle`` ids) names exactly the plan's vehicles.
+
+    Raises:
+        InputError: naming every unknown and every missing id.
+    """
+    given_set, wanted = set(given), list(ids)
+    unknown = sorted(given_set - set(wanted))
+    missing = [vid for vid in wanted if vid not in given_set]
+    problems = []
+    if unknown:
+        problems.append(f"not in the plan: {', '.join(unknown)}")
+    if missing:
+        problems.append(f"missing: {', '.join(missing)}")
+    if problems:
+        raise InputError(option, f"{'; '.join(problems)} (the plan's vehicles: "
+                         f"{', '.join(wanted)})")
+
+
+def resolve_delivery_origins(scenario: Scenario, config: Mapping[str, Any] | None
+                             ) -> dict[str, VehicleOrigin]:
+    """Each vehicle's local NED origin (``--origins``, else the scenario's, else the plan
+    origin), each checked to be flyable: not above the vehicle's plan start. Geodetic entries
+    need the scenario's ``home``.
+
+    Raises:
+        OriginConfigError / MissionBuildError: a bad entry, or an origin above the start.
+    """
+    home = None if scenario.home is None else GeoPoint.from_home(scenario.home)
+    origins = load_origins(config, scenario.ids, home, defaults=scenario_origins(scenario))
+    for vid, start in zip(scenario.ids, scenario.starts_m, strict=True):
+        check_takeoff_altitude(vid, float(start[2] - origins[vid].offset[2]))
+    return origins

@@ -182,7 +182,12 @@ def vehicle_home(origin: VehicleOrigin, home: GeoPoint) -> GeoPoint:
 
 # -- delivery config ----------------------------------------------------------------------------
 _GEO_KEYS = ("lat_deg", "lon_deg", "alt_m")
-_GEO_RANGE = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0)}
+#: Largest |component| of an ``enu_offset_m`` origin [m]: 100 km, far beyond any field a swarm
+#: flies; a larger one is a typo (and 1e300 overflows the geodetic conversion).
+MAX_ORIGIN_OFFSET_M = 1.0e5
+#: Geodetic origin altitude range [m AMSL]: the Dead Sea shore to above the highest airfields.
+ORIGIN_ALT_RANGE_M = (-500.0, 10_000.0)
+_GEO_RANGE = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0), "alt_m": ORIGIN_ALT_RANGE_M}
 
 
 def _finite_number(value: Any, field: str) -> float:
@@ -212,6 +217,10 @@ def _one_origin(spec: Any, field: str, home: GeoPoint | None) -> VehicleOrigin:
         if not isinstance(off, (list, tuple)) or len(off) != 3:
             raise OriginConfigError(f"{field}.enu_offset_m", "must be a list of 3 numbers")
         vals = [_finite_number(v, f"{field}.enu_offset_m[{i}]") for i, v in enumerate(off)]
+        for i, v in enumerate(vals):
+            if abs(v) > MAX_ORIGIN_OFFSET_M:
+                raise OriginConfigError(f"{field}.enu_offset_m[{i}]",
+                                        f"{v:g} m: farther than {MAX_ORIGIN_OFFSET_M:g} m")
         return VehicleOrigin.from_enu_offset(vals)
     if not geo_given:
         raise OriginConfigError(field, "needs enu_offset_m or lat_deg/lon_deg/alt_m")

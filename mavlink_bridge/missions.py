@@ -48,6 +48,8 @@ SPEED_CHANGE_TOL_M_S = 0.1
 MIN_ACCEPTANCE_RADIUS_M = 0.1
 #: Legs shorter than this are flown as a hold (param1 of NAV_WAYPOINT) instead of a speed [m].
 MIN_LEG_M = 0.01
+#: Take-offs lower than this above the vehicle's home are flown but logged [m].
+LOW_TAKEOFF_M = 0.5
 
 
 class Autopilot(str, Enum):
@@ -313,6 +315,24 @@ def acceptance_radii(
     return radii
 
 
+def check_takeoff_altitude(vehicle_id: str, takeoff_alt_m: float) -> None:
+    """The first waypoint, relative to where the vehicle stands (its home, its EKF origin), is
+    reachable by a take-off: not below it. A take-off lower than :data:`LOW_TAKEOFF_M` is
+    logged.
+
+    Raises:
+        MissionBuildError: below the vehicle's home, or not finite (origin and plan disagree:
+            typically an ``--origins`` altitude above the plan's start).
+    """
+    if not math.isfinite(takeoff_alt_m) or takeoff_alt_m < 0.0:
+        raise MissionBuildError(
+            vehicle_id, f"its home (local origin) is {-takeoff_alt_m:.2f} m above its plan "
+            "start: a take-off cannot descend; check its origin altitude")
+    if takeoff_alt_m < LOW_TAKEOFF_M:
+        log.warning("%s: takeoff altitude %.2f m above home is below %g m", vehicle_id,
+                    takeoff_alt_m, LOW_TAKEOFF_M)
+
+
 def build_mission(
     stream: SetpointStream,
     home: GeoPoint | Any,
@@ -370,8 +390,7 @@ def build_mission(
     rel_alt = alt - v_home.alt_m
     xs = np.round(lat * 1e7).astype(np.int64)
     ys = np.round(lon * 1e7).astype(np.int64)
-    if rel_alt[0] < 0.5:
-        log.warning("%s: takeoff altitude %.2f m above home is below 0.5 m", vid, rel_alt[0])
+    check_takeoff_altitude(vid, float(rel_alt[0]))
 
     rows: list[tuple[int, int, tuple[float, float, float, float], int, int, float, float]] = []
     nan = float("nan")
