@@ -1,0 +1,215 @@
+"""Every command checks every input before its first stage (issue 12, items 14, 17–19, 21, 22).
+
+Each case runs the real command line in a subprocess and asserts what a user sees: exit code 2,
+exactly one line on stderr naming the option or file, no traceback — and that nothing was
+written (the output folder is not created, or its files are unchanged). A case that got past
+its checks would plan, validate or connect first, which these inputs make impossible to miss:
+the refusal has to come before any of it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DEMO = ROOT / "missions" / "demo_3.yaml"
+EXIT_BAD_INPUT = 2
+SITL = [f"--vehicle=uav{i + 1}=udpin://127.0.0.1:{14540 + i}" for i in range(3)]
+
+
+def run(*args: str | Path, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "COLUMNS": "60"}
+    env.pop("FORCE_COLOR", None)
+    return subprocess.run([sys.executable, "-m", "dcaswarm", *map(str, args)], cwd=cwd,
+                          env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    """Every file under ``folder`` with its sha256 (empty when the folder does not exist)."""
+    if not folder.exists():
+        return {}
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def refused(proc: subprocess.CompletedProcess[str], *needles: str) -> str:
+    """Exit 2, one stderr line holding every needle, no traceback; returns the line."""
+    everything = proc.stdout + proc.stderr
+    assert "Traceback" not in everything, everything
+    assert proc.returncode == EXIT_BAD_INPUT, everything
+    lines = [ln for ln in proc.stderr.splitlines() if not ln.startswith("pybullet build time")]
+    assert len(lines) == 1, proc.stderr
+    for needle in needles:
+        assert needle in lines[0], f"{needle!r} not in {lines[0]!r}"
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``dcaswarm plan`` of demo_3 (a plan.json, no validation): enough for the id checks."""
+    out = tmp_path_factory.mktemp("planned") / "out"
+    proc = run("plan", DEMO, "-o", out, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out
+
+
+# -- usage errors are one line (item 18) ---------------------------------------------------
+@pytest.mark.parametrize(("args", "needle"), [
+    (["validate", "x", "--rate", "abc"], "--rate"),
+    (["validate", "x", "--no-such-flag"], "--no-such-flag"),
+    (["plan"], "scenario"),
+    (["plan", "x.yaml", "--micp-levels", "99"], "--micp-levels"),
+    (["sim-vehicles", "--count", "0"], "--count"),
+    (["stream", "x"], "--vehicle"),
+    (["upload", "x"], "--vehicle"),
+])
+def test_usage_errors_are_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
+    line = refused(run(*args, cwd=tmp_path), needle)
+    assert line.startswith("error: dcaswarm ")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bare_command_prints_help(tmp_path: Path) -> None:
+    proc = run(cwd=tmp_path)
+    assert proc.returncode == EXIT_BAD_INPUT and "Usage" in proc.stdout
+    assert "Traceback" not in proc.stderr
+
+
+# -- output locations (item 17) ------------------------------------------------------------
+@pytest.mark.parametrize("target", ["/dev/null", "a-file", "/proc/dcaswarm-test/out",
+                                    "x" * 300])
+def test_unusable_out_refused_before_planning(tmp_path: Path, target: str) -> None:
+    (tmp_path / "a-file").write_text("keep me")
+    before = snapshot(tmp_path)
+    line = refused(run("plan", DEMO, "-o", target, cwd=tmp_path))
+    assert target[:40] in line
+    assert snapshot(tmp_path) == before
+
+
+def test_output_file_that_is_a_folder_refused(tmp_path: Path, planned: Path) -> None:
+    out = tmp_path / "out"
+    shutil.copytree(planned, out)
+    (out / "validation.json").mkdir()
+    before = snapshot(out)
+    refused(run("validate", out, cwd=tmp_path), "validation.json", "folder")
+    assert snapshot(out) == before
+
+
+# -- numbers (items 14, 22) ----------------------------------------------------------------
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf"])
+def test_upload_timeout_refused(tmp_path: Path, planned: Path, value: str) -> None:
+    refused(run("upload", planned, "--vehicle", "uav1=udpin://127.0.0.1:14540", "--timeout",
+                value, cwd=tmp_path), "--timeout")
+    assert not (planned / "upload.json").exists()
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--duration", "nan"], "--duration"),
+    (["--duration", "-5"], "--duration"),
+    (["--speed-factor", "inf"], "--speed-factor"),
+    (["--base-port", "65530"], "--base-port"),
+])
+def test_sim_vehicles_numbers_refused(tmp_path: Path, args: list[str], needle: str) -> None:
+    refused(run("sim-vehicles", "--count", "3", *args, cwd=tmp_path, timeout=30), needle)
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--latency", "1e9"], "--latency"),
+    (["--monte-carlo", "100000000"], "--monte-carlo"),
+])
+def test_validate_numbers_refused(tmp_path: Path, planned: Path, args: list[str],
+                                  needle: str) -> None:
+    before = snapshot(planned)
+    refused(run("validate", planned, *args, cwd=tmp_path), needle)
+    assert snapshot(planned) == before
+
+
+# -- inputs found only after work was done (items 19, 21, 22) ------------------------------
+def _no_home(tmp_path: Path) -> Path:
+    text = "\n".join(ln for ln in DEMO.read_text().splitlines() if not ln.startswith("home:"))
+    path = tmp_path / "nohome.yaml"
+    path.write_text(text + "\n")
+    return path
+
+
+@pytest.mark.parametrize("command", ["run", "fly"])
+def test_missing_home_refused_before_planning(tmp_path: Path, command: str) -> None:
+    scenario = _no_home(tmp_path)
+    extra = ["--sim"] if command == "fly" else []
+    refused(run(command, scenario, "-o", tmp_path / "out", *extra, cwd=tmp_path),
+            str(scenario), "home")
+    assert not (tmp_path / "out").exists()
+
+
+def _write(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(("extra", "needle"), [
+    (["--sim", "--sim-base-port", "65530"], "--sim-base-port"),
+    (["--sim", "--signing-key-file", "{bad_key}"], "--signing-key-file"),
+    (["--sim", "--origins", "{nan_origins}"], "--origins"),
+    ([*SITL, "--origins", "{nan_origins}"], "enu_offset_m[2]"),
+    ([*SITL, "--origins", "{high_origins}"], "above its plan start"),
+    ([*SITL, "--origins", "{far_origins}"], "enu_offset_m[0]"),
+    ([*SITL[:2]], "missing: uav3"),
+    ([*SITL, "--vehicle", "uav9=udpin://127.0.0.1:14549"], "not in the plan: uav9"),
+])
+def test_fly_inputs_refused_before_planning(tmp_path: Path, extra: list[str],
+                                            needle: str) -> None:
+    files = {
+        "bad_key": _write(tmp_path, "bad.key", "zz"),
+        "nan_origins": _write(tmp_path, "nan.yaml", "uav1: {enu_offset_m: [0, 0, .nan]}\n"),
+        "high_origins": _write(tmp_path, "high.yaml", "uav1: {enu_offset_m: [0, 0, 100]}\n"),
+        "far_origins": _write(tmp_path, "far.yaml", "uav2: {enu_offset_m: [1e300, 0, 0]}\n"),
+    }
+    args = [a.format(**files) for a in extra]
+    refused(run("fly", DEMO, "-o", tmp_path / "out", *args, cwd=tmp_path), needle)
+    assert not (tmp_path / "out").exists()
+
+
+def test_fly_sim_port_in_use_refused_before_planning(tmp_path: Path) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+        base = port - 1  # the streamer's port of vehicle 2
+        if base + 80 > 65535:
+            pytest.skip("ephemeral port too high for a 3-vehicle layout")
+        line = refused(run("fly", DEMO, "-o", tmp_path / "out", "--sim", "--sim-base-port",
+                           str(base), cwd=tmp_path), "--sim-base-port")
+    assert str(port) in line
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("extra", "needle"), [
+    ([*SITL, "--vehicle", "west1=udpin://127.0.0.1:14549"], "not in the plan: west1"),
+    ([SITL[0]], "missing: uav2, uav3"),
+    ([*SITL, "--origins", "{high_origins}"], "above its plan start"),
+    ([*SITL, "--rate", "nan"], "--rate"),
+])
+def test_stream_inputs_refused_before_connecting(tmp_path: Path, planned: Path,
+                                                 extra: list[str], needle: str) -> None:
+    high = _write(tmp_path, "high.yaml", "uav2: {enu_offset_m: [0, 0, 100]}\n")
+    args = [a.format(high_origins=high) for a in extra]
+    before = snapshot(planned)
+    refused(run("stream", planned, *args, cwd=tmp_path, timeout=30), needle)
+    assert snapshot(planned) == before
+
+
+def test_duplicate_key_refused(tmp_path: Path) -> None:
+    text = DEMO.read_text().replace("separation_m: 5.0", "separation_m: 5.0\nseparation_m: 0.001")
+    assert "0.001" in text
+    scenario = _write(tmp_path, "dup.yaml", text)
+    refused(run("plan", scenario, "-o", tmp_path / "out", cwd=tmp_path), "dup.yaml",
+            "duplicate key 'separation_m'")
+    assert not (tmp_path / "out").exists()
