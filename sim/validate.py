@@ -34,12 +34,15 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Any
 
 import numpy as np
 
+from planner.digest import plan_sha256, scenario_sha256
 from planner.dynamics import pair_indices
 from planner.plan import SEPARATION_TOL_M, PlanResult
+from planner.scenario import Scenario
 from planner.trajectory import SetpointStream, stream_sha256
 from sim.controller import ControllerGains
 from sim.disturbances import Disturbances
@@ -53,6 +56,35 @@ VALIDATION_FORMAT = "dcaswarm-validation/1"
 FORCE_RTOL = 1e-6
 SPEED_RTOL = 1e-6
 GEOFENCE_TOL_M = 1e-6
+
+
+class ValidationStatus(str, Enum):
+    """How a validation ended (``status`` in ``validation.json``)."""
+
+    #: Every check passed.
+    PASSED = "passed"
+    #: The replay ran and at least one check failed.
+    FAILED = "failed"
+    #: The physics engine itself failed; nothing was checked.
+    ENGINE_ERROR = "engine_error"
+
+
+def scenario_limits(sc: Scenario) -> dict[str, Any]:
+    """Every limit the checks compare against, derived from the scenario alone."""
+    d = float(sc.separation_m)
+    return {
+        "separation_m": d,
+        "goal_error_m": max(0.05 * d, 0.25),
+        "tracking_error_m": d / 4.0,
+        "max_force_ratio": 1.0,
+        "max_speed_ratio": 1.0,
+        "geofence_violations": 0,
+        "mass_kg": [float(x) for x in sc.mass_kg],
+        "max_speed_m_s": [float(x) for x in sc.max_speed_m_s],
+        "max_force_n": [float(x) for x in sc.max_force_n],
+        "bounds_m": {"min": [float(x) for x in sc.bounds_m.min],
+                     "max": [float(x) for x in sc.bounds_m.max]},
+    }
 
 
 def _num(x: Any) -> float | int | None:
@@ -102,6 +134,15 @@ class ValidationReport:
     disturbances: Disturbances
     max_model_drift_m: float | None = None
     monte_carlo: dict[str, Any] | None = None
+    plan_sha256: str = ""
+    """:func:`planner.digest.plan_sha256` of the plan validated (binds scenario, status and
+    trajectories to this report)."""
+    scenario_sha256: str = ""
+    """:func:`planner.digest.scenario_sha256` of its normalised scenario."""
+    plan_status: str = ""
+    """The plan's status when it was validated (``converged``, ``optimal``…)."""
+    limits: dict[str, Any] | None = None
+    """The limits the checks used, as the scenario implies them (:func:`scenario_limits`)."""
     run: SimRun | None = field(default=None, repr=False, compare=False)
     """The simulated time series (not part of the document)."""
 
@@ -137,6 +178,12 @@ class ValidationReport:
             "per_vehicle": [dict(v) for v in self.per_vehicle],
             "disturbances": self.disturbances.to_dict(),
             "monte_carlo": self.monte_carlo,
+            "status": ValidationStatus.PASSED.value if self.passed
+            else ValidationStatus.FAILED.value,
+            "plan_sha256": self.plan_sha256,
+            "scenario_sha256": self.scenario_sha256,
+            "plan_status": self.plan_status,
+            "limits": self.limits,
         }
 
     def time_series(self) -> dict[str, np.ndarray]:
@@ -198,7 +245,8 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
     if run.plan_point_steps is not None:
         at_points = pos[:, run.plan_point_steps]
         drift = float(np.linalg.norm(at_points - plan.positions_m, axis=-1).max())
-    goal_limit = max(0.05 * d, 0.25)
+    limits = scenario_limits(sc)
+    goal_limit = limits["goal_error_m"]
     forces_mode = run.mode is ReplayMode.FORCES
     checks = [
         _check("separation", min_sep >= d - SEPARATION_TOL_M, min_sep, d, upper=False),
@@ -248,6 +296,10 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
         per_vehicle=per_vehicle,
         disturbances=run.disturbances,
         max_model_drift_m=drift,
+        plan_sha256=plan_sha256(plan),
+        scenario_sha256=scenario_sha256(sc),
+        plan_status=plan.status.value,
+        limits=limits,
         run=run,
     )
 
