@@ -6,6 +6,7 @@ neither of those imports the other.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 from collections.abc import Iterable, Mapping
@@ -16,10 +17,22 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge.errors import BridgeError
-from mavlink_bridge.export import ALL_FORMATS, ExportFormat, ExportResult, export_missions
+from mavlink_bridge.errors import (
+    BridgeError,
+    ExportError,
+    RecordFieldError,
+    RecordHashMismatchError,
+    ValidationFailedError,
+)
+from mavlink_bridge.export import (
+    ALL_FORMATS,
+    MANIFEST_FILE,
+    ExportFormat,
+    ExportResult,
+    export_missions,
+)
 from mavlink_bridge.frames import GeoPoint, load_origins, scenario_origins
-from mavlink_bridge.gate import VALIDATION_FILE, require_validated
+from mavlink_bridge.gate import VALIDATION_FILE, require_mission_validated, require_validated
 from mavlink_bridge.missions import (
     DEFAULT_MAX_DEVIATION_M,
     Autopilot,
@@ -27,16 +40,21 @@ from mavlink_bridge.missions import (
     Mission,
     build_plan_missions,
 )
+from mavlink_bridge.records import (
+    MISSION_VALIDATION_FILE,
+    ValidationDoc,
+    ValidationHeader,
+    parse_record,
+    read_json,
+    read_manifest,
+)
 from planner import PlanResult
-from planner.errors import PlanFileError
-from planner.plan import write_json_atomic
+from planner.plan import write_bytes_atomic
 from planner.trajectory import SetpointStream
 from sim.mission_replay import WaypointRoute, routes_sha256, validate_missions
 from sim.validate import ValidationReport
 
 log = logging.getLogger(__name__)
-
-MISSION_VALIDATION_FILE = "mission_validation.json"
 #: Clearance asked for beyond a mission's measured shortfall when suggesting a replan [m].
 CLEARANCE_EXTRA_M = 0.25
 
@@ -164,19 +182,31 @@ def build_missions(
 
 
 def validated_streams(plan: PlanResult, out_dir: Path) -> tuple[SetpointStream, ...]:
-    """The plan's streams at the rate of ``OUT/validation.json`` (the gate checks the hash)."""
+    """The plan's streams at the rate of ``OUT/validation.json``, after the gate passed them.
+
+    Raises:
+        ValidationGateError (a subclass): see :func:`mavlink_bridge.gate.require_validated`.
+    """
     from dcaswarm.pipeline import plan_streams
 
     path = out_dir / VALIDATION_FILE
-    try:
-        rate = float(json.loads(path.read_text())["rate_hz"])
-    except FileNotFoundError:
-        raise PlanFileError(str(path), "no validation: run `dcaswarm validate` first") from None
-    except (OSError, ValueError, KeyError, TypeError):
-        raise PlanFileError(str(path), "unreadable or without rate_hz") from None
+    raw, _ = read_json(path)
+    header = parse_record(raw, ValidationHeader, str(path))
+    if not header.passed:
+        raise ValidationFailedError(str(path), header.status or "", header.reason or "")
+    rate = parse_record(raw, ValidationDoc, str(path)).rate_hz
     streams = plan_streams(plan, rate)
-    require_validated(out_dir, streams)
+    require_validated(out_dir, streams, plan=plan)
     return streams
+
+
+def _mission_validation_bytes(doc: dict[str, Any], out_dir: Path) -> bytes:
+    """The ``mission_validation.json`` bytes; refused (nothing written) if not all finite."""
+    try:
+        return (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode("utf-8")
+    except ValueError:
+        raise ExportError(str(out_dir / MISSION_VALIDATION_FILE),
+                          "not written: a value is not a finite number") from None
 
 
 def export_plan(
@@ -185,6 +215,9 @@ def export_plan(
     options: MissionOptions | None = None,
 ) -> tuple[ExportResult, ValidationReport]:
     """Gate → missions → mission-mode validation → files, for the plan in ``out_dir``.
+
+    Every file (missions, setpoints, ``mission_validation.json``, the manifest) is written in
+    one all-or-nothing step, after every value was found finite.
 
     Raises:
         ValidationGateError: ``validation.json`` did not pass for exactly these streams.
@@ -198,18 +231,31 @@ def export_plan(
     routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
     report = validate_missions(plan, streams, routes)
     doc = report.to_dict()
-    write_json_atomic(out_dir / MISSION_VALIDATION_FILE, doc)
+    raw = _mission_validation_bytes(doc, out_dir)
     formats = frozenset(ExportFormat(f) for f in formats)
     if not report.passed:
         # The setpoint CSVs stand on the stream validation alone; mission files need this one.
         formats = formats & {ExportFormat.CSV}
-    result = export_missions(
-        out_dir, plan, streams, formats=formats, autopilot=options.autopilot,
-        origins=options.origins, end=options.end, waypoint_every_s=options.waypoint_every_s,
-        max_deviation_m=options.max_deviation_m, missions=missions,
-    ) if formats else None
-    if result is not None:
-        _annotate_manifest(result.manifest, out_dir, doc, options)
+    extra = {
+        "mission_validation": {
+            "file": MISSION_VALIDATION_FILE,
+            "sha256": hashlib.sha256(raw).hexdigest(),
+            "routes_sha256": doc["routes_sha256"],
+            "passed": doc["passed"],
+            "min_separation_m": doc["min_separation_m"],
+        },
+        "mission_options": options.to_dict(),
+    }
+    if formats:
+        result = export_missions(
+            out_dir, plan, streams, formats=formats, autopilot=options.autopilot,
+            origins=options.origins, end=options.end, waypoint_every_s=options.waypoint_every_s,
+            max_deviation_m=options.max_deviation_m, missions=missions,
+            extra_files={MISSION_VALIDATION_FILE: raw}, manifest_extra=extra,
+        )
+    else:
+        result = None
+        write_bytes_atomic(out_dir / MISSION_VALIDATION_FILE, raw)
     if not report.passed:
         bound = options.max_deviation_m
         if bound is None and options.waypoint_every_s is None:
@@ -219,52 +265,36 @@ def export_plan(
     return result, report
 
 
-def _annotate_manifest(path: Path, out_dir: Path, doc: dict[str, Any],
-                       options: MissionOptions) -> None:
-    import hashlib
-
-    manifest = json.loads(path.read_text())
-    raw = (out_dir / MISSION_VALIDATION_FILE).read_bytes()
-    manifest["mission_validation"] = {
-        "file": MISSION_VALIDATION_FILE,
-        "sha256": hashlib.sha256(raw).hexdigest(),
-        "routes_sha256": doc.get("routes_sha256"),
-        "passed": doc["passed"],
-        "min_separation_m": doc["min_separation_m"],
-    }
-    manifest["mission_options"] = options.to_dict()
-    write_json_atomic(path, manifest)
-
-
 def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str, Mission]:
     """Rebuild the exported missions and check them against the mission-mode validation.
+
+    ``manifest.json`` is schema-checked; ``mission_validation.json`` must exist, hash to what
+    the manifest records, pass :func:`mavlink_bridge.gate.verdict` for the current plan and
+    streams, and record the hash of exactly the routes rebuilt here.
 
     Raises:
         PlanFileError / ValidationGateError / BridgeError: something does not match.
     """
-    manifest_path = out_dir / "manifest.json"
-    try:
-        manifest = json.loads(manifest_path.read_text())
-        mopts = manifest["mission_options"]
-        recorded = manifest["mission_validation"]
-    except FileNotFoundError:
-        raise PlanFileError(str(manifest_path), "no export: run `dcaswarm export` first") from None
-    except (OSError, ValueError, KeyError, TypeError):
-        raise PlanFileError(str(manifest_path), "unreadable or not a dcaswarm manifest") from None
+    manifest, _ = read_manifest(out_dir)
+    manifest_path = str(out_dir / MANIFEST_FILE)
+    if manifest.mission_options is None or manifest.mission_validation is None:
+        raise RecordFieldError(manifest_path, "mission_validation",
+                               "no mission files were exported; run `dcaswarm export` again")
+    mopts, recorded = manifest.mission_options, manifest.mission_validation
     plan = PlanResult.load(out_dir)
     streams = validated_streams(plan, out_dir)
     options = MissionOptions(
-        autopilot=autopilot or Autopilot(mopts["autopilot"]),
-        end=EndAction(mopts["end"]),
-        waypoint_every_s=mopts["waypoint_every_s"],
-        max_deviation_m=mopts["max_deviation_m"],
-        origins=mopts["origins"],
+        autopilot=autopilot or mopts.autopilot,
+        end=mopts.end,
+        waypoint_every_s=mopts.waypoint_every_s,
+        max_deviation_m=mopts.max_deviation_m,
+        origins=mopts.origins,
     )
     missions = build_missions(plan, streams, options)
     routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
-    if not recorded.get("passed") or recorded.get("routes_sha256") != routes_sha256(routes):
-        raise BridgeError(
-            f"{out_dir / MISSION_VALIDATION_FILE}: no passed mission-mode validation for these "
-            "missions; run `dcaswarm export` again"
-        )
+    rebuilt = routes_sha256(routes)
+    if recorded.routes_sha256 != rebuilt:
+        raise RecordHashMismatchError(manifest_path, "mission_validation.routes_sha256", rebuilt,
+                                      recorded.routes_sha256)
+    require_mission_validated(out_dir, plan, streams, rebuilt, recorded.sha256)
     return missions

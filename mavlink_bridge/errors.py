@@ -7,6 +7,9 @@ attributes; ``str(err)`` is always a single line.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+
 
 class BridgeError(Exception):
     """Base class of every deliberate mavlink_bridge error."""
@@ -96,7 +99,7 @@ class ValidationMissingError(ValidationGateError):
     """There is no ``validation.json`` in the output folder."""
 
     def __init__(self, path: str) -> None:
-        super().__init__(path, "no validation found; run the simulation validation first")
+        super().__init__(path, "no validation found; run `dcaswarm validate` first")
 
 
 class ValidationUnreadableError(ValidationGateError):
@@ -112,10 +115,141 @@ class ValidationUnreadableError(ValidationGateError):
 
 
 class ValidationFailedError(ValidationGateError):
-    """The validation ran but did not pass."""
+    """The validation ran but did not pass (or the physics engine failed during it).
 
-    def __init__(self, path: str) -> None:
-        super().__init__(path, "validation did not pass; refusing to export or send")
+    Attributes:
+        status: the record's ``status`` (``failed``, ``engine_error``; "" in older records).
+        detail: the record's ``reason``, if it gives one.
+    """
+
+    def __init__(self, path: str, status: str = "", detail: str = "") -> None:
+        self.status = status
+        self.detail = detail
+        why = f" ({status}: {detail})" if status and detail else f" ({status})" if status else ""
+        super().__init__(path, f"validation did not pass{why}; refusing to export or send")
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One reason a validation record does not support a pass (see ``gate.verdict``)."""
+
+    field: str
+    """The record's field, e.g. ``checks[0].value`` or ``plan_sha256``."""
+    reason: str
+    """What is wrong, one line."""
+    expected: object = None
+    """What the plan or the checks imply, if one value."""
+    found: object = None
+    """What the record says."""
+
+    def __str__(self) -> str:
+        return _one_line(f"{self.field}: {self.reason}")
+
+
+class RecordFieldError(ValidationUnreadableError):
+    """A record the gate reads (validation.json, mission_validation.json, manifest.json) has a
+    field missing, of the wrong type, or out of range.
+
+    Attributes:
+        field: the field's path, e.g. ``mission_options.end`` ("" for the whole document).
+        detail: what is wrong with it.
+    """
+
+    def __init__(self, path: str, field: str, detail: str) -> None:
+        self.field = field
+        self.detail = detail
+        ValidationGateError.__init__(self, path, _about(field, detail))
+
+
+class RecordMissingError(ValidationGateError):
+    """A record the gate needs does not exist (e.g. ``mission_validation.json``, the manifest).
+
+    Attributes:
+        hint: what to run to make it.
+    """
+
+    def __init__(self, path: str, hint: str) -> None:
+        self.hint = hint
+        super().__init__(path, f"no such file; {hint}")
+
+
+class PlanNotFlyableError(ValidationGateError):
+    """The plan is not one planning stands behind (status infeasible / solver_error, or not
+    collision-free at its plan points): nothing of it may be exported or sent.
+
+    Attributes:
+        status: the plan's status.
+        field: ``status``.
+    """
+
+    def __init__(self, path: str, status: str) -> None:
+        self.status = status
+        self.field = "status"
+        super().__init__(path, f"status: plan is {status} and not flyable (not collision-free "
+                               "or not solved); refusing to validate, export or send")
+
+
+class PlanMismatchError(ValidationGateError):
+    """The validation record was made for another plan or scenario than ``plan.json`` holds.
+
+    Attributes:
+        field: ``plan_sha256`` or ``scenario_sha256``.
+        expected: the hash of the current plan/scenario.
+        found: the hash the record carries.
+        plan_path: the ``plan.json`` compared with.
+    """
+
+    def __init__(self, path: str, field: str, expected: str, found: str, plan_path: str) -> None:
+        self.field = field
+        self.expected = expected
+        self.found = found
+        self.plan_path = plan_path
+        super().__init__(
+            path,
+            f"{field}: validated for another plan ({found[:12]}… recorded, {plan_path} is "
+            f"{expected[:12]}…); validate again",
+        )
+
+
+class RecordHashMismatchError(ValidationGateError):
+    """A recorded content hash does not match what it should cover (the mission-validation file
+    named by the manifest, the routes rebuilt from the manifest's options).
+
+    Attributes:
+        field: the field holding the hash, e.g. ``mission_validation.sha256``.
+        expected: the hash of the content as it is now.
+        found: the hash recorded.
+    """
+
+    def __init__(self, path: str, field: str, expected: str, found: str) -> None:
+        self.field = field
+        self.expected = expected
+        self.found = found
+        super().__init__(
+            path,
+            f"{field}: recorded {str(found)[:12]}…, the content hashes to {expected[:12]}…; "
+            "run `dcaswarm export` again",
+        )
+
+
+class VerdictError(ValidationGateError):
+    """The record says ``passed`` but its own checks, limits or hashes do not support it.
+
+    Attributes:
+        problems: every :class:`Problem` found (at least one).
+        field: the first problem's field.
+        expected: the first problem's expected value.
+        found: the first problem's recorded value.
+    """
+
+    def __init__(self, path: str, problems: Sequence[Problem]) -> None:
+        self.problems = tuple(problems)
+        first = self.problems[0]
+        self.field, self.expected, self.found = first.field, first.expected, first.found
+        more = len(self.problems) - 1
+        extra = f" (+{more} more)" if more else ""
+        super().__init__(path, f"{first}{extra}; the record does not support a pass of this "
+                               "plan: validate again")
 
 
 class StreamMismatchError(ValidationGateError):

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from mavlink_bridge.errors import ExportError, MissingHomeError
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
@@ -22,8 +24,9 @@ from mavlink_bridge.gate import VALIDATION_FILE, require_validated
 from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_plan_missions
 from mavlink_bridge.qgc_plan import DEFAULT_CRUISE_SPEED_M_S, plan_document, write_plan
 from mavlink_bridge.setpoint_csv import write_setpoint_csv
+from mavlink_bridge.staging import StagedOutputs
 from mavlink_bridge.waypoints import write_waypoints
-from planner.plan import PlanResult, write_json_atomic
+from planner.plan import PlanResult, write_bytes_atomic, write_json_atomic
 from planner.scenario import Scenario
 from planner.trajectory import SetpointStream
 
@@ -32,6 +35,8 @@ log = logging.getLogger(__name__)
 MANIFEST_FORMAT = "dcaswarm-missions/1"
 MANIFEST_FILE = "manifest.json"
 GENERATOR = "dcaswarm"
+#: Folders an export owns: each holds exactly the last export's files.
+OWNED_FOLDERS = ("missions", "setpoints")
 
 
 class ExportFormat(str, Enum):
@@ -94,6 +99,8 @@ def export_missions(
     max_deviation_m: float | None = None,
     cruise_speed_m_s: float = DEFAULT_CRUISE_SPEED_M_S,
     missions: Mapping[str, Mission] | None = None,
+    extra_files: Mapping[str, bytes] | None = None,
+    manifest_extra: Mapping[str, Any] | None = None,
 ) -> ExportResult:
     """Write mission files for every vehicle of ``plan`` from its validated ``streams``.
 
@@ -103,16 +110,25 @@ def export_missions(
             ``origin_enu_m``, else the plan origin.
         missions: the already built (and mission-validated) missions to write, ``{id:
             Mission}``; by default they are built here from the streams and options.
+        extra_files: more files of the export, ``{relative path: bytes}`` (the mission-mode
+            validation), written in the same all-or-nothing step.
+        manifest_extra: more top-level manifest fields.
+
+    Every file is staged in a temporary folder inside ``out_dir`` and swapped into place with
+    renames, the manifest last (:class:`~mavlink_bridge.staging.StagedOutputs`): a failure
+    (a full disk) leaves the previous export, or nothing. ``missions/`` and ``setpoints/`` hold
+    exactly this export's files afterwards.
 
     Raises:
         ValidationGateError: (a subclass) no passed validation for exactly these streams.
         MissingHomeError: the scenario has no home.
-        OriginConfigError, MissionBuildError, ExportError: bad inputs.
+        OriginConfigError, MissionBuildError, ExportError: bad inputs, a non-finite value, or
+            the files could not be written (nothing changed).
     """
     out = Path(out_dir)
     fmts = _formats(formats)
     autopilot, end = Autopilot(autopilot), EndAction(end)
-    record = require_validated(out, streams)
+    record = require_validated(out, streams, plan=plan)
     sc = plan.scenario
     if sc.home is None:
         raise MissingHomeError(sc.name)
@@ -127,58 +143,106 @@ def export_missions(
                                        waypoint_every_s, max_deviation_m)
     elif sorted(missions) != sorted(ids):
         raise ExportError(str(out), f"missions for {sorted(missions)}, vehicles {sorted(ids)}")
+    _check_finite(missions)
+    try:
+        with StagedOutputs(out, OWNED_FOLDERS + tuple(extra_files or {}), MANIFEST_FILE) as stage:
+            manifest, rels = _stage_files(stage, sc, streams, missions, vorigins, fmts,
+                                          cruise_speed_m_s)
+            for rel, data in (extra_files or {}).items():
+                write_bytes_atomic(stage.path(rel), data)
+            manifest.update({
+                "autopilot": autopilot.value,
+                "end_action": end.value,
+                "home": {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m},
+                "validation": {"file": VALIDATION_FILE, "sha256": record.file_sha256,
+                               "stream_sha256": record.stream_sha256,
+                               "plan_sha256": record.plan_sha256},
+                **dict(manifest_extra or {}),
+            })
+            write_json_atomic(stage.path(MANIFEST_FILE), manifest)
+            stage.commit()
+    except ValueError as err:  # a non-finite number refused by a writer
+        raise ExportError(str(out), f"not written: a value is not a finite number ({err})"
+                          ) from None
+    except OSError as err:
+        raise ExportError(str(out), f"could not write the export ({err.strerror or err}); "
+                          "the previous export is unchanged") from None
+    files = {rel: out / rel for rel in rels}
+    manifest_path = out / MANIFEST_FILE
+    return ExportResult(manifest_path, files, dict(missions))
+
+
+def _check_finite(missions: Mapping[str, Mission]) -> None:
+    """Refuse a mission with a NaN/inf anywhere before any file is written."""
+    for vid, m in missions.items():
+        arrays = {"vehicle_home": m.vehicle_home.as_list(), "home": m.home.as_list(),
+                  "waypoint_enu_m": m.waypoint_enu_m, "arrival_times_s": m.arrival_times_s,
+                  "leg_speeds_m_s": m.leg_speeds_m_s,
+                  "commanded_speeds_m_s": m.commanded_speeds_m_s}
+        for i, it in enumerate(m.items):
+            arrays[f"items[{i}].x/y/z"] = [it.x, it.y, it.z]
+            # NaN is MAVLink's "unset" for params (QGC writes null); an infinity never is
+            params = np.asarray([it.param1, it.param2, it.param3, it.param4], dtype=float)
+            arrays[f"items[{i}].params"] = np.nan_to_num(params, nan=0.0, posinf=np.inf,
+                                                         neginf=-np.inf)
+        for name, values in arrays.items():
+            if not np.all(np.isfinite(np.asarray(values, dtype=float))):
+                raise ExportError(f"missions/{vid}", f"{name}: not a finite number; nothing "
+                                  "was written")
+
+
+def _stage_files(stage: StagedOutputs, sc: Scenario, streams: Sequence[SetpointStream],
+                 missions: Mapping[str, Mission], vorigins: Mapping[str, VehicleOrigin],
+                 fmts: frozenset[ExportFormat], cruise_speed_m_s: float
+                 ) -> tuple[dict[str, Any], list[str]]:
+    """Write every vehicle's files into ``stage``; the manifest (without its header) and the
+    relative paths written."""
     files: dict[str, Path] = {}
     vehicles = []
     for stream in streams:
         vid = stream.vehicle_id
-        origin = vorigins[vid]
         mission = missions[vid]
         vfiles: dict[str, str] = {}
         if ExportFormat.PLAN in fmts:
             doc = plan_document(mission, sc.bounds_m.min, sc.bounds_m.max, cruise_speed_m_s)
             vfiles["plan"] = f"missions/{vid}.plan"
-            files[vfiles["plan"]] = write_plan(out / vfiles["plan"], doc)
+            files[vfiles["plan"]] = write_plan(stage.path(vfiles["plan"]), doc)
         if ExportFormat.WAYPOINTS in fmts:
             vfiles["waypoints"] = f"missions/{vid}.waypoints"
-            files[vfiles["waypoints"]] = write_waypoints(out / vfiles["waypoints"], mission)
+            files[vfiles["waypoints"]] = write_waypoints(stage.path(vfiles["waypoints"]), mission)
         if ExportFormat.CSV in fmts:
             vfiles["csv"] = f"setpoints/{vid}.csv"
-            files[vfiles["csv"]] = write_setpoint_csv(out / vfiles["csv"], stream, origin)
-        vehicles.append({
-            "id": vid,
-            "origin": origin.to_dict(),
-            "vehicle_home": mission.vehicle_home.as_list(),
-            "files": vfiles,
-            "mission": {
-                "items": len(mission.items),
-                "waypoints": len(mission.arrival_times_s),
-                "waypoint_seq": mission.waypoint_seq,
-                "arrival_times_s": mission.arrival_times_s.tolist(),
-                "leg_speeds_m_s": mission.leg_speeds_m_s.tolist(),
-                "commanded_speeds_m_s": mission.commanded_speeds_m_s.tolist(),
-                "max_deviation_m": mission.max_deviation_m,
-                "deviation_bound_m": mission.deviation_bound_m,
-            },
-        })
+            files[vfiles["csv"]] = write_setpoint_csv(stage.path(vfiles["csv"]), stream,
+                                                      vorigins[vid])
+        vehicles.append(_vehicle_entry(vid, vorigins[vid], mission, vfiles))
         log.info("%s: %d mission items, %d waypoints", vid, len(mission.items),
                  len(mission.arrival_times_s))
-
     manifest = {
         "format": MANIFEST_FORMAT,
         "generator": GENERATOR,
         "scenario": sc.name,
-        "autopilot": autopilot.value,
-        "end_action": end.value,
         "rate_hz": streams[0].rate_hz if streams else None,
-        "home": {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m},
-        "validation": {
-            "file": VALIDATION_FILE,
-            "sha256": record.file_sha256,
-            "stream_sha256": record.stream_sha256,
-        },
         "vehicles": vehicles,
         "files": {rel: {"sha256": _sha256(p)} for rel, p in sorted(files.items())},
     }
-    manifest_path = out / MANIFEST_FILE
-    write_json_atomic(manifest_path, manifest)
-    return ExportResult(manifest_path, files, dict(missions))
+    return manifest, sorted(files)
+
+
+def _vehicle_entry(vid: str, origin: VehicleOrigin, mission: Mission,
+                   vfiles: dict[str, str]) -> dict[str, Any]:
+    return {
+        "id": vid,
+        "origin": origin.to_dict(),
+        "vehicle_home": mission.vehicle_home.as_list(),
+        "files": vfiles,
+        "mission": {
+            "items": len(mission.items),
+            "waypoints": len(mission.arrival_times_s),
+            "waypoint_seq": mission.waypoint_seq,
+            "arrival_times_s": mission.arrival_times_s.tolist(),
+            "leg_speeds_m_s": mission.leg_speeds_m_s.tolist(),
+            "commanded_speeds_m_s": mission.commanded_speeds_m_s.tolist(),
+            "max_deviation_m": mission.max_deviation_m,
+            "deviation_bound_m": mission.deviation_bound_m,
+        },
+    }

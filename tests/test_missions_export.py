@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -27,6 +28,7 @@ from mavlink_bridge.errors import (
     ValidationGateError,
     ValidationMissingError,
     ValidationUnreadableError,
+    VerdictError,
 )
 from mavlink_bridge.export import MANIFEST_FORMAT, ExportFormat, export_missions
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, enu_to_ned, geodetic_to_enu, to_local_ned
@@ -43,10 +45,12 @@ from mavlink_bridge.missions import (
 from mavlink_bridge.qgc_plan import plan_document
 from mavlink_bridge.setpoint_csv import HEADER
 from mavlink_bridge.waypoints import file_items, read_waypoints, write_waypoints
+from planner.digest import plan_sha256
 from planner.errors import ScenarioError
 from planner.plan import Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import scenario_from_dict
 from planner.trajectory import SetpointStream, SwarmTrajectory, stream_sha256
+from sim.validate import validate
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 UPDATE_GOLDEN = os.environ.get("DCASWARM_UPDATE_GOLDEN") == "1"
@@ -112,10 +116,33 @@ def streams(plan) -> tuple[SetpointStream, ...]:
     return SwarmTrajectory.from_plan(plan).sample(5.0)
 
 
-def write_validation(out: Path, streams, passed: bool = True, sha: str | None = None) -> Path:
+@functools.lru_cache(maxsize=8)
+def _validated_doc(plan_key: str, rate_hz: float) -> str:
+    plan = _PLANS[plan_key]
+    streams = SwarmTrajectory.from_plan(plan).sample(rate_hz)
+    report = validate(plan, streams)
+    assert report.passed, report.failed_checks
+    return json.dumps(report.to_dict())
+
+
+_PLANS: dict[str, PlanResult] = {}
+
+
+def write_validation(out: Path, streams, passed: bool = True, sha: str | None = None,
+                     plan: PlanResult | None = None) -> Path:
+    """plan.json + a real validation.json (sim.validate) of ``plan`` (default: the hand plan),
+    whose streams must be ``streams``; ``passed=False`` / ``sha`` then tamper with it."""
+    plan = plan or hand_plan()
+    key = plan_sha256(plan)
+    _PLANS[key] = plan
+    doc = json.loads(_validated_doc(key, float(streams[0].rate_hz)))
+    assert doc["stream_sha256"] == stream_sha256(streams), "streams are not the plan's"
+    if not passed:
+        doc["passed"] = False
+    if sha is not None:
+        doc["stream_sha256"] = sha
     out.mkdir(parents=True, exist_ok=True)
-    doc = {"format": VALIDATION_FORMAT, "passed": passed,
-           "stream_sha256": sha if sha is not None else stream_sha256(streams)}
+    plan.save(out)
     path = out / "validation.json"
     path.write_text(json.dumps(doc), encoding="utf-8")
     return path
@@ -474,7 +501,7 @@ def test_scenario_origins_apply_and_delivery_config_overrides(plan, streams, tmp
     doc["vehicles"][0]["origin_enu_m"] = [-3.0, 4.0, 1.0]
     doc["vehicles"][1]["origin_enu_m"] = [9.0, 9.0, 9.0]  # overridden below by ORIGINS
     with_origins = dataclasses.replace(plan, scenario=scenario_from_dict(doc))
-    write_validation(tmp_path, streams)
+    write_validation(tmp_path, streams, plan=with_origins)
     res = export_missions(tmp_path, with_origins, streams, origins=ORIGINS)
     assert res.missions["uav1"].origin == VehicleOrigin.from_enu_offset([-3.0, 4.0, 1.0])
     assert res.missions["uav2"].origin == VehicleOrigin.from_enu_offset([2.0, -1.0, 0.5])
@@ -500,7 +527,8 @@ def test_manifest(exported, streams):
     raw = (out / "validation.json").read_bytes()
     assert man["validation"] == {"file": "validation.json",
                                  "sha256": hashlib.sha256(raw).hexdigest(),
-                                 "stream_sha256": stream_sha256(streams)}
+                                 "stream_sha256": stream_sha256(streams),
+                                 "plan_sha256": plan_sha256(hand_plan())}
     assert [v["id"] for v in man["vehicles"]] == ["uav1", "uav2", "uav3"]
     assert man["vehicles"][0]["origin"]["source"] == "plan_origin"
     assert man["vehicles"][1]["origin"]["enu_offset_m"] == [2.0, -1.0, 0.5]
@@ -513,6 +541,7 @@ def test_manifest(exported, streams):
         assert v["mission"]["arrival_times_s"] == m.arrival_times_s.tolist()
         assert set(v["files"]) == {f.value for f in ExportFormat}
     assert not list(out.rglob("*.tmp"))  # atomic writes leave no temp files
+    assert not list(out.glob(".export-*"))  # nor the staging folder
 
 
 # -- gate -----------------------------------------------------------------------------------------
@@ -535,10 +564,12 @@ def test_gate_failed(tmp_path, streams):
 
 
 def test_gate_hash_mismatch(tmp_path, streams):
+    """A recorded stream hash that is not the plan's own streams' is refused as such."""
     write_validation(tmp_path, streams, sha="0" * 64)
-    with pytest.raises(StreamMismatchError) as info:
+    with pytest.raises(VerdictError) as info:
         require_validated(tmp_path, streams)
     _one_line(info.value)
+    assert info.value.field == "stream_sha256"
     assert info.value.found == "0" * 64 and info.value.expected == stream_sha256(streams)
 
 
@@ -568,6 +599,6 @@ def test_gate_passes_and_export_refuses_without_it(tmp_path, plan, streams):
 def test_export_needs_home(tmp_path):
     plan = hand_plan(home=None)
     streams = SwarmTrajectory.from_plan(plan).sample(5.0)
-    write_validation(tmp_path, streams)
+    write_validation(tmp_path, streams, plan=plan)
     with pytest.raises(MissingHomeError):
         export_missions(tmp_path, plan, streams)

@@ -22,7 +22,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from mavlink_bridge.errors import CommandFailedError, ValidationMissingError, VehicleNotFoundError
 from mavlink_bridge.flight_log import FLIGHT_FORMAT
 from mavlink_bridge.frames import VehicleOrigin
-from mavlink_bridge.gate import VALIDATION_FORMAT
 from mavlink_bridge.missions import Autopilot
 from mavlink_bridge.stream import (
     TYPE_MASK,
@@ -55,9 +54,10 @@ def make_streams(n: int, rate_hz: float = RATE_HZ):
 
 
 def write_validation(out: Path, streams) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "validation.json").write_text(json.dumps(
-        {"format": VALIDATION_FORMAT, "passed": True, "stream_sha256": stream_sha256(streams)}))
+    """A real plan.json + validation.json (sim.validate) for ``make_streams(n, rate)``."""
+    from validated_plan import write_stream_validation
+
+    write_stream_validation(out, streams)
 
 
 ORIGIN2 = VehicleOrigin.from_enu_offset([1.0, -2.0, 0.5])
