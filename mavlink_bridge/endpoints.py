@@ -16,13 +16,23 @@ MAVSDK connection URLs (4.x syntax) — :func:`normalize_connection_url`, used b
 pymavlink connection strings — :func:`pymavlink_url` and :func:`open_connection`, used by
 :mod:`mavlink_bridge.stream` and :mod:`mavlink_bridge.mission_upload_signed`: the same MAVSDK
 URLs, or pymavlink's own ``udpin:H:P`` form, in pymavlink's syntax.
+
+Vehicle identity — :func:`vehicle_endpoint`, :func:`parse_vehicle_endpoints`: every URL may
+carry the vehicle's expected MAVLink system id as a suffix, ``udpin://0.0.0.0:14540@1``. Without
+it the PX4 SITL layout applies to listening UDP URLs: port ``14540 + i`` ↔ ``MAV_SYS_ID = i + 1``
+(i in 0..254); any other URL without ``@SYSID`` is refused by the strict parsers (the streamer
+must know whom to expect). The MAVSDK/pymavlink URL functions accept and drop the suffix, so the
+same ``--vehicle`` text works for ``upload``. One local port spelled ``127.0.0.1``, ``0.0.0.0``,
+``localhost`` or with an empty host is one endpoint (:func:`endpoint_key`).
 """
 
 from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Iterable
+import socket
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from pymavlink import mavutil
@@ -36,6 +46,100 @@ _PASS_THROUGH = ("tcpin", "tcpout", "serial", "serial_flowcontrol")
 _URL = re.compile(r"^(?P<scheme>[a-z_]+)://(?P<rest>.*)$")
 _HOST_PORT = re.compile(r"^(?P<host>\[[^\]]*\]|[^:]*):(?P<port>\d{1,5})$")
 _PYMAVLINK_URL = re.compile(r"^(?P<scheme>[a-z]+)(?P<sep>://|:)(?P<host>[^:/]*):(?P<port>\d+)$")
+_SYSID_SUFFIX = re.compile(r"^(?P<url>.*)@(?P<sysid>[^@:/]*)$")
+#: PX4 SITL: instance i (0-based) has MAV_SYS_ID i + 1 and sends to UDP 14540 + i.
+SITL_BASE_PORT = 14540
+SITL_MAX_INSTANCES = 255
+#: Receive buffer asked for on UDP links (Linux caps it at net.core.rmem_max).
+UDP_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
+_LOCAL_HOSTS = ("", "0.0.0.0", "127.0.0.1", "localhost", "::", "::1", "[::]", "[::1]")
+
+
+@dataclass(frozen=True)
+class VehicleEndpoint:
+    """Where a vehicle is reached and which MAVLink system it must be."""
+
+    url: str
+    """Connection URL without the ``@SYSID`` suffix (MAVSDK or pymavlink syntax)."""
+    system_id: int
+    """The MAVLink system id the vehicle must report (1–255)."""
+
+    def __str__(self) -> str:
+        return f"{self.url}@{self.system_id}"
+
+
+def split_system_id(text: str, vehicle_id: str = "") -> tuple[str, int | None]:
+    """``"udpin://0.0.0.0:14540@1"`` → ``("udpin://0.0.0.0:14540", 1)``; no suffix → ``None``.
+
+    Raises:
+        EndpointError: a suffix that is not an integer 1–255.
+    """
+    raw = str(text).strip()
+    m = _SYSID_SUFFIX.match(raw)
+    if not m:
+        return raw, None
+    sysid = m["sysid"].strip()
+    if not (sysid.isdigit() and len(sysid) <= 3 and 1 <= int(sysid) <= 255):
+        raise EndpointError(vehicle_id, raw, f"system id {sysid!r} after '@' is not 1–255")
+    return m["url"].strip(), int(sysid)
+
+
+def sitl_system_id(url: str) -> int | None:
+    """The system id the PX4 SITL layout implies for a listening UDP ``url``, else ``None``."""
+    m = _PYMAVLINK_URL.match(split_system_id(url)[0])
+    if not m:
+        return None
+    listening = m["scheme"] == "udpin" or (
+        m["scheme"] == "udp" and (m["sep"] == ":" or m["host"] in ("", "0.0.0.0")))
+    i = int(m["port"]) - SITL_BASE_PORT
+    return i + 1 if listening and 0 <= i < SITL_MAX_INSTANCES else None
+
+
+def vehicle_endpoint(vehicle_id: str, value: str | VehicleEndpoint) -> VehicleEndpoint:
+    """``value`` (``URL`` or ``URL@SYSID`` or a :class:`VehicleEndpoint`) with its system id.
+
+    Raises:
+        EndpointError: a malformed URL or suffix, or no ``@SYSID`` outside the SITL layout.
+    """
+    if isinstance(value, VehicleEndpoint):
+        url, sysid = value.url, value.system_id
+    else:
+        url, sysid = split_system_id(value, vehicle_id)
+    pymavlink_url(url, vehicle_id)  # well formed?
+    if sysid is None:
+        sysid = sitl_system_id(url)
+    if sysid is None:
+        raise EndpointError(vehicle_id, url, "outside the PX4 SITL layout (udpin port 14540+i "
+                                             "is system id i+1): add the vehicle's system id "
+                                             f"as @SYSID, e.g. {vehicle_id}={url}@1")
+    return VehicleEndpoint(url, sysid)
+
+
+def endpoint_key(url: str, vehicle_id: str = "") -> tuple[str, str, int]:
+    """What makes two URLs the same link: a listening port is one whatever the host's spelling
+    (``127.0.0.1``, ``0.0.0.0``, ``localhost``, empty); a remote address is host and port."""
+    try:
+        kind, host, port = pymavlink_url(url, vehicle_id).split(":", 2)
+    except EndpointError:  # serial and other pass-through URLs: their text is their identity
+        return "other", str(url).strip(), 0
+    if kind in ("udpin", "tcpin"):
+        return kind, "", int(port)
+    return kind, "127.0.0.1" if host.lower() in _LOCAL_HOSTS else host.lower(), int(port)
+
+
+def check_distinct(endpoints: Mapping[str, str | VehicleEndpoint]) -> None:
+    """Refuse two vehicles on one link (:func:`endpoint_key`).
+
+    Raises:
+        EndpointError: naming the second vehicle and the first one's id.
+    """
+    seen: dict[tuple[str, str, int], str] = {}
+    for vid, value in endpoints.items():
+        url = value.url if isinstance(value, VehicleEndpoint) else split_system_id(value, vid)[0]
+        key = endpoint_key(url, vid)
+        if key in seen:
+            raise EndpointError(vid, url, f"same link as {seen[key]} (one port, two vehicles)")
+        seen[key] = vid
 
 
 # -- MAVSDK -------------------------------------------------------------------------------------
@@ -45,7 +149,7 @@ def normalize_connection_url(url: str, vehicle_id: str = "") -> str:
     Raises:
         EndpointError: malformed, or an unsupported scheme.
     """
-    text = str(url).strip()
+    text = split_system_id(url, vehicle_id)[0]  # an @SYSID suffix is not MAVSDK's business
     m = _URL.match(text)
     if not m:
         raise EndpointError(vehicle_id, text, "expected SCHEME://HOST:PORT, e.g. udpin://0.0.0.0:14540")
@@ -75,23 +179,27 @@ def normalize_connection_url(url: str, vehicle_id: str = "") -> str:
 
 
 def parse_endpoint_arg(arg: str) -> tuple[str, str]:
-    """``"uav1=udpin://0.0.0.0:14540"`` → ``("uav1", "udpin://0.0.0.0:14540")`` (normalized).
+    """``"uav1=udpin://0.0.0.0:14540"`` → ``("uav1", "udpin://0.0.0.0:14540")`` (normalized);
+    an ``@SYSID`` suffix is kept: ``"uav1=udp://:14540@1"`` → ``("uav1", "udpin://0.0.0.0:14540@1")``.
 
     Raises:
-        EndpointError: no ``ID=URL`` form, or a bad URL.
+        EndpointError: no ``ID=URL`` form, or a bad URL or suffix.
     """
     vid, sep, url = str(arg).partition("=")
     vid = vid.strip()
     if not sep or not vid:
         raise EndpointError("", str(arg), "expected VEHICLE_ID=URL, e.g. uav1=udpin://0.0.0.0:14540")
-    return vid, normalize_connection_url(url, vid)
+    bare, sysid = split_system_id(url, vid)
+    norm = normalize_connection_url(bare, vid)
+    return vid, norm if sysid is None else f"{norm}@{sysid}"
 
 
 def parse_endpoints(args: Iterable[str]) -> dict[str, str]:
-    """CLI ``ID=URL`` arguments → ``{id: url}``.
+    """CLI ``ID=URL[@SYSID]`` arguments → ``{id: url[@sysid]}`` (the suffix kept as given).
 
     Raises:
-        EndpointError: a malformed argument, or a vehicle given twice.
+        EndpointError: a malformed argument, a vehicle given twice, or one link given to two
+            vehicles (:func:`check_distinct`).
     """
     out: dict[str, str] = {}
     for arg in args:
@@ -99,7 +207,18 @@ def parse_endpoints(args: Iterable[str]) -> dict[str, str]:
         if vid in out:
             raise EndpointError(vid, arg, "vehicle given more than once")
         out[vid] = url
+    check_distinct(out)
     return out
+
+
+def parse_vehicle_endpoints(args: Iterable[str]) -> dict[str, VehicleEndpoint]:
+    """Like :func:`parse_endpoints`, each with its expected system id (:func:`vehicle_endpoint`).
+
+    Raises:
+        EndpointError: as :func:`parse_endpoints`, or a URL outside the SITL layout without
+            ``@SYSID``.
+    """
+    return {vid: vehicle_endpoint(vid, url) for vid, url in parse_endpoints(args).items()}
 
 
 # -- pymavlink ----------------------------------------------------------------------------------
@@ -109,7 +228,7 @@ def pymavlink_url(endpoint: str, vehicle_id: str = "") -> str:
     MAVSDK ``udp://`` listens for an empty/``0.0.0.0`` host (``udpin``) and sends otherwise
     (``udpout``), as MAVSDK 4.x; ``tcp://``/``tcpout://`` → ``tcp:``; ``tcpin`` listens.
     """
-    text = str(endpoint).strip()
+    text = split_system_id(str(endpoint), vehicle_id)[0]
     m = _PYMAVLINK_URL.match(text)
     if not m or not 1 <= int(m["port"]) <= 65535:
         raise EndpointError(vehicle_id, text, "expected SCHEME://HOST:PORT or SCHEME:HOST:PORT")
@@ -141,6 +260,11 @@ def open_connection(
         raise EndpointError(vehicle_id, endpoint, str(err)) from None
     conn.mav = mav2.MAVLink(conn, srcSystem=255, srcComponent=component)
     conn.mav.robust_parsing = True
+    if isinstance(conn, mavutil.mavudp):  # room for a burst of garbage before real telemetry
+        try:
+            conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
+        except OSError:  # pragma: no cover - a platform refusing it keeps its default
+            log.debug("%s: SO_RCVBUF not set", vehicle_id)
     conn.WIRE_PROTOCOL_VERSION = "2.0"
     if signing_key is not None:
         conn.setup_signing(signing_key, sign_outgoing=True)
