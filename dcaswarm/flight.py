@@ -3,7 +3,9 @@
 The embedded simulator (``sim.mavlink_swarm.SimSwarm``) is laid out like PX4 SITL: vehicle i
 has system id i + 1 and sends to UDP ``base_port + i``. Each simulated vehicle stands on the
 ground below its plan start, with its EKF (local NED) origin there, so the stream exercises the
-per-vehicle origins exactly as a real swarm does.
+per-vehicle origins exactly as a real swarm does, and the streamer's identity check (system id,
+position at the plan start) passes. On the default base port 14540 the PX4 SITL layout gives
+the system ids; on any other the endpoints carry them (``udpin://127.0.0.1:P@SYSID``).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ class SimLayout:
     """Where the embedded simulated vehicles stand and how to reach them."""
 
     endpoints: dict[str, str]
-    """Vehicle id → connection URL."""
+    """Vehicle id → connection URL; ``@SYSID`` appended off PX4 SITL's base port 14540."""
     origins: dict[str, dict[str, list[float]]]
     """Delivery-config origins: each vehicle's EKF origin as an ENU offset [m]."""
     starts_enu: np.ndarray
@@ -67,7 +69,10 @@ def sim_layout(scenario: Scenario, base_port: int = SIM_BASE_PORT) -> SimLayout:
             starts[i] = v.origin_enu_m
     home = scenario.home
     geo = DEFAULT_HOME if home is None else (home.lat_deg, home.lon_deg, home.alt_m)
-    endpoints = {vid: f"udpin://127.0.0.1:{base_port + i}" for i, vid in enumerate(scenario.ids)}
+    # On PX4 SITL's ports the layout names each system id; elsewhere the URL carries it.
+    suffix = "" if base_port == SIM_BASE_PORT else "@{}"
+    endpoints = {vid: f"udpin://127.0.0.1:{base_port + i}{suffix.format(i + 1)}"
+                 for i, vid in enumerate(scenario.ids)}
     origins = {vid: {"enu_offset_m": starts[i].tolist()} for i, vid in enumerate(scenario.ids)}
     limits = {
         "mass_kg": scenario.mass_kg,

@@ -464,3 +464,94 @@ class StartHoldTimeoutError(StreamError):
             f"not holding at its start point after {timeout_s:.1f} s "
             f"(distance {distance_m:.2f} m, speed {speed_m_s:.2f} m/s)",
         )
+
+
+class VehicleIdentityError(StreamError):
+    """The vehicle on a link is not the one expected there; refused before arming.
+
+    Attributes:
+        endpoint: the link (URL) concerned.
+    """
+
+    def __init__(self, vehicle_id: str, endpoint: str, reason: str) -> None:
+        self.endpoint = endpoint
+        super().__init__(vehicle_id, reason)
+
+
+class WrongSystemIdError(VehicleIdentityError):
+    """An autopilot with another MAVLink system id than expected answered on a vehicle's link.
+
+    Attributes:
+        expected_system_id: the id the endpoint (``@SYSID`` or the SITL layout) implies.
+        seen_system_id: the id that reported.
+    """
+
+    def __init__(self, vehicle_id: str, endpoint: str, expected: int, seen: int) -> None:
+        self.expected_system_id = expected
+        self.seen_system_id = seen
+        super().__init__(
+            vehicle_id, endpoint, f"reports system id {seen} on {endpoint}, expected {expected}"
+        )
+
+
+class WrongStartPositionError(VehicleIdentityError):
+    """A vehicle does not stand at its plan start (nor on the ground below it).
+
+    Attributes:
+        expected_enu_m: its plan start, common ENU [m].
+        seen_enu_m: where its telemetry puts it, common ENU [m].
+        distance_m: 3-D distance between the two [m].
+        tolerance_m: the accepted distance [m].
+        detail: which rule failed.
+    """
+
+    def __init__(
+        self,
+        vehicle_id: str,
+        endpoint: str,
+        expected_enu_m: tuple[float, ...],
+        seen_enu_m: tuple[float, ...],
+        distance_m: float,
+        tolerance_m: float,
+        detail: str,
+    ) -> None:
+        self.expected_enu_m, self.seen_enu_m = expected_enu_m, seen_enu_m
+        self.distance_m, self.tolerance_m, self.detail = distance_m, tolerance_m, detail
+        seen = ", ".join(f"{v:.1f}" for v in seen_enu_m)
+        want = ", ".join(f"{v:.1f}" for v in expected_enu_m)
+        super().__init__(
+            vehicle_id,
+            endpoint,
+            f"at ENU ({seen}) {distance_m:.1f} m from its plan start ({want}) "
+            f"(tolerance {tolerance_m:.1f} m; {detail}): wrong vehicle on this "
+            "port, or wrong --origins?",
+        )
+
+
+class IdentityTimeoutError(VehicleIdentityError):
+    """A vehicle's position (LOCAL_POSITION_NED) did not arrive in time to check its identity.
+
+    Attributes:
+        timeout_s: how long was waited [s].
+    """
+
+    def __init__(self, vehicle_id: str, endpoint: str, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        super().__init__(
+            vehicle_id,
+            endpoint,
+            f"no LOCAL_POSITION_NED on {endpoint} within {timeout_s:g} s: cannot "
+            "check that it stands at its plan start; refusing to arm",
+        )
+
+
+class OutputNotWritableError(StreamError):
+    """The flight report could not be written where asked; refused before any connection.
+
+    Attributes:
+        path: the folder or file concerned.
+    """
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path = path
+        super().__init__("", f"{path}: {reason}")

@@ -9,6 +9,15 @@ Datagram loss is estimated from the MAVLink ``seq`` byte of every message receiv
 vehicle's autopilot component: a jump of ``k`` (mod 256) over the expected next value counts
 ``k`` lost messages (UDP is unordered in principle; on one link reordering is rare and would
 count as loss).
+
+Link identity and screening (per vehicle): ``expected_system_id`` (``@SYSID`` or the PX4 SITL
+layout), the pinned ``source_address``, the ``identity`` check passed before arming (position,
+distance to the plan start, rule, tolerance), and the datagrams dropped before parsing —
+``garbage_datagrams`` (not whole MAVLink frames), ``unsigned_datagrams`` (signing required),
+``foreign_datagrams`` (another source address or system id than the pinned vehicle's, plus
+messages of another system id on links that are not screened). ``signals_received`` lists the
+stop signals (SIGINT, SIGTERM, SIGHUP) in order; the first one is the abort detail of an
+``interrupted`` flight.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from mavlink_bridge.datagram_filter import FilterCounts
 from planner.plan import write_text_atomic
 
 FLIGHT_FORMAT = "dcaswarm-flight/1"
@@ -34,8 +44,22 @@ class VehicleLog:
 
     vehicle_id: str
     endpoint: str
+    expected_system_id: int = 0
+    """The system id the link must answer with (``@SYSID`` or the PX4 SITL layout)."""
     system_id: int = 0
     component_id: int = 0
+    source_address: str = ""
+    """``ip:port`` the vehicle was pinned to (UDP); only it is accepted afterwards."""
+    identity: dict[str, Any] | None = None
+    """The identity check passed before arming (position, distance to start, rule)."""
+    foreign_datagrams: int = 0
+    """Dropped: from another source address or system id than the pinned vehicle's."""
+    foreign_messages: int = 0
+    """Parsed messages from another system id, ignored (before the pin, or off UDP)."""
+    garbage_datagrams: int = 0
+    """Dropped before parsing: not whole MAVLink frames."""
+    unsigned_datagrams: int = 0
+    """Dropped before parsing: unsigned while signing is required."""
     autopilot: str = ""
     start_setpoints_sent: int = 0
     """SET_POSITION_TARGET_LOCAL_NED at the start point sent before the common start."""
@@ -66,6 +90,12 @@ class VehicleLog:
             self.seq_lost += (seq - self._last_seq - 1) % 256
         self._last_seq = seq
         self.seq_received += 1
+
+    def on_filter(self, counts: FilterCounts) -> None:
+        """Take the link's datagram screening counts."""
+        self.foreign_datagrams = counts.foreign + self.foreign_messages
+        self.garbage_datagrams = counts.not_mavlink
+        self.unsigned_datagrams = counts.unsigned
 
     def close(self, t_end_s: float) -> None:
         """Count the silence since the last heartbeat as a gap too."""
@@ -139,6 +169,10 @@ class FlightReport:
     abort_reason: AbortReason | None = None
     end_action: str = "hold"
     completed: bool = False
+    identity_tolerance_m: float | None = None
+    """Start-position tolerance of the identity check [m]."""
+    signals_received: list[str] = field(default_factory=list)
+    """Stop signals received during the flight, in order (e.g. ``["SIGTERM"]``)."""
 
     def to_dict(self) -> dict[str, Any]:
         lost = sum(v.seq_lost for v in self.vehicles.values())
@@ -153,6 +187,8 @@ class FlightReport:
             "aborted": self.aborted,
             "abort_reason": asdict(self.abort_reason) if self.abort_reason else None,
             "end_action": self.end_action,
+            "signals_received": list(self.signals_received),
+            "identity_tolerance_m": self.identity_tolerance_m,
             "rate_hz": self.rate_hz,
             "send_rate_hz": {"nominal": self.rate_hz, "achieved": self.achieved_rate_hz},
             "samples": self.samples,

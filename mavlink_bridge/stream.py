@@ -5,7 +5,12 @@ ONBOARD_COMPUTER), all driven by ONE scheduler on the monotonic clock: tick ``n`
 ``t0 + n/rate`` (absolute: no drift accumulates) and between deadlines the loop waits in
 ``select()`` on every socket, handling telemetry as it arrives. Our HEARTBEAT goes out at 1 Hz.
 
-Sequence: every autopilot's HEARTBEAT (→ target system/component); the start setpoint (sample 0,
+Before any connection: the inputs, each vehicle's expected system id and the output folder
+(:mod:`mavlink_bridge.preflight`). Sequence: every autopilot's HEARTBEAT, which must come from
+the expected system id (→ target system/component; its source address and system id are then
+the only ones accepted on the link: :mod:`mavlink_bridge.datagram_filter`); its
+LOCAL_POSITION_NED at its plan start or below it (identity, :mod:`mavlink_bridge.preflight`;
+nothing that could move a vehicle is sent before it passes); the start setpoint (sample 0,
 zero velocity/acceleration) streamed for ``start_stream_s`` (> 1 s: PX4 enables offboard only
 after more than a second of ≥ 2 Hz setpoints); PX4: ARM, DO_SET_MODE(1, 6) OFFBOARD; ArduCopter:
 DO_SET_MODE(1, 4) GUIDED, ARM, NAV_TAKEOFF (Copter ignores position targets on the ground); every
@@ -25,7 +30,8 @@ separation = smallest distance between the latest telemetry of all pairs, in the
 frame. Abort — every vehicle commanded to hold, streaming stopped — when nothing (heartbeat or
 any other message) arrives from a vehicle, or its telemetry is missing, for longer than
 ``heartbeat_timeout_s``, a tracking error exceeds ``max_tracking_error_m`` (default d/4) or the
-separation falls below d; Ctrl-C aborts the same way.
+separation falls below d; SIGINT, SIGTERM and SIGHUP abort the same way and are ignored once
+the hold has begun (:mod:`mavlink_bridge.signals`).
 """
 
 from __future__ import annotations
@@ -35,7 +41,6 @@ import math
 import select
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -43,12 +48,16 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_bridge import preflight
 from mavlink_bridge import px4_modes as modes
-from mavlink_bridge.endpoints import open_connection, pymavlink_url
+from mavlink_bridge.datagram_filter import LinkReceiver
+from mavlink_bridge.endpoints import VehicleEndpoint, open_connection, pymavlink_url
 from mavlink_bridge.errors import (
+    IdentityTimeoutError,
     StartHoldTimeoutError,
     StreamError,
     VehicleNotFoundError,
+    WrongSystemIdError,
 )
 from mavlink_bridge.flight_log import (
     AbortReason,
@@ -61,6 +70,8 @@ from mavlink_bridge.flight_log import (
 from mavlink_bridge.frames import VehicleOrigin, enu_to_ned, from_local_ned, to_local_ned
 from mavlink_bridge.gate import require_validated
 from mavlink_bridge.missions import Autopilot, EndAction
+from mavlink_bridge.preflight import StreamOptions
+from mavlink_bridge.signals import StopRequested, StopSignals
 from planner.trajectory import SetpointStream, stream_sha256
 
 log = logging.getLogger(__name__)
@@ -75,38 +86,6 @@ Monitor = Callable[[dict[str, Any]], None]
 __all__ = ["FlightReport", "StreamOptions", "pymavlink_url", "stream_swarm", "write_flight_json"]
 
 
-@dataclass(frozen=True)
-class StreamOptions:
-    """Tolerances and timeouts of :func:`stream_swarm`."""
-
-    separation_m: float
-    """d: the plan's minimum separation; abort when telemetry separation falls below [m]."""
-    max_tracking_error_m: float | None = None
-    """Abort when a vehicle is farther from its latest setpoint (default d/4) [m]."""
-    heartbeat_timeout_s: float = 1.5
-    discovery_timeout_s: float = 10.0
-    start_stream_s: float = 1.5
-    """Start setpoints streamed before arming / mode switch (> 1 s for PX4) [s]."""
-    start_tolerance_m: float | None = None
-    """Start reached within this distance (default max(0.3 m, d/10)) [m]."""
-    start_speed_m_s: float = 0.3
-    start_timeout_s: float = 60.0
-    ack_timeout_s: float = 0.5
-    command_attempts: int = 4
-    end: EndAction = EndAction.HOLD
-    source_component: int = int(mavlink.MAV_COMP_ID_MISSIONPLANNER)
-    monitor_hz: float = 5.0
-    ardupilot_brake_on_abort: bool = False
-
-    @property
-    def tracking_limit_m(self) -> float:
-        return self.max_tracking_error_m or self.separation_m / 4.0
-
-    @property
-    def start_tol_m(self) -> float:
-        return self.start_tolerance_m or max(0.3, self.separation_m / 10.0)
-
-
 class _Abort(Exception):  # noqa: N818 - internal control flow, not an error
     def __init__(self, reason: AbortReason) -> None:
         self.reason = reason
@@ -116,18 +95,20 @@ class _Abort(Exception):  # noqa: N818 - internal control flow, not an error
 class _Link:
     """One vehicle: its connection, stream (local NED) and live state."""
 
-    def __init__(self, stream: SetpointStream, endpoint: str, origin: VehicleOrigin,
+    def __init__(self, stream: SetpointStream, endpoint: VehicleEndpoint, origin: VehicleOrigin,
                  opts: StreamOptions) -> None:
         self.vid = stream.vehicle_id
-        self.origin = origin
+        self.endpoint, self.origin = endpoint, origin
+        self.start_enu = np.asarray(stream.position_m[0], dtype=float)
         self.pos = to_local_ned(stream.position_m, origin)
         self.vel = enu_to_ned(stream.velocity_m_s)
         self.acc = enu_to_ned(stream.acceleration_m_s2)
         self.goal_enu = np.asarray(stream.position_m[-1], dtype=float)
-        self.log = VehicleLog(self.vid, endpoint)
+        self.log = VehicleLog(self.vid, endpoint.url, expected_system_id=endpoint.system_id)
         self.queue = modes.CommandQueue(self.vid, opts.ack_timeout_s, opts.command_attempts,
                                         self.log.commands)
         self.conn: Any = None
+        self.rx: LinkReceiver | None = None
         self.target: tuple[int, int] | None = None
         self.tel_pos: np.ndarray | None = None
         self.tel_speed, self.tel_t = math.inf, -math.inf
@@ -138,8 +119,9 @@ class _Link:
 
 class _Swarm:
     def __init__(self, links: list[_Link], autopilot: Autopilot, rate_hz: float,
-                 opts: StreamOptions, monitor: Monitor | None, report: FlightReport) -> None:
-        self.links, self.ap, self.rate, self.opts = links, autopilot, rate_hz, opts
+                 opts: StreamOptions, monitor: Monitor | None, report: FlightReport,
+                 stop: StopSignals | None = None) -> None:
+        self.links, self.ap, self.rate, self.opts, self.stop = links, autopilot, rate_hz, opts, stop
         self.monitor, self.report = monitor, report
         self.ids = [ln.vid for ln in links]
         self.index = {vid: i for i, vid in enumerate(self.ids)}
@@ -204,23 +186,34 @@ class _Swarm:
     # -- receiving ---------------------------------------------------------------------------
     def _poll(self) -> None:
         for ln in self.links:
-            while (msg := ln.conn.recv_match(blocking=False)) is not None:
-                self._handle(ln, msg)
+            for msg, addr in ln.rx.poll():
+                self._handle(ln, msg, addr)
 
-    def _handle(self, ln: _Link, msg: Any) -> None:
+    def _discover(self, ln: _Link, msg: Any, addr: tuple[str, int] | None) -> None:
+        """The first autopilot HEARTBEAT on the link: it must be the expected system."""
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src[0] != ln.endpoint.system_id:
+            raise WrongSystemIdError(ln.vid, ln.endpoint.url, ln.endpoint.system_id, src[0])
+        ln.target = src
+        ln.rx.pin(addr, src[0])
+        ln.log.system_id, ln.log.component_id = src
+        ln.log.source_address = "" if addr is None else f"{addr[0]}:{addr[1]}"
+        ln.log.autopilot = modes.mav_autopilot_name(msg.autopilot)
+        if msg.autopilot != self.ap.mav_autopilot:
+            raise StreamError(ln.vid, f"streaming for {self.ap.value} but the vehicle "
+                                      f"reports {ln.log.autopilot}")
+        log.info("%s: autopilot %s system %d component %d from %s", ln.vid, ln.log.autopilot,
+                 *src, ln.log.source_address or ln.endpoint.url)
+
+    def _handle(self, ln: _Link, msg: Any, addr: tuple[str, int] | None = None) -> None:
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if kind == "HEARTBEAT" and ln.target is None:
-            if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS:
-                return
-            ln.target = src
-            ln.log.system_id, ln.log.component_id = src
-            ln.log.autopilot = modes.mav_autopilot_name(msg.autopilot)
-            if msg.autopilot != self.ap.mav_autopilot:
-                raise StreamError(ln.vid, f"streaming for {self.ap.value} but the vehicle "
-                                          f"reports {ln.log.autopilot}")
-            log.info("%s: autopilot %s system %d component %d", ln.vid, ln.log.autopilot, *src)
+        if kind == "HEARTBEAT" and ln.target is None and not (
+                msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS):
+            self._discover(ln, msg, addr)
         if src != ln.target:
+            if src[0] != (ln.target or (ln.endpoint.system_id,))[0]:
+                ln.log.foreign_messages += 1  # off UDP (not screened) or before the pin
             return
         ln.log.on_seq(msg.get_seq())
         t = self.now()
@@ -270,6 +263,8 @@ class _Swarm:
     # -- loop --------------------------------------------------------------------------------
     def run(self, done: Callable[[], bool], safety: bool = True) -> None:
         while True:
+            if self.stop is not None:
+                self.stop.check()  # the first stop signal, unless the hold has begun
             mono = time.monotonic()
             self._heartbeats(mono)
             self._tick(mono)
@@ -311,22 +306,9 @@ class _Swarm:
         self.run(self._service_commands, safety=safety)
 
 
-def _check_inputs(streams: Sequence[SetpointStream], endpoints: Mapping[str, str]) -> None:
-    ids = [s.vehicle_id for s in streams]
-    if not streams or len(set(ids)) != len(ids):
-        raise StreamError("", "need at least one stream and unique vehicle ids")
-    for s in streams:
-        if s.vehicle_id not in endpoints or s.rate_hz != streams[0].rate_hz or len(s.t_s) != len(
-                streams[0].t_s):
-            raise StreamError(s.vehicle_id, "no endpoint, or another rate/length than the first")
-    urls = [pymavlink_url(endpoints[i], i) for i in ids]
-    if len(set(urls)) != len(urls):
-        raise StreamError("", "two vehicles share one endpoint")
-
-
 def stream_swarm(
     streams: Sequence[SetpointStream],
-    endpoints: Mapping[str, str],
+    endpoints: Mapping[str, str | VehicleEndpoint],
     autopilot: Autopilot = Autopilot.PX4,
     rate_hz: float | None = None,
     origins: Mapping[str, VehicleOrigin] | None = None,
@@ -337,70 +319,103 @@ def stream_swarm(
 ) -> FlightReport:
     """Fly ``streams`` on the vehicles at ``endpoints`` (see the module docstring).
 
-    Returns the :class:`FlightReport` (also written to ``out_dir/flight.json`` when given); an
-    abort (or Ctrl-C) returns a report with ``aborted`` and ``abort_reason`` set.
+    ``endpoints``: per vehicle a URL, ``URL@SYSID`` or :class:`VehicleEndpoint` (without a
+    system id the PX4 SITL layout must apply). Returns the :class:`FlightReport` (also
+    ``out_dir/flight.json``); an abort or a stop signal (SIGINT, SIGTERM, SIGHUP) returns it
+    with ``aborted`` and ``abort_reason`` set, once every commanded vehicle confirmed its hold.
 
     Raises:
-        ValidationGateError: ``out_dir`` given and its validation does not cover ``streams``.
+        ValidationGateError / OutputNotWritableError / EndpointError: refused before any
+            connection (gate, unwritable ``out_dir``, bad or duplicate endpoint, no system id).
+        VehicleIdentityError: another system id on a link, or a vehicle not at its plan start.
         VehicleNotFoundError / CommandFailedError / StartHoldTimeoutError / StreamError: the
-            flight could not start (every vehicle found is commanded to hold first).
+            flight could not start (every vehicle commanded is told to hold first).
     """
     if options is None:
         raise StreamError("", "StreamOptions(separation_m=...) are required")
     if out_dir is not None:
-        require_validated(out_dir, list(streams))
+        preflight.check_out_dir(out_dir)
+        preflight.check_separation(require_validated(out_dir, list(streams)),
+                                   options.separation_m)
     if signing_key is not None and len(signing_key) != 32:
         raise StreamError("", "signing_key must be 32 bytes")
-    _check_inputs(streams, endpoints)
+    typed = preflight.check_inputs(streams, endpoints)
     sha = stream_sha256(list(streams))
     rate = float(streams[0].rate_hz)
     if rate_hz is not None and float(rate_hz) != rate:
         raise StreamError("", f"rate {rate_hz:g} Hz differs from the validated streams' "
                               f"{rate:g} Hz; sample and validate at that rate")
-    links = [_Link(s, endpoints[s.vehicle_id], (origins or {}).get(s.vehicle_id) or VehicleOrigin(),
+    links = [_Link(s, typed[s.vehicle_id], (origins or {}).get(s.vehicle_id) or VehicleOrigin(),
                    options) for s in streams]
     report = FlightReport(autopilot.value, sha, rate, len(streams[0].t_s), options.separation_m,
                           options.tracking_limit_m,
                           datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                          vehicles={ln.vid: ln.log for ln in links}, end_action=options.end.value)
-    hold = modes.hold_mode(autopilot, options.ardupilot_brake_on_abort)
+                          vehicles={ln.vid: ln.log for ln in links}, end_action=options.end.value,
+                          identity_tolerance_m=options.identity_tol_m)
+    with StopSignals() as stop:
+        sw, failure = _run(links, report, autopilot, options, monitor, signing_key, stop)
+        report.signals_received = list(stop.received)
+        _finish_report(report, links, sw, out_dir)
+    if failure is not None:
+        raise failure
+    return report
+
+
+def _run(links: list[_Link], report: FlightReport, autopilot: Autopilot, o: StreamOptions,
+         monitor: Monitor | None, signing_key: bytes | None,
+         stop: StopSignals) -> tuple[_Swarm | None, StreamError | None]:
+    """Connect and fly; on any stop, hold every commanded vehicle. Returns the swarm and the
+    StreamError to raise once the report is written (None: completed or aborted)."""
+    hold = modes.hold_mode(autopilot, o.ardupilot_brake_on_abort)
     sw: _Swarm | None = None
     try:
         for ln in links:
-            ln.conn = open_connection(ln.vid, ln.log.endpoint, options.source_component,
-                                            signing_key)
-        sw = _Swarm(links, autopilot, rate, options, monitor, report)
-        _fly(sw, links, autopilot, options)
+            ln.conn = open_connection(ln.vid, ln.endpoint.url, o.source_component, signing_key)
+            ln.rx = LinkReceiver(ln.conn, require_signed=signing_key is not None)
+        sw = _Swarm(links, autopilot, report.rate_hz, o, monitor, report, stop)
+        _fly(sw, links, autopilot, o)
         report.completed = True
+        stop.begin_hold()
         sw.phase = "end"
-        end = modes.land_mode(autopilot) if options.end is EndAction.LAND else hold
+        end = modes.land_mode(autopilot) if o.end is EndAction.LAND else hold
         sw.command_all(end, strict=False, safety=False)
-    except (_Abort, KeyboardInterrupt, StreamError) as exc:
-        t = sw.now() if sw else 0.0
-        reason = exc.reason if isinstance(exc, _Abort) else (
-            AbortReason(None, "interrupted", t, "Ctrl-C") if isinstance(exc, KeyboardInterrupt)
-            else AbortReason(exc.vehicle_id or None, type(exc).__name__, t, str(exc)))
+    except (_Abort, KeyboardInterrupt, StopRequested, StreamError) as exc:
+        stop.begin_hold()  # from here on, further signals are recorded and ignored
+        reason = _reason(exc, sw)
         report.aborted, report.abort_reason = True, reason
-        log.error("abort: %s %s at t=%.2f s (%s)", reason.vehicle, reason.reason, reason.t_s,
-                  reason.detail)
+        # A refusal is reported once, by the caller; an in-flight stop is logged here.
+        level = logging.INFO if isinstance(exc, StreamError) else logging.ERROR
+        log.log(level, "abort: %s %s at t=%.2f s (%s)", reason.vehicle, reason.reason,
+                reason.t_s, reason.detail)
         if sw is not None and sw.commanded:
             sw.sender, sw.phase = None, "abort"
             try:
                 sw.command_all(hold, strict=False, safety=False)
-            except KeyboardInterrupt:
+            except KeyboardInterrupt:  # only without our handlers (not the main thread)
                 log.error("interrupted again while commanding hold")
-        if isinstance(exc, StreamError):
-            _finish_report(report, links, sw, out_dir)
-            raise
+        return sw, exc if isinstance(exc, StreamError) else None
     finally:
         for ln in links:
             if ln.conn is not None:
                 ln.conn.close()
-    _finish_report(report, links, sw, out_dir)
-    return report
+    return sw, None
 
 
-def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions) -> None:
+def _reason(exc: BaseException, sw: _Swarm | None) -> AbortReason:
+    t = sw.now() if sw else 0.0
+    if isinstance(exc, _Abort):
+        return exc.reason
+    if isinstance(exc, StopRequested):
+        return AbortReason(None, "interrupted", t, exc.signal_name)
+    if isinstance(exc, KeyboardInterrupt):
+        return AbortReason(None, "interrupted", t, "Ctrl-C")
+    vid = getattr(exc, "vehicle_id", "") or None
+    return AbortReason(vid, type(exc).__name__, t, str(exc))
+
+
+def _identify(sw: _Swarm, links: list[_Link], o: StreamOptions) -> None:
+    """Discovery (expected system ids, checked in ``_discover``), then every vehicle's first
+    position checked against its plan start; nothing that moves a vehicle is sent before."""
     deadline = sw.now() + o.discovery_timeout_s
 
     def found() -> bool:
@@ -411,6 +426,26 @@ def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions)
         return not missing
 
     sw.run(found, safety=False)
+    sw.phase = "identify"
+    deadline = sw.now() + o.identity_timeout_s
+
+    def positioned() -> bool:
+        missing = [ln for ln in links if ln.tel_pos is None]
+        if missing and sw.now() > deadline:
+            raise IdentityTimeoutError(missing[0].vid, missing[0].endpoint.url,
+                                       o.identity_timeout_s)
+        return not missing
+
+    sw.run(positioned, safety=False)
+    starts = {ln.vid: ln.start_enu for ln in links}
+    for ln in links:
+        ln.log.identity = preflight.check_identity(
+            ln.vid, ln.endpoint.url, ln.target[0], from_local_ned(ln.tel_pos, ln.origin),
+            starts, o.identity_tol_m)
+
+
+def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions) -> None:
+    _identify(sw, links, o)
     sw.phase, sw.tick_origin, sw.n = "start", time.monotonic(), 0
     sw.sender = lambda ln: (ln.pos[0], np.zeros(3), np.zeros(3))
     t_cmd = sw.now() + o.start_stream_s
@@ -455,6 +490,9 @@ def _finish_report(report: FlightReport, links: list[_Link], sw: _Swarm | None,
                    out_dir: str | Path | None) -> None:
     errors = {ln.vid: float(np.linalg.norm(from_local_ned(ln.tel_pos, ln.origin) - ln.goal_enu))
               for ln in links if ln.tel_pos is not None}
+    for ln in links:
+        if ln.rx is not None:
+            ln.log.on_filter(ln.rx.filter.counts)
     finish_report(report, sw.now() if sw else 0.0, sw.jitter if sw else [],
                   sw.stream_ticks if sw else [], errors)
     if out_dir is not None:

@@ -5,6 +5,11 @@
 COMMAND_ACK for arm and mode commands (OFFBOARD temporarily rejected until it has seen > 1 s
 of setpoints), a perfect follower (position := last position setpoint) and LOCAL_POSITION_NED
 at 30 Hz. It records every SET_POSITION_TARGET_LOCAL_NED and COMMAND_LONG it receives.
+
+It stands at ``position_ned`` (its local NED, default the origin) until setpoints move it, so
+the streamer's identity check sees it where its plan starts. ``hold_ack_delay_s`` holds back
+the COMMAND_ACK of a hold (AUTO.LOITER) command that long (``hold_seen`` is set when the first
+one arrives); ``telemetry=False`` sends no LOCAL_POSITION_NED.
 """
 
 from __future__ import annotations
@@ -27,7 +32,8 @@ class FakeVehicle(threading.Thread):
     def __init__(self, port: int, sysid: int, *, deny_arm: bool = False,
                  stop_heartbeat_after_offboard_s: float | None = None,
                  offset_after_offboard_s: float | None = None, signing_key: bytes | None = None,
-                 ardupilot: bool = False):
+                 ardupilot: bool = False, position_ned=(0.0, 0.0, 0.0),
+                 hold_ack_delay_s: float = 0.0, telemetry: bool = True):
         super().__init__(daemon=True)
         self.ardupilot = ardupilot  # ArduCopter-like: custom_mode is the mode number (GUIDED 4)
         self.port, self.sysid, self.deny_arm = port, sysid, deny_arm
@@ -36,7 +42,12 @@ class FakeVehicle(threading.Thread):
         self.stop_event = threading.Event()
         self.setpoints: list[tuple[float, object]] = []  # (receive time, message)
         self.commands: list[tuple[float, object]] = []
-        self.pos = np.array([0.0, 0.0, 0.0])
+        self.pos = np.array(position_ned, dtype=float)
+        self.hold_ack_delay_s, self.telemetry = hold_ack_delay_s, telemetry
+        self.hold_seen = threading.Event()
+        self.streaming = threading.Event()  # set after 10 setpoints received in OFFBOARD
+        self._sp_at_offboard = 0
+        self._deferred: list[tuple[float, int, int]] = []  # (due, command, result) ACKs
         self.vel = np.zeros(3)
         self.armed = False
         self.mode = (0, 0)
@@ -68,9 +79,12 @@ class FakeVehicle(threading.Thread):
                 if now >= next_tel:
                     next_tel += 1 / 30
                     pos = self.pos + (self._offset(now))
-                    if self._heartbeat_on(now):  # a vehicle that stops heartbeats goes silent
+                    if self._heartbeat_on(now) and self.telemetry:  # stopped heartbeats: silent
                         conn.mav.local_position_ned_send(int(now * 1000) & 0xFFFFFFFF, *pos,
                                                          *self.vel)
+                for item in [d for d in self._deferred if d[0] <= now]:
+                    self._deferred.remove(item)
+                    conn.mav.command_ack_send(item[1], item[2])
                 select.select([conn.fd], [], [], max(0.0, min(next_hb, next_tel) - now))
                 while (msg := conn.recv_match(blocking=False)) is not None:
                     self._handle(msg)
@@ -96,6 +110,8 @@ class FakeVehicle(threading.Thread):
             self.setpoints.append((now, msg))
             if msg.target_system == self.sysid:
                 self.pos = np.array([msg.x, msg.y, msg.z])
+                if self.offboard_t is not None and len(self.setpoints) > 10 + self._sp_at_offboard:
+                    self.streaming.set()
         elif kind == "COMMAND_LONG" and msg.target_system == self.sysid:
             self.commands.append((now, msg))
             result = mavlink.MAV_RESULT_ACCEPTED
@@ -114,7 +130,11 @@ class FakeVehicle(threading.Thread):
                 if result == mavlink.MAV_RESULT_ACCEPTED:
                     self.mode = (main, sub)
                     if main == 6 and self.offboard_t is None:
-                        self.offboard_t = now
+                        self.offboard_t, self._sp_at_offboard = now, len(self.setpoints)
+                if (main, sub) == (4, 3) and self.hold_ack_delay_s > 0:
+                    self.hold_seen.set()
+                    self._deferred.append((now + self.hold_ack_delay_s, msg.command, result))
+                    return
             self.conn.mav.command_ack_send(msg.command, result)
 
     def mode_commands(self, main: int, sub: int = 0) -> list[float]:

@@ -64,7 +64,14 @@ ORIGIN2 = VehicleOrigin.from_enu_offset([1.0, -2.0, 0.5])
 
 
 def two_endpoints(port: int) -> dict[str, str]:
-    return {"uav1": f"udpin://127.0.0.1:{port}", "uav2": f"udpin://127.0.0.1:{port + 1}"}
+    """uav1, uav2 on ``port``, ``port + 1`` with system ids 1, 2 (outside the SITL layout)."""
+    return {"uav1": f"udpin://127.0.0.1:{port}@1", "uav2": f"udpin://127.0.0.1:{port + 1}@2"}
+
+
+def below_start(i: int, origin: VehicleOrigin | None = None) -> tuple[float, float, float]:
+    """Local NED (its EKF origin's level) below vehicle ``i``'s start in :func:`make_streams`."""
+    off = np.zeros(3) if origin is None else origin.offset
+    return (4.0 * i - off[1], 0.0 - off[0], 0.0)
 
 
 # -- the flights: each on its own ports, all flown at once by the `flights` fixture ---------
@@ -72,9 +79,10 @@ def _flight(out: Path) -> dict:
     """One 2-vehicle flight: vehicle 2 with an origin offset; MAVSDK- and pymavlink-style URLs."""
     streams = make_streams(2)
     write_validation(out, streams)
-    endpoints = {"uav1": f"udpin://127.0.0.1:{BASE_PORT}",
-                 "uav2": f"udpin:127.0.0.1:{BASE_PORT + 1}"}
-    with fleet(FakeVehicle(BASE_PORT, 11), FakeVehicle(BASE_PORT + 1, 12)) as fakes:
+    endpoints = {"uav1": f"udpin://127.0.0.1:{BASE_PORT}@11",
+                 "uav2": f"udpin:127.0.0.1:{BASE_PORT + 1}@12"}
+    with fleet(FakeVehicle(BASE_PORT, 11),
+               FakeVehicle(BASE_PORT + 1, 12, position_ned=below_start(1, ORIGIN2))) as fakes:
         report = stream_swarm(streams, endpoints, origins={"uav2": ORIGIN2},
                               options=StreamOptions(separation_m=1.0), out_dir=out)
         time.sleep(0.1)
@@ -85,7 +93,8 @@ def _flight(out: Path) -> dict:
 def _heartbeat_loss(out: Path) -> dict:
     streams = make_streams(2)
     port = BASE_PORT + 10
-    bad = FakeVehicle(port + 1, 2, stop_heartbeat_after_offboard_s=0.3)
+    bad = FakeVehicle(port + 1, 2, stop_heartbeat_after_offboard_s=0.3,
+                      position_ned=below_start(1))
     with fleet(FakeVehicle(port, 1), bad) as fakes:
         report = stream_swarm(streams, two_endpoints(port),
                               options=StreamOptions(separation_m=1.0))
@@ -97,7 +106,8 @@ def _heartbeat_loss(out: Path) -> dict:
 
 def _tracking_error(out: Path) -> dict:
     port = BASE_PORT + 20
-    with fleet(FakeVehicle(port, 1, offset_after_offboard_s=0.5), FakeVehicle(port + 1, 2)) as f:
+    with fleet(FakeVehicle(port, 1, offset_after_offboard_s=0.5),
+               FakeVehicle(port + 1, 2, position_ned=below_start(1))) as f:
         report = stream_swarm(make_streams(2), two_endpoints(port),
                               options=StreamOptions(separation_m=1.0))
         time.sleep(0.1)
@@ -122,7 +132,7 @@ def _denied_arm(out: Path) -> dict:
     port = BASE_PORT + 40
     with fleet(FakeVehicle(port, 7, deny_arm=True)):
         try:
-            stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}"},
+            stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}@7"},
                          options=StreamOptions(separation_m=1.0, start_stream_s=1.1))
             err = None
         except CommandFailedError as exc:
@@ -134,7 +144,7 @@ def _offboard_retried(out: Path) -> dict:
     """Arming after only 0.5 s of setpoints: OFFBOARD is TEMPORARILY_REJECTED, then retried."""
     port = BASE_PORT + 80
     with fleet(FakeVehicle(port, 1)) as (fake,):
-        report = stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}"},
+        report = stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}@1"},
                               options=StreamOptions(separation_m=1.0, start_stream_s=0.5))
     return {"report": report, "fake": fake}
 
@@ -148,7 +158,8 @@ def _ctrl_c(out: Path) -> dict:
         if snapshot["phase"] == "stream" and snapshot["sample"] > 10:
             raise KeyboardInterrupt
 
-    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2)) as fakes:
+    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2, position_ned=below_start(1))) \
+            as fakes:
         report = stream_swarm(make_streams(2), two_endpoints(port),
                               options=StreamOptions(separation_m=1.0), monitor=monitor)
         time.sleep(0.1)
@@ -158,7 +169,7 @@ def _ctrl_c(out: Path) -> dict:
 def _separation(out: Path) -> dict:
     """Vehicles 4 m apart flown with d = 5 m: the telemetry separation aborts the flight."""
     port = BASE_PORT + 100
-    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2)):
+    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2, position_ned=below_start(1))):
         report = stream_swarm(make_streams(2), two_endpoints(port),
                               options=StreamOptions(separation_m=5.0))
     return {"report": report}
@@ -168,7 +179,7 @@ def _signing(out: Path) -> dict:
     key = bytes(range(32))
     port = BASE_PORT + 60
     with fleet(FakeVehicle(port, 1, signing_key=key)) as (fake,):
-        report = stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}"},
+        report = stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}@1"},
                               signing_key=key, options=StreamOptions(separation_m=1.0))
     return {"report": report, "fake": fake}
 
@@ -177,8 +188,8 @@ def _ardupilot(out: Path) -> dict:
     """ArduPilot: GUIDED (custom mode 4), arm, takeoff, stream, then LOITER (5) to hold."""
     streams = make_streams(2)
     port = BASE_PORT + 110
-    with fleet(FakeVehicle(port, 1, ardupilot=True), FakeVehicle(port + 1, 2, ardupilot=True)) \
-            as fakes:
+    with fleet(FakeVehicle(port, 1, ardupilot=True),
+               FakeVehicle(port + 1, 2, ardupilot=True, position_ned=below_start(1))) as fakes:
         report = stream_swarm(streams, two_endpoints(port), autopilot=Autopilot.ARDUPILOT,
                               options=StreamOptions(separation_m=1.0))
         time.sleep(0.1)
@@ -322,7 +333,7 @@ def test_missing_vehicle(flights):
     err, elapsed, endpoints, only = got["error"], got["elapsed_s"], got["endpoints"], got["only"]
     assert isinstance(err, VehicleNotFoundError), err
     assert err.vehicle_id == "uav2" and "uav2" in str(err)
-    assert err.endpoint == endpoints["uav2"]
+    assert f"{err.endpoint}@2" == endpoints["uav2"]  # the URL, without the system id
     assert 1.0 <= elapsed < 2.0
     assert only.commands == []  # nothing was armed, so nothing to hold
 
@@ -340,8 +351,8 @@ def test_jitter_three_vehicles():
     benchmark (`benchmarks/stream_jitter.py`), not a timed assertion."""
     streams = make_streams(3)
     port = BASE_PORT + 50
-    endpoints = {f"uav{i + 1}": f"udpin://127.0.0.1:{port + i}" for i in range(3)}
-    with fleet(*(FakeVehicle(port + i, i + 1) for i in range(3))):
+    endpoints = {f"uav{i + 1}": f"udpin://127.0.0.1:{port + i}@{i + 1}" for i in range(3)}
+    with fleet(*(FakeVehicle(port + i, i + 1, position_ned=below_start(i)) for i in range(3))):
         report = stream_swarm(streams, endpoints, options=StreamOptions(separation_m=1.0))
     assert report.completed and not report.aborted
     assert report.send_jitter_ms["count"] == 3 * len(streams[0].t_s)
