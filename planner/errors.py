@@ -61,6 +61,20 @@ class OptionError(PlannerError):
         super().__init__(f"{option}: {reason}")
 
 
+class WorkLimitError(OptionError):
+    """Sampling or validating a plan would take more work than :mod:`planner.limits` allows.
+
+    Attributes:
+        option: the option that sets the work (``rate_hz``, ``physics_hz``, ...).
+        reason: the estimate and the limit, in words.
+        estimate: the :class:`planner.limits.WorkEstimate`, when one was computed.
+    """
+
+    def __init__(self, option: str, reason: str, estimate: object | None = None) -> None:
+        super().__init__(option, reason)
+        self.estimate = estimate
+
+
 class PlanFileError(PlannerError):
     """A ``plan.json`` file is missing, unreadable or not a dcaswarm plan.
 

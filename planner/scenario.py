@@ -13,15 +13,14 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
 
+from planner import limits
 from planner.documents import read_document
 from planner.errors import DocumentError, ScenarioError
 
 #: Relative tolerance used when checking user geometry against limits (not a solver tolerance).
 _GEOMETRY_RTOL = 1e-9
-#: Upper limit on horizon.steps; beyond it (K − 1)·ΔT cannot even be computed for huge K.
-_MAX_STEPS = 1_000_000
 #: An unknown key is named as ``.key`` when it looks like this, else as ``['key']`` (repr).
 _PLAIN_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
@@ -34,9 +33,39 @@ def _three_numbers(value: Any) -> Any:
     return value
 
 
-Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]
-PositiveReal = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0)]
+def _not_a_path(value: str) -> str:
+    # Names and ids become folder and file names: "." and ".." would leave out/<name>/.
+    if value.strip(".") == "":
+        raise ValueError(f"{value!r} is not a name (it is a path component)")
+    return value
+
+
+def _bounded(low: float | None = None, high: float | None = None, *, gt: bool = False) -> Any:
+    """A strict, finite float in [low, high] (or (low, high] with ``gt``)."""
+    bounds: dict[str, float] = {}
+    if low is not None:
+        bounds["gt" if gt else "ge"] = low
+    if high is not None:
+        bounds["le"] = high
+    return Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds)]
+
+
+Real = _bounded()
+PositiveReal = _bounded(0.0, gt=True)
+Coordinate = _bounded(-limits.MAX_COORDINATE_M, limits.MAX_COORDINATE_M)
 Vec3 = Annotated[tuple[Real, Real, Real], BeforeValidator(_three_numbers)]
+Position3 = Annotated[tuple[Coordinate, Coordinate, Coordinate], BeforeValidator(_three_numbers)]
+Name = Annotated[
+    str,
+    Field(strict=True, min_length=1, max_length=limits.MAX_NAME_LENGTH,
+          pattern=r"^[A-Za-z0-9_.-]+$"),
+    AfterValidator(_not_a_path),
+]
+Mass = _bounded(0.0, limits.MAX_MASS_KG, gt=True)  # and ≥ MIN_MASS_KG, see _check_physics
+SpeedLimit = _bounded(0.0, limits.MAX_SPEED_LIMIT_M_S, gt=True)
+ForceLimit = _bounded(0.0, limits.MAX_FORCE_LIMIT_N, gt=True)
+Weight = _bounded(0.0, limits.MAX_WEIGHT)
+Tau = _bounded(0.0, limits.MAX_TAU, gt=True)
 
 
 class _Model(BaseModel):
@@ -118,10 +147,10 @@ class InitialPoint(str, Enum):
 class Horizon(_Model):
     """Time grid of the plan: K points k = 1..K spaced ``dt_s`` apart."""
 
-    steps: Annotated[int, Field(strict=True, ge=2, le=_MAX_STEPS)]
-    """K, the number of plan points (2 ≤ K ≤ 1 000 000)."""
-    dt_s: PositiveReal
-    """ΔT, the step length [s]."""
+    steps: Annotated[int, Field(strict=True, ge=2, le=limits.MAX_STEPS)]
+    """K, the number of plan points (2 ≤ K ≤ :data:`planner.limits.MAX_STEPS`)."""
+    dt_s: _bounded(0.0, limits.MAX_DURATION_S, gt=True)  # type: ignore[valid-type]
+    """ΔT, the step length [s] (see :mod:`planner.limits` for the range and the duration)."""
 
     @property
     def duration_s(self) -> float:
@@ -132,29 +161,29 @@ class Horizon(_Model):
 class Bounds(_Model):
     """Axis-aligned geofence box, ENU metres."""
 
-    min: Vec3
+    min: Position3
     """Lower corner (x east, y north, z up) [m]."""
-    max: Vec3
+    max: Position3
     """Upper corner [m]."""
 
 
 class Weights(_Model):
     """Objective weights of the paper's eq. (6)."""
 
-    force: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0)] = 1.0
+    force: Weight = 1.0  # type: ignore[valid-type]
     """ρ^f, cost per newton of force magnitude per step [1/N]."""
-    goal_per_step: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0)] = 0.1
+    goal_per_step: Weight = 0.1  # type: ignore[valid-type]
     """a in ρ^k = a·k, cost per metre of distance to goal at step k [1/m]."""
 
 
 class VehicleLimits(_Model):
     """Physical parameters shared by all vehicles unless overridden per vehicle."""
 
-    mass_kg: PositiveReal = 1.0
+    mass_kg: Mass = 1.0  # type: ignore[valid-type]
     """Point mass m [kg]."""
-    max_speed_m_s: PositiveReal = 4.0
+    max_speed_m_s: SpeedLimit = 4.0  # type: ignore[valid-type]
     """Speed limit ‖v‖₂ [m/s]."""
-    max_force_n: PositiveReal = 2.0
+    max_force_n: ForceLimit = 2.0  # type: ignore[valid-type]
     """Force limit ‖f‖₂ [N]."""
 
 
@@ -165,30 +194,31 @@ class Home(_Model):
     """WGS-84 latitude [deg]."""
     lon_deg: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-180.0, le=180.0)]
     """WGS-84 longitude [deg]."""
-    alt_m: Real
+    alt_m: _bounded(limits.MIN_HOME_ALT_M, limits.MAX_HOME_ALT_M)  # type: ignore[valid-type]
     """Altitude above mean sea level [m]."""
 
 
 class VehicleSpec(_Model):
     """One UAV: identity, boundary states and optional limit overrides."""
 
-    id: Annotated[str, Field(strict=True, min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
-    """Unique vehicle name (letters, digits, ``_ . -``); used in file names."""
-    start_m: Vec3
+    id: Name
+    """Unique vehicle name (letters, digits, ``_ . -``, at most 64, not only dots); used in
+    file names."""
+    start_m: Position3
     """Position at k = 1, ENU [m]."""
-    goal_m: Vec3
+    goal_m: Position3
     """Position at k = K, ENU [m]."""
     start_velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
     """Velocity at k = 1, ENU [m/s]."""
     goal_velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
     """Velocity at k = K, ENU [m/s]."""
-    mass_kg: PositiveReal | None = None
+    mass_kg: Mass | None = None  # type: ignore[valid-type]
     """Override of ``vehicle_defaults.mass_kg`` [kg]."""
-    max_speed_m_s: PositiveReal | None = None
+    max_speed_m_s: SpeedLimit | None = None  # type: ignore[valid-type]
     """Override of ``vehicle_defaults.max_speed_m_s`` [m/s]."""
-    max_force_n: PositiveReal | None = None
+    max_force_n: ForceLimit | None = None  # type: ignore[valid-type]
     """Override of ``vehicle_defaults.max_force_n`` [N]."""
-    origin_enu_m: Vec3 | None = None
+    origin_enu_m: Position3 | None = None
     """Where this vehicle's local NED (EKF) origin is — usually where it is armed — as an ENU
     offset from the plan origin [m]. Every local-frame output for the vehicle (setpoint CSV,
     streamed setpoints) is relative to it, and mission altitudes are above it. None: the plan
@@ -198,21 +228,21 @@ class VehicleSpec(_Model):
 class PlannerOptions(_Model):
     """Penalty DCA settings (paper Section V)."""
 
-    tau0: PositiveReal = 1.0
+    tau0: Tau = 1.0  # type: ignore[valid-type]
     """τ₀, initial penalty weight on the slack sum."""
-    mu: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1.0)] = 1.5
+    mu: _bounded(1.0, limits.MAX_MU) = 1.5  # type: ignore[valid-type]
     """μ ≥ 1, penalty growth factor: τ_{m+1} = min(μ τ_m, τ_max)."""
-    tau_max: PositiveReal = 1.0e4
+    tau_max: Tau = 1.0e4  # type: ignore[valid-type]
     """τ̄, penalty cap."""
-    epsilon: PositiveReal = 1.0e-3
+    epsilon: _bounded(0.0, limits.MAX_EPSILON, gt=True) = 1.0e-3  # type: ignore[valid-type]
     """ε, stop when τ = τ̄ and |δ_m| ≤ ε (objective change between iterations)."""
-    max_iterations: Annotated[int, Field(strict=True, ge=1)] = 200
+    max_iterations: Annotated[int, Field(strict=True, ge=1, le=limits.MAX_ITERATIONS)] = 200
     """Iteration cap; ending there gives status ``max_iterations``."""
     cuts: CutPolicy = CutPolicy.LATEST
     """Which linearisations each subproblem keeps."""
     intersample: Annotated[Intersample, BeforeValidator(_on_off)] = Intersample.ON
     """Continuous-time separation (``on``) or plan points only (``off``, paper-exact)."""
-    margin_m: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0)] = 0.0
+    margin_m: _bounded(0.0, limits.MAX_SEPARATION_M) = 0.0  # type: ignore[valid-type]
     """Extra clearance [m] the planner keeps beyond ``separation_m`` (room for tracking error
     and for waypoint missions, which give up the plan's timing); checks still use d."""
     pairs: PairSelection = PairSelection.LAZY
@@ -228,9 +258,10 @@ class PlannerOptions(_Model):
 class Scenario(_Model):
     """A complete planning problem. See the README for the file format."""
 
-    name: Annotated[str, Field(strict=True, min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")]
-    """Scenario name; default output folder is ``out/<name>/``."""
-    separation_m: PositiveReal
+    name: Name
+    """Scenario name (letters, digits, ``_ . -``, at most 64, not only dots); default output
+    folder is ``out/<name>/``."""
+    separation_m: _bounded(0.0, limits.MAX_SEPARATION_M, gt=True)  # type: ignore[valid-type]
     """d, the minimum distance between any two UAVs [m]."""
     horizon: Horizon
     """Time grid."""
@@ -244,8 +275,8 @@ class Scenario(_Model):
     """Limits for vehicles that do not override them."""
     home: Home | None = None
     """Geodetic position of the ENU origin (optional; needed for mission files)."""
-    vehicles: Annotated[list[VehicleSpec], Field(min_length=1)]
-    """The swarm, at least one vehicle."""
+    vehicles: Annotated[list[VehicleSpec], Field(min_length=1, max_length=limits.MAX_VEHICLES)]
+    """The swarm, 1 to :data:`planner.limits.MAX_VEHICLES` vehicles."""
     planner: PlannerOptions = PlannerOptions()
     """DCA settings."""
 
@@ -330,6 +361,14 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
 
 
 def _from_pydantic(err: ValidationError) -> ScenarioError:
+    return ScenarioError(*describe_validation_error(err))
+
+
+def describe_validation_error(err: ValidationError) -> tuple[str, str]:
+    """``(field path, reason)`` of a pydantic error's first problem, in one line each.
+
+    Shared by every document schema (scenarios, ``plan.json``), so all name fields alike.
+    """
     first = err.errors()[0]
     loc = tuple(first["loc"])
     kind = first["type"]
@@ -341,13 +380,13 @@ def _from_pydantic(err: ValidationError) -> ScenarioError:
             field = f"{parent}.{key}" if parent else key
         else:
             field = f"{parent}[{key!r}]"
-        return ScenarioError(field, "unknown key")
+        return field, "unknown key"
     if kind == "missing":
-        return ScenarioError(_format_loc(loc), "required field missing")
+        return _format_loc(loc), "required field missing"
     msg = first["msg"]
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, ") :]
-    return ScenarioError(_format_loc(loc), msg[0].lower() + msg[1:])
+    return _format_loc(loc), msg[0].lower() + msg[1:]
 
 
 def _check_physics(sc: Scenario) -> None:
@@ -359,6 +398,11 @@ def _check_physics(sc: Scenario) -> None:
 
 
 def _check_physics_unguarded(sc: Scenario) -> None:
+    limits.check_scenario_size(sc.n_vehicles, sc.horizon.steps, sc.horizon.dt_s)
+    masses = [("vehicle_defaults.mass_kg", sc.vehicle_defaults.mass_kg)]
+    masses += [(f"vehicles[{i}].mass_kg", v.mass_kg) for i, v in enumerate(sc.vehicles)]
+    for field, mass in masses:
+        limits.check_minimum(field, mass, limits.MIN_MASS_KG, "kg")
     lo = np.array(sc.bounds_m.min)
     hi = np.array(sc.bounds_m.max)
     for axis in range(3):

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.dynamics import pair_indices
-from planner.errors import OptionError
+from planner.errors import OptionError, WorkLimitError
+from planner.limits import MAX_STREAM_SAMPLES
 from planner.plan import PlanResult
 from planner.scenario import Discretization
 
@@ -52,11 +53,26 @@ class SetpointStream:
     """(M, 3) acceleration feed-forward, ENU [m/s²]."""
 
 
-def sample_times(duration_s: float, rate_hz: float) -> np.ndarray:
-    """(M,) times ``0, 1/rate, …`` up to and including ``duration_s`` [s]."""
+def sample_times(duration_s: float, rate_hz: float, vehicles: int = 1) -> np.ndarray:
+    """(M,) times ``0, 1/rate, …`` up to and including ``duration_s`` [s].
+
+    Raises:
+        OptionError: ``rate_hz`` outside 1–400 Hz.
+        WorkLimitError: ``vehicles`` × M above :data:`planner.limits.MAX_STREAM_SAMPLES`
+            (checked before anything is allocated).
+    """
     if not MIN_RATE_HZ <= rate_hz <= MAX_RATE_HZ:
         raise OptionError("rate_hz", f"{rate_hz:g} Hz outside {MIN_RATE_HZ:g}–{MAX_RATE_HZ:g} Hz")
+    if not (np.isfinite(duration_s) and duration_s >= 0.0):
+        raise OptionError("duration_s", f"must be finite and ≥ 0, got {duration_s!r}")
     n = int(np.floor(duration_s * rate_hz + 1e-9))
+    count = n + 1 + int(duration_s - n / rate_hz > 1e-9)
+    if vehicles * count > MAX_STREAM_SAMPLES:
+        raise WorkLimitError(
+            "rate_hz",
+            f"{vehicles} vehicles × {count:,} samples ({duration_s:g} s at {rate_hz:g} Hz) "
+            f"is above the limit of {MAX_STREAM_SAMPLES:,} setpoint samples",
+        )
     t = np.arange(n + 1) / rate_hz
     if duration_s - t[-1] > 1e-9:
         t = np.append(t, duration_s)
@@ -129,7 +145,7 @@ class SwarmTrajectory:
 
     def sample(self, rate_hz: float = DEFAULT_RATE_HZ) -> tuple[SetpointStream, ...]:
         """Per-vehicle setpoint streams at ``rate_hz`` (1–400 Hz), t = 0 … (K−1)·ΔT."""
-        t = sample_times(self.duration_s, rate_hz)
+        t = sample_times(self.duration_s, rate_hz, vehicles=len(self.ids))
         pos, vel, acc = self.state_at(t)
         return tuple(
             SetpointStream(
