@@ -14,13 +14,21 @@ from pathlib import Path
 
 from planner import IterationRecord, PlanResult, Scenario
 from planner import plan as run_plan
+from planner.digest import plan_sha256, scenario_sha256
 from planner.errors import OptionError
 from planner.plan import write_json_atomic
 from planner.trajectory import DEFAULT_RATE_HZ, SetpointStream, SwarmTrajectory
 from sim.disturbances import Disturbances
+from sim.errors import PhysicsBackendError, UnflyablePlanError
 from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode
 from sim.report import write_figures
-from sim.validate import ValidationReport, monte_carlo, validate
+from sim.validate import (
+    VALIDATION_FORMAT,
+    ValidationReport,
+    ValidationStatus,
+    monte_carlo,
+    validate,
+)
 
 log = logging.getLogger(__name__)
 
@@ -52,23 +60,87 @@ def plan_streams(result: PlanResult, rate_hz: float) -> tuple[SetpointStream, ..
     return SwarmTrajectory.from_plan(result).sample(rate_hz)
 
 
+class ValidationEngineError(RuntimeError):
+    """The physics engine failed during validation: not bad input, the job could not run.
+
+    ``OUT/validation.json`` then records ``passed: false``, ``status: engine_error`` and the
+    reason, so no stage downstream will send anything. The CLI reports it in one line with exit
+    code 1.
+
+    Attributes:
+        path: the ``validation.json`` written.
+        operation: the engine operation that failed (``connect``, ``step``…; ``pybullet`` when
+            pybullet raised directly).
+        reason: the engine's message.
+    """
+
+    def __init__(self, path: Path, operation: str, reason: str) -> None:
+        self.path = path
+        self.operation = operation
+        self.reason = reason
+        super().__init__(" ".join(f"physics engine failed during validation ({operation}: "
+                                  f"{reason}); recorded in {path}".split()))
+
+
+def _engine_errors() -> tuple[type[BaseException], ...]:
+    try:
+        import pybullet
+    except ImportError:  # pragma: no cover (pybullet is a dependency)
+        return (PhysicsBackendError,)
+    return (PhysicsBackendError, pybullet.error)
+
+
+def _record_engine_error(result: PlanResult, out_dir: Path, options: ValidateOptions,
+                         err: BaseException) -> ValidationEngineError:
+    operation = getattr(err, "operation", "pybullet")
+    reason = getattr(err, "reason", None) or str(err) or type(err).__name__
+    path = out_dir / VALIDATION_FILE
+    write_json_atomic(path, {
+        "format": VALIDATION_FORMAT,
+        "passed": False,
+        "status": ValidationStatus.ENGINE_ERROR.value,
+        "reason": f"{operation}: {reason}",
+        "mode": options.mode.value,
+        "rate_hz": float(options.rate_hz),
+        "required_separation_m": float(result.scenario.separation_m),
+        "plan_sha256": plan_sha256(result),
+        "scenario_sha256": scenario_sha256(result.scenario),
+        "plan_status": result.status.value,
+    })
+    log.error("physics engine failed during validation: %s: %s", operation, reason)
+    return ValidationEngineError(path, operation, reason)
+
+
 def validate_plan(
     result: PlanResult, out_dir: Path, options: ValidateOptions
 ) -> ValidationReport:
-    """Sample, replay and check ``result``; write ``OUT/validation.json`` (and figures)."""
+    """Sample, replay and check ``result``; write ``OUT/validation.json`` (and figures).
+
+    Raises:
+        UnflyablePlanError: the plan is not ``flyable`` (infeasible, solver error, or not
+            collision-free at its plan points): nothing is validated or written.
+        ValidationEngineError: the physics engine failed; ``validation.json`` records it.
+        ReplayInputError: bad replay options (input errors stay input errors).
+    """
+    if not result.flyable:
+        raise UnflyablePlanError("status", f"{result.status.value} in {out_dir / 'plan.json'}: "
+                                 "not flyable; only a collision-free solved plan is validated")
     streams = plan_streams(result, options.rate_hz)
     kwargs = {"mode": options.mode, "physics_hz": options.physics_hz, "gravity": options.gravity}
-    if options.monte_carlo_runs > 0:
-        report = monte_carlo(
-            result,
-            streams,
-            runs=options.monte_carlo_runs,
-            seed=options.disturbances.seed,
-            disturbances=options.disturbances,
-            **kwargs,
-        )
-    else:
-        report = validate(result, streams, disturbances=options.disturbances, **kwargs)
+    try:
+        if options.monte_carlo_runs > 0:
+            report = monte_carlo(
+                result,
+                streams,
+                runs=options.monte_carlo_runs,
+                seed=options.disturbances.seed,
+                disturbances=options.disturbances,
+                **kwargs,
+            )
+        else:
+            report = validate(result, streams, disturbances=options.disturbances, **kwargs)
+    except _engine_errors() as err:
+        raise _record_engine_error(result, out_dir, options, err) from err
     if options.figures:
         write_figures(report, out_dir)  # writes OUT/figures/
     write_json_atomic(out_dir / VALIDATION_FILE, report.to_dict())

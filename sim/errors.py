@@ -31,6 +31,16 @@ class ReplayInputError(_FieldError):
     """
 
 
+class UnflyablePlanError(_FieldError):
+    """The plan is not one planning stands behind (status ``infeasible`` / ``solver_error``, or
+    not collision-free at its plan points), so it is not validated.
+
+    Attributes:
+        field: ``status``.
+        reason: the plan's status and why it cannot be validated.
+    """
+
+
 class SwarmConfigError(_FieldError):
     """A SimSwarm option cannot be used (bad value, port in use, unreadable key file).
 
