@@ -295,6 +295,7 @@ def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str,
     rebuilt = routes_sha256(routes)
     if recorded.routes_sha256 != rebuilt:
         raise RecordHashMismatchError(manifest_path, "mission_validation.routes_sha256", rebuilt,
-                                      recorded.routes_sha256)
+                                      recorded.routes_sha256,
+                                      "the missions rebuilt from mission_options")
     require_mission_validated(out_dir, plan, streams, rebuilt, recorded.sha256)
     return missions

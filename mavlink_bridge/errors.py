@@ -221,13 +221,14 @@ class RecordHashMismatchError(ValidationGateError):
         found: the hash recorded.
     """
 
-    def __init__(self, path: str, field: str, expected: str, found: str) -> None:
+    def __init__(self, path: str, field: str, expected: str, found: str,
+                 content: str = "the content") -> None:
         self.field = field
         self.expected = expected
         self.found = found
         super().__init__(
             path,
-            f"{field}: recorded {str(found)[:12]}…, the content hashes to {expected[:12]}…; "
+            f"{field}: recorded {str(found)[:12]}…, {content} hashes to {expected[:12]}…; "
             "run `dcaswarm export` again",
         )
 

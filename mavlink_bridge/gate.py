@@ -275,7 +275,8 @@ def _read_passed(path: Path, missing: str = "", file_sha256: str = "") -> tuple[
     raw, file_sha = read_json(path, missing)
     if file_sha256 and file_sha != file_sha256:
         raise RecordHashMismatchError(str(path.parent / "manifest.json"),
-                                      "mission_validation.sha256", file_sha, file_sha256)
+                                      "mission_validation.sha256", file_sha, file_sha256,
+                                      f"{path.name} now")
     header = parse_record(raw, ValidationHeader, str(path))
     if not header.passed:
         raise ValidationFailedError(str(path), header.status or "", header.reason or "")
@@ -359,6 +360,6 @@ def require_mission_validated(
     found_routes = doc.routes_sha256
     if found_routes != routes_sha256:
         raise RecordHashMismatchError(str(path), "routes_sha256", routes_sha256,
-                                      str(found_routes))
+                                      str(found_routes), "the missions rebuilt from the manifest")
     _same_streams(record, streams)
     return record

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -269,7 +270,8 @@ def parse_record(doc: Any, model: type[M], path: str) -> M:
         first = err.errors()[0]
         value = first.get("input")
         shown = "" if first["type"] == "missing" else f" (found {str(value)[:40]!r})"
-        raise RecordFieldError(path, _loc(first["loc"]), first["msg"] + shown) from None
+        msg = re.sub(r" or instance of \w+", "", first["msg"])
+        raise RecordFieldError(path, _loc(first["loc"]), msg + shown) from None
 
 
 def read_json(path: Path, missing: str = "") -> tuple[Any, str]:
