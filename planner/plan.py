@@ -15,12 +15,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
+from planner.documents import DocumentFormat, read_document
 from planner.dynamics import ObjectiveTerms, closest_approach, objective_terms
-from planner.errors import PlanFileError, ScenarioError
-from planner.scenario import Scenario, scenario_from_dict
-
-PLAN_FORMAT = "dcaswarm-plan/1"
+from planner.errors import DocumentError, PlanFileError, ScenarioError
+from planner.plan_schema import PLAN_FORMAT, PlanDoc
+from planner.scenario import Scenario, describe_validation_error, scenario_from_dict
 
 #: Separation shortfall [m] still counted as meeting ``separation_m`` (solver accuracy).
 SEPARATION_TOL_M = 1e-6
@@ -240,62 +241,82 @@ class PlanResult:
         """Read a ``plan.json`` (or a folder holding one).
 
         Raises:
-            PlanFileError: missing, unreadable, wrong format or inconsistent with its scenario.
+            PlanFileError: missing, unreadable, not JSON (duplicate keys, too deep, huge
+                numbers included), or a field that fails the schema of
+                :mod:`planner.plan_schema` or disagrees with its scenario; the reason names
+                the field.
         """
         path = Path(path)
         if path.is_dir():
             path = path / "plan.json"
         try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise PlanFileError(str(path), "no such file") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            reason = f"not readable JSON ({err.__class__.__name__})"
-            raise PlanFileError(str(path), reason) from None
+            doc = read_document(path, DocumentFormat.JSON)
+        except DocumentError as err:
+            raise PlanFileError(str(path), err.reason) from None
         return cls.from_dict(doc, source=str(path))
 
     @classmethod
     def from_dict(cls, doc: Any, source: str = "plan.json") -> PlanResult:
-        """Rebuild a result from its ``plan.json`` document."""
+        """Rebuild a result from its ``plan.json`` document.
+
+        Raises:
+            PlanFileError: ``PlanFileError(source, "field.path: reason")`` for the first
+                problem found.
+        """
         if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
             raise PlanFileError(source, f"not a {PLAN_FORMAT} document (format field)")
         try:
-            scenario = scenario_from_dict(doc["scenario"])
+            checked = PlanDoc.model_validate(doc)
+        except ValidationError as err:
+            field_path, reason = describe_validation_error(err)
+            raise PlanFileError(source, f"{field_path}: {reason}") from None
+        try:
+            scenario = scenario_from_dict(checked.scenario)
         except ScenarioError as err:
             raise PlanFileError(source, f"scenario.{err.field}: {err.reason}") from None
-        except KeyError:
-            raise PlanFileError(source, "scenario: missing") from None
-        try:
-            k = scenario.horizon.steps
-            trajectories = []
-            for i, vdoc in enumerate(doc["vehicles"]):
-                arrays = {}
-                for name in ("position_m", "velocity_m_s", "force_n"):
-                    arr = np.asarray(vdoc[name], dtype=float)
-                    if arr.shape != (k, 3) or not np.all(np.isfinite(arr)):
-                        raise PlanFileError(source, f"vehicles[{i}].{name}: expected {k}×3 numbers")
-                    arrays[name] = arr
-                trajectories.append(VehicleTrajectory(id=str(vdoc["id"]), **arrays))
-            if trajectories and [t.id for t in trajectories] != scenario.ids:
-                raise PlanFileError(source, "vehicles: ids differ from scenario.vehicles")
-            history = tuple(
-                IterationRecord(**{f: h[f] for f in IterationRecord.__dataclass_fields__})
-                for h in doc.get("history", [])
-            )
-            return cls(
-                scenario=scenario,
-                method=Method(doc["method"]),
-                status=PlanStatus(doc["status"]),
-                trajectories=tuple(trajectories),
-                iterations=int(doc["iterations"]),
-                wall_time_s=float(doc["wall_time_s"]),
-                history=history,
-                solver_info=dict(doc.get("solver_info", {})),
-            )
-        except PlanFileError:
-            raise
-        except (KeyError, TypeError, ValueError) as err:
-            raise PlanFileError(source, f"malformed field ({err})") from None
+        trajectories = _trajectories_from(checked, scenario, source)
+        return cls(
+            scenario=scenario,
+            method=Method(checked.method),
+            status=PlanStatus(checked.status),
+            trajectories=trajectories,
+            iterations=checked.iterations,
+            wall_time_s=checked.wall_time_s,
+            history=tuple(IterationRecord(**h.model_dump()) for h in checked.history),
+            solver_info=dict(checked.solver_info),
+        )
+
+
+def _trajectories_from(
+    checked: PlanDoc, scenario: Scenario, source: str
+) -> tuple[VehicleTrajectory, ...]:
+    """The trajectories of a schema-checked plan document, checked against its scenario."""
+    if checked.discretization is not None and checked.discretization != (
+        scenario.discretization.value
+    ):
+        raise PlanFileError(source, "discretization: differs from scenario.discretization")
+    if checked.dt_s is not None and checked.dt_s != scenario.horizon.dt_s:
+        raise PlanFileError(source, "dt_s: differs from scenario.horizon.dt_s")
+    vehicles = checked.vehicles
+    if vehicles and len(vehicles) != scenario.n_vehicles:
+        raise PlanFileError(
+            source, f"vehicles: {len(vehicles)} trajectories for {scenario.n_vehicles} vehicles"
+        )
+    k = scenario.horizon.steps
+    out = []
+    for i, (vdoc, vid) in enumerate(zip(vehicles, scenario.ids, strict=False)):
+        if vdoc.id != vid:
+            raise PlanFileError(source, f"vehicles[{i}].id: {vdoc.id!r} is not "
+                                f"scenario.vehicles[{i}].id {vid!r}")
+        arrays = {}
+        for name in ("position_m", "velocity_m_s", "force_n"):
+            rows = getattr(vdoc, name)
+            if len(rows) != k:
+                raise PlanFileError(source, f"vehicles[{i}].{name}: {len(rows)} rows, "
+                                    f"expected {k} (scenario.horizon.steps)")
+            arrays[name] = np.array(rows, dtype=float).reshape(k, 3)
+        out.append(VehicleTrajectory(id=vid, **arrays))
+    return tuple(out)
 
 
 def write_json_atomic(path: Path, doc: Any) -> None:
