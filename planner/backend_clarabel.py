@@ -27,6 +27,7 @@ of ``q`` with Clarabel's data-update API; ``accumulate`` rebuilds per solve as t
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -49,6 +50,7 @@ STATUS_MAP: dict[str, SubproblemStatus] = {
     "AlmostSolved": SubproblemStatus.INACCURATE,
     "PrimalInfeasible": SubproblemStatus.INFEASIBLE,
     "AlmostPrimalInfeasible": SubproblemStatus.INFEASIBLE,
+    "MaxTime": SubproblemStatus.TIME_LIMIT,  # only with a time limit (the plan's remaining time)
 }
 
 #: Settings applied on top of Clarabel's defaults. Presolve must be off for data updates (it
@@ -383,6 +385,16 @@ class _ClarabelSubproblem:
         """Wall time [s] of the last solve call (update/setup + solve + unpack)."""
         self.last_iterations = 0
 
+    def _time_limit(self, time_limit_s: float | None) -> bool:
+        """Set Clarabel's ``time_limit`` for the next solve; True if it changed.
+
+        None means no limit (Clarabel's default, ``inf``); a limit is at least 1 ms.
+        """
+        limit = math.inf if time_limit_s is None else max(float(time_limit_s), 1e-3)
+        changed = limit != self.settings.time_limit
+        self.settings.time_limit = limit
+        return changed
+
     def _finish(self, solver: Any, t0: float) -> SubproblemSolution:
         try:
             sol = solver.solve()
@@ -419,9 +431,12 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
         self.a, self.cut_slots, self.b, self.cones = lay.assemble(1 if lay.m else 0)
         self.solver: Any = None
 
-    def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
-        """Solve with the last linearisation (ignored without cuts) and penalty weight τ."""
+    def solve(self, lins: Sequence[Linearisation], tau: float,
+              time_limit_s: float | None = None) -> SubproblemSolution:
+        """Solve with the last linearisation (ignored without cuts) and penalty weight τ,
+        within ``time_limit_s`` seconds of solver time (None: no limit)."""
         t0 = time.perf_counter()
+        limit_changed = self._time_limit(time_limit_s)
         lay = self.layout
         if lay.m:
             self.cut_slots.write(self.a.data, lay.cut_values(lins[-1]))
@@ -433,7 +448,10 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
             self.solver = self._new_solver(self.a, q, self.b, self.cones)
         else:
             try:
-                self.solver.update(q=q, A=self.a.data, b=self.b)
+                if limit_changed:
+                    self.solver.update(q=q, A=self.a.data, b=self.b, settings=self.settings)
+                else:
+                    self.solver.update(q=q, A=self.a.data, b=self.b)
             except Exception as err:
                 raise SolverError("CLARABEL", f"data update: {err}") from err
         return self._finish(self.solver, t0)
@@ -442,9 +460,12 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
 class AccumulateClarabelSubproblem(_ClarabelSubproblem):
     """Cut policy ``accumulate``: one cut block per visited linearisation, shared slacks."""
 
-    def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
-        """Solve with every linearisation in ``lins`` stacked, and penalty weight τ."""
+    def solve(self, lins: Sequence[Linearisation], tau: float,
+              time_limit_s: float | None = None) -> SubproblemSolution:
+        """Solve with every linearisation in ``lins`` stacked, and penalty weight τ, within
+        ``time_limit_s`` seconds (None: no limit)."""
         t0 = time.perf_counter()
+        self._time_limit(time_limit_s)
         lay = self.layout
         n_blocks = len(lins) if lay.m else 0
         a, slots, b, cones = lay.assemble(n_blocks)

@@ -6,6 +6,9 @@ parameters); ``accumulate`` rebuilds the problem as the cut set grows.
 
 from __future__ import annotations
 
+import math
+import time
+import warnings
 from collections.abc import Sequence
 
 import cvxpy as cp
@@ -15,7 +18,7 @@ from planner.convex import ConvexModel, build_convex_model
 from planner.cuts import CutSet, Linearisation
 from planner.errors import SolverError
 from planner.scenario import Scenario
-from planner.subproblem import SubproblemSolution, SubproblemStatus
+from planner.subproblem import SubproblemSolution, SubproblemStatus, solver_name
 
 #: cvxpy's status strings → ours (explicit; anything not listed is a failure).
 STATUS_MAP = {
@@ -49,17 +52,29 @@ class _CvxpySubproblem:
         s = self.slack if index is None else self.slack[index]
         return cp.sum(lhs, axis=1) >= target - s
 
-    def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
+    def solve(self, lins: Sequence[Linearisation], tau: float,
+              time_limit_s: float | None = None) -> SubproblemSolution:
         raise NotImplementedError
 
-    def _run(self, problem: cp.Problem) -> SubproblemSolution:
+    def _run(self, problem: cp.Problem, time_limit_s: float | None = None) -> SubproblemSolution:
+        """Solve with Clarabel through cvxpy, within ``time_limit_s`` seconds (None: no limit;
+        the limit is Clarabel's ``time_limit`` setting, cvxpy's compilation time on top)."""
+        # Always given: cvxpy may keep Clarabel's settings between solves of one problem.
+        limit = math.inf if time_limit_s is None else max(float(time_limit_s), 1e-3)
+        options = {"time_limit": limit}
+        t0 = time.perf_counter()
         try:
-            problem.solve(solver=cp.CLARABEL)
+            with warnings.catch_warnings():  # our status map reports inaccuracy and time-outs
+                warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+                problem.solve(solver=cp.CLARABEL, **options)
         except cp.error.SolverError as err:
-            raise SolverError("CLARABEL", str(err)) from err
+            raise SolverError(solver_name(self.scenario), str(err)) from err
         stats = problem.solver_stats
         solve_time = float(stats.solve_time) if stats and stats.solve_time else 0.0
         status = STATUS_MAP.get(problem.status, SubproblemStatus.FAILED)
+        if (problem.status == cp.USER_LIMIT and time_limit_s is not None
+                and time.perf_counter() - t0 >= time_limit_s):
+            status = SubproblemStatus.TIME_LIMIT
         if status not in (SubproblemStatus.SOLVED, SubproblemStatus.INACCURATE):
             return SubproblemSolution(status, problem.status, solve_time)
         p, v, f = self.model.unstack()
@@ -90,20 +105,22 @@ class LatestCvxpySubproblem(_CvxpySubproblem):
             objective = objective + self.tau * cp.sum(self.slack)
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
 
-    def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
+    def solve(self, lins: Sequence[Linearisation], tau: float,
+              time_limit_s: float | None = None) -> SubproblemSolution:
         self.tau.value = tau
         if len(self.cuts):
             self.a_p.value = lins[-1].a_p
             self.a_v.value = lins[-1].a_v
             self.a_f.value = lins[-1].a_f
             self.target.value = lins[-1].target_m
-        return self._run(self.problem)
+        return self._run(self.problem, time_limit_s)
 
 
 class AccumulateCvxpySubproblem(_CvxpySubproblem):
     """Cut policy ``accumulate``: every visited linearisation, one slack per pair-step."""
 
-    def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
+    def solve(self, lins: Sequence[Linearisation], tau: float,
+              time_limit_s: float | None = None) -> SubproblemSolution:
         constraints = list(self.model.constraints)
         objective = self.model.f0
         if len(self.cuts):
@@ -113,4 +130,4 @@ class AccumulateCvxpySubproblem(_CvxpySubproblem):
             constraints.append(self._cut(*stacked, index=index))
             objective = objective + tau * cp.sum(self.slack)
         problem = cp.Problem(cp.Minimize(objective), constraints)
-        return self._run(problem)
+        return self._run(problem, time_limit_s)

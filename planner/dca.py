@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -35,6 +36,7 @@ from planner.cuts import CutSet, Linearisation, straight_line_state
 from planner.dynamics import objective_terms
 from planner.errors import SolverError
 from planner.lazy import CUT_MARGIN_FRACTION, KEEP_MARGIN_FRACTION, PairScreen, Screened, merge
+from planner.limits import Deadline
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import (
     CutPolicy,
@@ -44,7 +46,14 @@ from planner.scenario import (
     Scenario,
     Schedule,
 )
-from planner.subproblem import Subproblem, SubproblemStatus, make_subproblem
+from planner.subproblem import (
+    Subproblem,
+    SubproblemSolution,
+    SubproblemStatus,
+    make_subproblem,
+    solver_failure,
+    solver_name,
+)
 from planner.trajectory import SwarmTrajectory, continuous_min_separation
 from planner.warm_start import repulsion_start
 
@@ -86,16 +95,16 @@ def initial_guess(scenario: Scenario) -> np.ndarray:
     return line + bump[None, :, None] * direction[:, None, :]
 
 
-def initial_point(scenario: Scenario) -> np.ndarray:
+def initial_point(scenario: Scenario, deadline: Deadline | None = None) -> np.ndarray:
     """The first linearisation point chosen by ``planner.initial``: (N, K, 3) positions [m].
 
     ``straight`` is :func:`initial_guess`; ``repulsion`` bends those lines apart first
-    (:func:`planner.warm_start.repulsion_start`).
+    (:func:`planner.warm_start.repulsion_start`, which stops early past ``deadline``).
     """
     straight = initial_guess(scenario)
     if scenario.planner.initial is InitialPoint.STRAIGHT:
         return straight
-    return repulsion_start(scenario, straight)
+    return repulsion_start(scenario, straight, deadline)
 
 
 def next_tau(scenario: Scenario, tau: float, max_slack_m: float) -> float:
@@ -156,6 +165,10 @@ def _extrapolated(
     return p + b * (p - p0), v + b * (v - v0), f + b * (f - f0)
 
 
+#: What a manager returns when the deadline passed before (or between) its solves.
+_TIMED_OUT = SubproblemSolution(SubproblemStatus.TIME_LIMIT, "deadline", 0.0)
+
+
 class _AllPairs:
     """Every pair-step in every subproblem (the paper; required for ``accumulate``)."""
 
@@ -166,13 +179,19 @@ class _AllPairs:
         self.lins: list[Linearisation] = []
         self.resolves = 0
 
-    def solve(self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float):
-        """Solve P^m_τ linearised at ``hat``; returns ``(solution, cut rows in the problem)``."""
+    def solve(
+        self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float, deadline: Deadline
+    ):
+        """Solve P^m_τ linearised at ``hat`` within the deadline; returns ``(solution, cut
+        rows in the problem)``."""
+        if deadline.expired():
+            return _TIMED_OUT, 0
         if len(self.cuts):
             self.lins.append(self.cuts.linearise(*hat))
             if not self.accumulate:
                 self.lins = self.lins[-1:]
-        return self.sub.solve(self.lins, tau), len(self.cuts) * max(1, len(self.lins))
+        sol = self.sub.solve(self.lins, tau, deadline.solver_limit_s())
+        return sol, len(self.cuts) * max(1, len(self.lins))
 
 
 class _ScreenedPairs:
@@ -206,22 +225,33 @@ class _ScreenedPairs:
             self._cached = (key, cuts, make_subproblem(self.scenario, cuts))
         return self._cached[1], self._cached[2]
 
-    def solve(self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float):
-        """Solve P^m_τ linearised at ``hat``; returns ``(solution, active cut rows)``."""
+    def solve(
+        self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float, deadline: Deadline
+    ):
+        """Solve P^m_τ linearised at ``hat``; returns ``(solution, active cut rows)``.
+
+        Past ``deadline`` no solve or lazy-pair check starts: the result is then status
+        ``TIME_LIMIT`` (an unchecked lazy solution is not an iterate of the full problem).
+        """
         chosen = _canonical(self.screen.select(*hat))
         for _ in range(self.MAX_ROUNDS):
+            if deadline.expired():
+                return _TIMED_OUT, len(chosen.rows)
             cuts, sub = self._subproblem(chosen)
             lin = cuts.linearise(*hat, sigma=chosen.sigma_s)
-            sol = sub.solve([lin], tau)
+            sol = sub.solve([lin], tau, deadline.solver_limit_s())
             if not sol.usable:
                 break
+            if deadline.expired():
+                return _TIMED_OUT, len(chosen.rows)
             extra = self.screen.violated(chosen.rows, hat, (sol.p, sol.v, sol.f))
             if not len(extra.rows):
                 break
             self.resolves += 1
             chosen = _canonical(merge(chosen, extra))
         else:
-            raise SolverError("CLARABEL", "lazy pairs: violated rows kept appearing")
+            raise SolverError(solver_name(self.scenario),
+                              "lazy pairs: violated rows kept appearing")
         self.max_active = max(self.max_active, len(chosen.rows))
         self.max_pair_steps = max(self.max_pair_steps, self.screen.hold(chosen.rows))
         return sol, len(chosen.rows)
@@ -257,6 +287,24 @@ def _continuous_gap(scenario: Scenario, p: np.ndarray, v: np.ndarray, f: np.ndar
     return clearance - continuous_min_separation(traj)[0]
 
 
+@dataclass
+class _Run:
+    """What a DCA run has so far: enough to build its plan whenever and however it stops."""
+
+    status: PlanStatus = PlanStatus.MAX_ITERATIONS
+    """How it ended (so far)."""
+    history: list[IterationRecord] = field(default_factory=list)
+    """One record per solved iteration."""
+    solution: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    """The latest iterate (p, v, f), each (N, K, 3)."""
+    max_slack: float = 0.0
+    """Largest slack of the latest iterate [m]."""
+    penalty_resolves: int = 0
+    """Subproblems solved again with τ_max after τ' left slack."""
+    info: dict[str, object] = field(default_factory=dict)
+    """``solver_info`` under construction."""
+
+
 def solve_dca(
     scenario: Scenario,
     *,
@@ -267,76 +315,112 @@ def solve_dca(
 
     Args:
         scenario: the validated problem.
-        time_limit_s: stop after the iteration that passes this wall time (status ``time_limit``).
+        time_limit_s: wall-time limit [s], held in every phase: the warm start stops its
+            sweeps, each subproblem gets the remaining time as the solver's time limit, and
+            no lazy-pair check starts after it; the plan then has status ``time_limit`` and
+            the latest complete iterate (none if the first subproblem did not finish).
         progress: called with each iteration's record as soon as it is solved.
 
     Returns:
         The plan. ``converged`` only when the stopping rule held with all slack ≤ 1e-6 m;
-        positive final slack gives ``infeasible`` with ``solver_info["max_slack_m"]``.
+        positive final slack gives ``infeasible`` with ``solver_info["max_slack_m"]``. A
+        solver failure (see :func:`planner.subproblem.solver_failure`) gives
+        ``solver_error`` with ``solver_info["solver"]`` and ``["reason"]`` — never an
+        exception.
     """
     t0 = time.perf_counter()
+    deadline = Deadline(time_limit_s, t0)
+    opts = scenario.planner
+    run = _Run()
+    manager: _AllPairs | _ScreenedPairs | None = None
+    try:
+        intersample = opts.intersample is Intersample.ON
+        lazy = opts.pairs is PairSelection.LAZY and opts.cuts is CutPolicy.LATEST
+        run.info.update({
+            "cuts_policy": opts.cuts.value,
+            "intersample": opts.intersample.value,
+            "pairs": "lazy" if lazy else "all",
+            "pair_steps": len(CutSet.full_rows(scenario, intersample)),
+            "schedule": opts.schedule.value,
+            "initial": opts.initial.value,
+        })
+        if opts.cuts is CutPolicy.ACCUMULATE:
+            manager = _AllPairs(scenario, intersample)
+        else:
+            manager = _ScreenedPairs(scenario, intersample, lazy)
+        _iterate(scenario, manager, run, deadline, progress)
+    except BaseException as err:  # noqa: BLE001 - solver failures become a status, not a crash
+        failure = solver_failure(err)
+        if failure is None:
+            raise
+        run.status = PlanStatus.SOLVER_ERROR
+        run.info["solver"] = failure[0] or solver_name(scenario)
+        run.info["reason"] = failure[1]
+        run.info["failed_iteration"] = len(run.history) + 1
+        log.warning("DCA stopped by a solver failure: %s", failure[1])
+    if time_limit_s is not None:
+        run.info["time_limit_s"] = float(time_limit_s)
+    return _result(scenario, manager, run, time.perf_counter() - t0)
+
+
+def _timed_out(run: _Run, phase: str) -> None:
+    run.status = PlanStatus.TIME_LIMIT
+    run.info["time_limit_phase"] = phase
+    log.warning("DCA stopped at the time limit (%s)", phase)
+
+
+def _iterate(
+    scenario: Scenario,
+    manager: _AllPairs | _ScreenedPairs,
+    run: _Run,
+    deadline: Deadline,
+    progress: Callable[[IterationRecord], None] | None,
+) -> None:
+    """The DCA loop: iterate until a stopping rule, filling ``run`` as it goes."""
     opts = scenario.planner
     intersample = opts.intersample is Intersample.ON
-    lazy = opts.pairs is PairSelection.LAZY and opts.cuts is CutPolicy.LATEST
-    if opts.cuts is CutPolicy.ACCUMULATE:
-        manager: _AllPairs | _ScreenedPairs = _AllPairs(scenario, intersample)
-    else:
-        manager = _ScreenedPairs(scenario, intersample, lazy)
-
     t_start = time.perf_counter()
-    p = initial_point(scenario)
+    p = initial_point(scenario, deadline)
     v, f = straight_line_state(p, scenario.horizon.dt_s)
-    history: list[IterationRecord] = []
+    run.info["initial_point_s"] = time.perf_counter() - t_start
+    if deadline.expired():
+        _timed_out(run, "warm start")
+        return
     tau = opts.tau0
     prev_merit: float | None = None
-    solution: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-    status = PlanStatus.MAX_ITERATIONS
-    info: dict[str, object] = {
-        "cuts_policy": opts.cuts.value,
-        "intersample": opts.intersample.value,
-        "pairs": "lazy" if lazy else "all",
-        "pair_steps": len(CutSet.full_rows(scenario, intersample)),
-        "schedule": opts.schedule.value,
-        "initial": opts.initial.value,
-        "initial_point_s": time.perf_counter() - t_start,
-    }
-    max_slack = 0.0
-
     adaptive = opts.schedule is Schedule.ADAPTIVE
     prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     extrapolate = False
     multipliers: np.ndarray | None = None
-    penalty_resolves = 0
     for m in range(opts.max_iterations):
         hat = (p, v, f)
         if extrapolate and prev_sol is not None:
             hat = _extrapolated(hat, prev_sol)
-        tau_solve = solver_tau(scenario, tau, multipliers)
-        try:
-            sol, n_cuts = manager.solve(hat, tau_solve)
-            if tau_solve < tau and not (sol.usable and sol.slack.max(initial=0.0) <= SLACK_TOL_M):
-                penalty_resolves += 1  # τ' was below a multiplier: solve P_τ itself
-                sol, n_cuts = manager.solve(hat, tau)
-        except SolverError as err:
-            raise SolverError(err.solver, err.status, m + 1) from err
+        sol, n_cuts = _solve_subproblem(scenario, manager, run, hat, tau, multipliers,
+                                        deadline, m)
+        if sol.status is SubproblemStatus.TIME_LIMIT:
+            _timed_out(run, f"subproblem {m + 1}")
+            break
         if not sol.usable:
             first = m == 0 and sol.status is SubproblemStatus.INFEASIBLE
-            status = PlanStatus.INFEASIBLE if first else PlanStatus.SOLVER_ERROR
-            info["reason"] = (
+            run.status = PlanStatus.INFEASIBLE if first else PlanStatus.SOLVER_ERROR
+            run.info["reason"] = (
                 "the dynamics, speed/force limits and geofence admit no trajectory"
                 if first
                 else f"subproblem {m + 1}: solver status {sol.solver_status}"
             )
-            log.warning("DCA stopped: %s", info["reason"])
+            if not first:
+                run.info["solver"] = solver_name(scenario)
+            log.warning("DCA stopped: %s", run.info["reason"])
             break
         if sol.status is SubproblemStatus.INACCURATE:
             log.warning("iteration %d: the solver reports an inaccurate solution", m + 1)
         prev_sol = (p, v, f) if m > 0 else None
         multipliers = sol.multipliers
         p, v, f = sol.p, sol.v, sol.f
-        solution = (p, v, f)
+        run.solution = (p, v, f)
         slack = sol.slack
-        max_slack = float(slack.max(initial=0.0))
+        run.max_slack = max_slack = float(slack.max(initial=0.0))
         f0 = objective_terms(scenario, p, f).total
         penalty = tau * float(slack.sum())
         merit = f0 + penalty
@@ -351,7 +435,7 @@ def solve_dca(
             cuts=n_cuts,
             solve_time_s=sol.solve_time_s,
         )
-        history.append(record)
+        run.history.append(record)
         if progress is not None:
             progress(record)
         log.debug("iteration %d: tau=%.4g f0=%.6g max_slack=%.3g", m + 1, tau, f0, max_slack)
@@ -368,26 +452,65 @@ def solve_dca(
             # With intersample cuts the iterate must also be safe between plan points; the
             # cuts move to the new closest approaches, so keep iterating until it is.
             if not intersample or _continuous_gap(scenario, p, v, f) <= SLACK_TOL_M:
-                status = PlanStatus.CONVERGED
+                run.status = PlanStatus.CONVERGED
                 break
-        if time_limit_s is not None and time.perf_counter() - t0 > time_limit_s:
-            status = PlanStatus.TIME_LIMIT
+        if deadline.expired():
+            _timed_out(run, f"after iteration {m + 1}")
             break
         tau = next_tau(scenario, tau, max_slack)
 
-    info["resolves"] = manager.resolves
-    info["penalty_resolves"] = penalty_resolves
-    if isinstance(manager, _ScreenedPairs):
-        info["max_cut_rows"] = manager.max_active  # rows: a pair-step may have several cut times
-        info["max_active_pair_steps"] = manager.max_pair_steps
-    if solution is not None and max_slack > SLACK_TOL_M:
-        info["max_slack_m"] = max_slack
+
+def _solve_subproblem(
+    scenario: Scenario,
+    manager: _AllPairs | _ScreenedPairs,
+    run: _Run,
+    hat: tuple[np.ndarray, np.ndarray, np.ndarray],
+    tau: float,
+    multipliers: np.ndarray | None,
+    deadline: Deadline,
+    m: int,
+) -> tuple[SubproblemSolution, int]:
+    """Solve iteration ``m``'s subproblem (with τ' in the adaptive tail, see
+    :func:`solver_tau`); a :class:`SolverError` names the iteration."""
+    tau_solve = solver_tau(scenario, tau, multipliers)
+    try:
+        sol, n_cuts = manager.solve(hat, tau_solve, deadline)
+        retry = sol.status is not SubproblemStatus.TIME_LIMIT and not (
+            sol.usable and sol.slack.max(initial=0.0) <= SLACK_TOL_M
+        )
+        if tau_solve < tau and retry:
+            run.penalty_resolves += 1  # τ' was below a multiplier: solve P_τ itself
+            sol, n_cuts = manager.solve(hat, tau, deadline)
+    except SolverError as err:
+        raise SolverError(err.solver, err.status, m + 1) from err
+    return sol, n_cuts
+
+
+def _result(
+    scenario: Scenario,
+    manager: _AllPairs | _ScreenedPairs | None,
+    run: _Run,
+    wall_time_s: float,
+) -> PlanResult:
+    """The plan of a finished (or stopped) run."""
+    info = run.info
+    if manager is not None:
+        info["resolves"] = manager.resolves
+        info["penalty_resolves"] = run.penalty_resolves
+        if isinstance(manager, _ScreenedPairs):
+            info["max_cut_rows"] = manager.max_active  # rows: a pair-step may have several
+            info["max_active_pair_steps"] = manager.max_pair_steps
+    status = run.status
+    if run.solution is not None and run.max_slack > SLACK_TOL_M:
+        info["max_slack_m"] = run.max_slack
         if status is PlanStatus.CONVERGED or status is PlanStatus.MAX_ITERATIONS:
             status = PlanStatus.INFEASIBLE
-            info["reason"] = f"final slack {max_slack:.3g} m > {SLACK_TOL_M:g} m: paths collide"
+            info["reason"] = (
+                f"final slack {run.max_slack:.3g} m > {SLACK_TOL_M:g} m: paths collide"
+            )
     trajectories: tuple[VehicleTrajectory, ...] = ()
-    if solution is not None:
-        p, v, f = solution
+    if run.solution is not None:
+        p, v, f = run.solution
         f = f.copy()
         f[:, -1] = 0.0
         trajectories = tuple(
@@ -399,8 +522,8 @@ def solve_dca(
         method=Method.DCA,
         status=status,
         trajectories=trajectories,
-        iterations=len(history),
-        wall_time_s=time.perf_counter() - t0,
-        history=tuple(history),
+        iterations=len(run.history),
+        wall_time_s=wall_time_s,
+        history=tuple(run.history),
         solver_info=info,
     )

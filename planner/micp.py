@@ -134,8 +134,18 @@ def _payload(scenario: Scenario, time_limit_s: float, levels: int, mip_gap: floa
         "big_m": d + float(np.linalg.norm(hi - lo)),
         "normals": facet_normals(levels),
         "time_limit_s": float(time_limit_s),
+        "deadline_epoch_s": time.time() + float(time_limit_s),
         "mip_gap": float(mip_gap),
     }
+
+
+class _BuildTimedOut(Exception):
+    """The model build itself used up the time limit (large swarms); nothing to solve."""
+
+
+def _check_build_time(data: dict) -> None:
+    if time.time() > data["deadline_epoch_s"]:
+        raise _BuildTimedOut
 
 
 def _solve_in_process(data: dict) -> dict:
@@ -144,6 +154,17 @@ def _solve_in_process(data: dict) -> dict:
         os.environ.setdefault(var, "1")
     import pyscipopt as scip
 
+    try:
+        return _build_and_solve(scip, data)
+    except _BuildTimedOut:
+        return {"scip_status": "timelimit", "nodes": 0, "binaries": 0, "dual_bound": None,
+                "first_solution_s": None, "solving_time_s": 0.0, "primal_bound": None,
+                "mip_gap": None, "p": None, "v": None, "f": None,
+                "reason": "the time limit passed while the model was being built"}
+
+
+def _build_and_solve(scip: Any, data: dict) -> dict:  # noqa: PLR0915 (one model, built in order)
+    """Build the MISOCP and solve it; :class:`_BuildTimedOut` past the plan's deadline."""
     n, k_steps = data["starts"].shape[0], data["K"]
     lo, hi, normals, d, big_m = data["lo"], data["hi"], data["normals"], data["d"], data["big_m"]
     model = scip.Model("dcaswarm-micp")
@@ -162,6 +183,7 @@ def _solve_in_process(data: dict) -> dict:
         v = np.empty_like(p)
         f = np.empty_like(p)
         for i in range(n):
+            _check_build_time(data)
             vmax, fmax = float(data["vmax"][i]), float(data["fmax"][i])
             for k in range(k_steps):
                 for a in range(3):
@@ -196,6 +218,7 @@ def _solve_in_process(data: dict) -> dict:
                 model.addCons(scip.quicksum(e * e for e in dg) <= tg * tg)
         binaries = 0
         for i, j in zip(*pair_indices(n), strict=True):
+            _check_build_time(data)
             for k in range(1, k_steps - 1):
                 u = [model.addVar(f"u{i}_{j}_{k}_{m}", vtype="B") for m in range(len(normals))]
                 binaries += len(u)
@@ -216,6 +239,10 @@ def _solve_in_process(data: dict) -> dict:
                 first.setdefault("t", float(self.model.getSolvingTime()))
 
         model.includeEventhdlr(_FirstSolution(), "first_solution", "time of the first incumbent")
+        _check_build_time(data)
+        # SCIP's clock starts now: give it what is left of the plan's limit, not all of it.
+        remaining = data["deadline_epoch_s"] - time.time()
+        model.setParam("limits/time", max(min(data["time_limit_s"], remaining), 0.01))
         model.optimize()
 
     inf = model.infinity()
@@ -367,11 +394,16 @@ def solve_micp(
         info["binaries"],
         time_limit_s,
     )
-    kind, payload = _run_in_child(_solve_in_process, data, deadline)
+    try:
+        kind, payload = _run_in_child(_solve_in_process, data, deadline)
+    except (MemoryError, OSError) as err:  # could not even start the solver process
+        kind, payload = "crashed", f"could not run the solver process: {type(err).__name__}: {err}"
     trajectories: tuple[VehicleTrajectory, ...] = ()
     if kind == "ok":
         for key in ("scip_status", "primal_bound", "dual_bound", "mip_gap", "nodes", "binaries"):
             info[key] = payload[key]
+        if payload.get("reason"):
+            info["reason"] = payload["reason"]
         info["first_solution_s"] = payload["first_solution_s"]
         status = SCIP_STATUS_MAP.get(info["scip_status"], PlanStatus.SOLVER_ERROR)
         if payload["p"] is not None and status is not PlanStatus.INFEASIBLE:
@@ -390,6 +422,8 @@ def solve_micp(
         info["scip_status"] = kind
         info["reason"] = payload if kind == "crashed" else f"exception in solver process: {payload}"
     wall = time.perf_counter() - t0
+    if status is PlanStatus.SOLVER_ERROR:
+        info["solver"] = "SCIP"
     if "reason" in info:
         logger.warning("MICP %s: %s", status.value, info["reason"])
     logger.info("MICP: %s after %.2f s, %d nodes", info["scip_status"], wall, info["nodes"])

@@ -6,6 +6,7 @@ A backend builds the SOCP ``min f0 + τ Σ s  s.t. Ω, cuts, s ≥ 0`` once for 
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -14,7 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from planner.cuts import CutSet, Linearisation
-from planner.errors import OptionError
+from planner.errors import OptionError, SolverError
 from planner.scenario import Backend, CutPolicy, Scenario
 
 
@@ -27,6 +28,8 @@ class SubproblemStatus(str, Enum):
     INACCURATE = "inaccurate"
     #: The convex constraints admit no point.
     INFEASIBLE = "infeasible"
+    #: The solver stopped at its time limit (the plan's remaining time): no usable iterate.
+    TIME_LIMIT = "time_limit"
     #: Anything else (numerical failure, iteration limit): no usable iterate.
     FAILED = "failed"
 
@@ -60,9 +63,42 @@ class SubproblemSolution:
 class Subproblem(Protocol):
     """A convex subproblem family, built once, solved once per DCA iteration."""
 
-    def solve(self, lins: Sequence[Linearisation], tau: float) -> SubproblemSolution:
-        """Solve with the given linearisations (only the last one for ``latest``) and τ."""
+    def solve(
+        self, lins: Sequence[Linearisation], tau: float, time_limit_s: float | None = None
+    ) -> SubproblemSolution:
+        """Solve with the given linearisations (only the last one for ``latest``) and τ,
+        stopping after ``time_limit_s`` seconds (status ``TIME_LIMIT``; None: no limit)."""
         ...
+
+
+def solver_name(scenario: Scenario) -> str:
+    """The solver as reported in plans: ``CLARABEL`` (direct) or ``cvxpy/CLARABEL``."""
+    return "cvxpy/CLARABEL" if scenario.planner.backend is Backend.CVXPY else "CLARABEL"
+
+
+def solver_failure(err: BaseException) -> tuple[str | None, str] | None:
+    """``(solver or None, one-line reason)`` when ``err`` is a solver failure, else None.
+
+    Solver failures are what the planners turn into status ``solver_error``: our
+    :class:`~planner.errors.SolverError`, cvxpy's ``SolverError``, Clarabel's exceptions and
+    Rust panics (``pyo3_runtime.PanicException``, a ``BaseException``), numpy's
+    ``LinAlgError`` and ``MemoryError``. Anything else is a bug and propagates.
+    """
+    solver: str | None = None
+    if isinstance(err, SolverError):
+        solver, text = err.solver, str(err)
+    elif isinstance(err, (np.linalg.LinAlgError, MemoryError)):
+        text = f"{type(err).__name__}: {err}"
+    elif type(err).__name__ == "PanicException" or _is_cvxpy_solver_error(err):
+        text = f"{type(err).__name__}: {err}"
+    else:
+        return None
+    return solver, " ".join(text.split()) or type(err).__name__
+
+
+def _is_cvxpy_solver_error(err: BaseException) -> bool:
+    cvxpy = sys.modules.get("cvxpy")  # only loaded when the cvxpy backend ran
+    return cvxpy is not None and isinstance(err, cvxpy.error.SolverError)
 
 
 def make_subproblem(scenario: Scenario, cuts: CutSet) -> Subproblem:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.limits import Deadline
 from planner.scenario import Scenario
 
 #: Clearance the relaxation aims for, beyond ``d + margin``, as a fraction of it.
@@ -106,12 +107,16 @@ def _smooth(p: np.ndarray) -> None:
         p[:, 1:-1] += SMOOTHING_STEP * (p[:, :-2] - 2.0 * p[:, 1:-1] + p[:, 2:])
 
 
-def repulsion_start(scenario: Scenario, straight: np.ndarray) -> np.ndarray:
+def repulsion_start(
+    scenario: Scenario, straight: np.ndarray, deadline: Deadline | None = None
+) -> np.ndarray:
     """Bend ``straight`` (N, K, 3) apart until every pair keeps the clearance, or give up.
 
     Args:
         scenario: the problem (separation, margin, geofence, starts and goals).
         straight: the straight-line initial point, ENU [m]; not modified.
+        deadline: the plan's time limit; the sweeps stop early once it has passed (the
+            caller sees ``deadline.expired()`` and ends the plan).
 
     Returns:
         (N, K, 3) positions [m] with the same first and last points as ``straight``, inside the
@@ -131,6 +136,8 @@ def repulsion_start(scenario: Scenario, straight: np.ndarray) -> np.ndarray:
     first, last = p[:, 0].copy(), p[:, -1].copy()
     pairs = _candidates(p, CANDIDATE_FACTOR * clearance)
     for sweep in range(MAX_SWEEPS):
+        if deadline is not None and deadline.expired():
+            break
         if sweep and sweep % CANDIDATE_REFRESH == 0:
             pairs = _candidates(p, CANDIDATE_FACTOR * clearance)
         worst = _push(p, pairs, right, heading, clearance)
