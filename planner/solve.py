@@ -22,10 +22,16 @@ def plan(
     Args:
         scenario: a validated scenario (see :func:`planner.load_scenario`).
         method: ``dca`` (penalty DC algorithm, default) or ``micp`` (mixed-integer baseline).
-        time_limit_s: wall-time limit [s]; DCA stops after the iteration that passes it, MICP
-            hands it to SCIP (default 300 s for MICP, none for DCA).
+        time_limit_s: wall-time limit [s], held in every phase (status ``time_limit``): DCA
+            stops its warm start, gives each subproblem the remaining time and starts no
+            lazy-pair check past it; MICP builds and solves within it (default 300 s for MICP,
+            none for DCA).
         progress: DCA only, called with each iteration's record.
         micp_levels: MICP only, polyhedral approximation level L (2 = the paper's cube).
+
+    Returns:
+        The plan. A solver failure is a plan with status ``solver_error`` and
+        ``solver_info["solver"]`` / ``["reason"]``, never an exception.
 
     Raises:
         OptionError: unknown method or invalid option value.
