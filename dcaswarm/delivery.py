@@ -221,6 +221,7 @@ def export_plan(
 
     Raises:
         ValidationGateError: ``validation.json`` did not pass for exactly these streams.
+        ValidationEngineError: the physics engine failed in mission mode (nothing written).
         MissionValidationFailed: the missions fail in mission mode: no mission file is written
             (the setpoint CSVs still are, if asked for: they rest on the stream validation).
     """
@@ -229,7 +230,12 @@ def export_plan(
     streams = validated_streams(plan, out_dir)
     missions = build_missions(plan, streams, options)
     routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
-    report = validate_missions(plan, streams, routes)
+    from dcaswarm.pipeline import engine_errors, engine_failure
+
+    try:
+        report = validate_missions(plan, streams, routes)
+    except engine_errors() as err:  # nothing written: the previous export stays as it was
+        raise engine_failure(out_dir / MISSION_VALIDATION_FILE, err) from err
     doc = report.to_dict()
     raw = _mission_validation_bytes(doc, out_dir)
     formats = frozenset(ExportFormat(f) for f in formats)

@@ -63,12 +63,13 @@ def plan_streams(result: PlanResult, rate_hz: float) -> tuple[SetpointStream, ..
 class ValidationEngineError(RuntimeError):
     """The physics engine failed during validation: not bad input, the job could not run.
 
-    ``OUT/validation.json`` then records ``passed: false``, ``status: engine_error`` and the
-    reason, so no stage downstream will send anything. The CLI reports it in one line with exit
-    code 1.
+    For the stream validation ``OUT/validation.json`` then records ``passed: false``,
+    ``status: engine_error`` and the reason, so no stage downstream will send anything; for the
+    mission-mode validation of ``export`` nothing is written. The CLI reports it in one line
+    with exit code 1.
 
     Attributes:
-        path: the ``validation.json`` written.
+        path: the validation record concerned.
         operation: the engine operation that failed (``connect``, ``step``…; ``pybullet`` when
             pybullet raised directly).
         reason: the engine's message.
@@ -78,11 +79,12 @@ class ValidationEngineError(RuntimeError):
         self.path = path
         self.operation = operation
         self.reason = reason
-        super().__init__(" ".join(f"physics engine failed during validation ({operation}: "
-                                  f"{reason}); recorded in {path}".split()))
+        super().__init__(" ".join(f"{path}: physics engine failed during validation "
+                                  f"({operation}: {reason})".split()))
 
 
-def _engine_errors() -> tuple[type[BaseException], ...]:
+def engine_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions that mean the physics engine itself failed."""
     try:
         import pybullet
     except ImportError:  # pragma: no cover (pybullet is a dependency)
@@ -90,11 +92,18 @@ def _engine_errors() -> tuple[type[BaseException], ...]:
     return (PhysicsBackendError, pybullet.error)
 
 
-def _record_engine_error(result: PlanResult, out_dir: Path, options: ValidateOptions,
-                         err: BaseException) -> ValidationEngineError:
+def engine_failure(path: Path, err: BaseException) -> ValidationEngineError:
+    """The :class:`ValidationEngineError` for an engine exception ``err`` about ``path``."""
     operation = getattr(err, "operation", "pybullet")
     reason = getattr(err, "reason", None) or str(err) or type(err).__name__
-    path = out_dir / VALIDATION_FILE
+    log.error("physics engine failed during validation: %s: %s", operation, reason)
+    return ValidationEngineError(path, operation, reason)
+
+
+def _record_engine_error(result: PlanResult, out_dir: Path, options: ValidateOptions,
+                         err: BaseException) -> ValidationEngineError:
+    failure = engine_failure(out_dir / VALIDATION_FILE, err)
+    operation, reason, path = failure.operation, failure.reason, failure.path
     write_json_atomic(path, {
         "format": VALIDATION_FORMAT,
         "passed": False,
@@ -107,8 +116,7 @@ def _record_engine_error(result: PlanResult, out_dir: Path, options: ValidateOpt
         "scenario_sha256": scenario_sha256(result.scenario),
         "plan_status": result.status.value,
     })
-    log.error("physics engine failed during validation: %s: %s", operation, reason)
-    return ValidationEngineError(path, operation, reason)
+    return failure
 
 
 def validate_plan(
@@ -123,8 +131,7 @@ def validate_plan(
         ReplayInputError: bad replay options (input errors stay input errors).
     """
     if not result.flyable:
-        raise UnflyablePlanError("status", f"{result.status.value} in {out_dir / 'plan.json'}: "
-                                 "not flyable; only a collision-free solved plan is validated")
+        raise UnflyablePlanError(str(out_dir / "plan.json"), result.status.value)
     streams = plan_streams(result, options.rate_hz)
     kwargs = {"mode": options.mode, "physics_hz": options.physics_hz, "gravity": options.gravity}
     try:
@@ -139,7 +146,7 @@ def validate_plan(
             )
         else:
             report = validate(result, streams, disturbances=options.disturbances, **kwargs)
-    except _engine_errors() as err:
+    except engine_errors() as err:
         raise _record_engine_error(result, out_dir, options, err) from err
     if options.figures:
         write_figures(report, out_dir)  # writes OUT/figures/

@@ -36,9 +36,18 @@ class UnflyablePlanError(_FieldError):
     not collision-free at its plan points), so it is not validated.
 
     Attributes:
+        path: the ``plan.json`` (or the output folder) the plan belongs to.
+        status: the plan's status.
         field: ``status``.
-        reason: the plan's status and why it cannot be validated.
+        reason: why it cannot be validated, without the field name.
     """
+
+    def __init__(self, path: str, status: str) -> None:
+        self.path = path
+        self.status = status
+        super().__init__("status", f"the plan is {status} and not flyable; only a "
+                                   "collision-free solved plan is validated")
+        SimError.__init__(self, f"{path}: status: {self.reason}")
 
 
 class SwarmConfigError(_FieldError):

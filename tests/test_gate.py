@@ -505,3 +505,31 @@ def test_validate_refuses_an_unflyable_plan(tmp_path, status):
         validate_plan(plan, tmp_path, ValidateOptions(figures=False))
     assert info.value.field == "status"
     assert not (tmp_path / "validation.json").exists()
+
+
+def test_engine_failure_in_mission_mode_writes_nothing(tmp_path, monkeypatch):
+    import dcaswarm.delivery as delivery
+
+    plan = lane_plan(2)
+    write_validated(tmp_path, plan)
+    before = snapshot(tmp_path)
+
+    def crash(*args, **kwargs):
+        raise PhysicsBackendError("connect", "no physics server (simulated)")
+
+    monkeypatch.setattr(delivery, "validate_missions", crash)
+    with pytest.raises(ValidationEngineError) as info:
+        delivery.export_plan(tmp_path)
+    assert info.value.operation == "connect"
+    assert str(info.value).startswith(str(tmp_path / "mission_validation.json"))
+    assert snapshot(tmp_path) == before
+
+
+def test_cli_validate_refuses_an_infeasible_plan(folder):
+    edit_json(folder / "plan.json", _infeasible)
+    before = snapshot(folder)
+    proc = dcaswarm("validate", str(folder), cwd=ROOT)
+    err = proc.stderr.strip()
+    assert proc.returncode == 2 and len(err.splitlines()) == 1, proc.stdout + err
+    assert "plan.json: status:" in err and "infeasible" in err
+    assert snapshot(folder) == before
