@@ -10,9 +10,10 @@ run in a *separate process* (so that they do not share the streamer's GIL):
     Minimal PX4-like pymavlink peers (:func:`serve_sinks`), all in one thread: HEARTBEAT
     (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, custom mode, armed flag) at 2 Hz; COMMAND_ACK for
     arm and DO_SET_MODE (OFFBOARD temporarily rejected until > 1 s of setpoints, like PX4);
-    LOCAL_POSITION_NED at 20 Hz (staggered over the vehicles) echoing the latest position /
-    velocity setpoint (a perfect follower). Vehicle ``i`` sends from an ephemeral port to
-    ``127.0.0.1:base + i``, where the streamer listens (``udpin``), as PX4 SITL does.
+    LOCAL_POSITION_NED at 20 Hz (staggered over the vehicles), standing at its lane start
+    until setpoints arrive, then echoing the latest position / velocity setpoint (a perfect
+    follower). Vehicle ``i`` (system id i + 1) sends from an ephemeral port to
+    ``127.0.0.1:base + i``, where the streamer listens (``udpin://127.0.0.1:P@SYSID``).
 ``--vehicles sim``
     The real :class:`sim.mavlink_swarm.SimSwarm` (pybullet + controller), split into swarms of
     at most 40 vehicles: with more, its port layout collides (vehicle ``i`` binds
@@ -157,7 +158,8 @@ def serve_sinks(n: int, base_port: int, telemetry_hz: float = SINK_TELEMETRY_HZ)
         mav = mavlink.MAVLink(_Out(sock, ("127.0.0.1", base_port + i)), srcSystem=i + 1,
                               srcComponent=1)
         mav.robust_parsing = True
-        sinks.append(_Sink(i + 1, sock, mav))
+        east = LANE_SPACING_M * i  # standing at its lane start (local NED, origin = plan's)
+        sinks.append(_Sink(i + 1, sock, mav, pos=(0.0, east, -ALTITUDE_M)))
         by_fd[sock.fileno()] = sinks[-1]
     poll = select.epoll()
     for fd in by_fd:
@@ -185,10 +187,11 @@ def serve_sinks(n: int, base_port: int, telemetry_hz: float = SINK_TELEMETRY_HZ)
                                      else mavlink.MAV_STATE_STANDBY)
             if now >= next_tel[i]:
                 next_tel[i] += tel_period * max(1, int((now - next_tel[i]) / tel_period) + 1)
-                if s.sp_last >= 0:  # position known once setpoints arrive (perfect follower)
-                    s.mav.local_position_ned_send(int((now - t0) * 1000) & 0xFFFFFFFF, *s.pos,
-                                                  *s.vel)
-                    s.telemetry += 1
+                # From the start (the streamer checks where each vehicle stands before arming);
+                # then the latest setpoint (a perfect follower).
+                s.mav.local_position_ned_send(int((now - t0) * 1000) & 0xFFFFFFFF, *s.pos,
+                                              *s.vel)
+                s.telemetry += 1
         wait = max(0.0, min(min(next_hb), min(next_tel)) - time.monotonic())
         for fd, _ev in poll.poll(wait):
             if fd == stdin_fd:
@@ -261,12 +264,14 @@ def run_case(n: int, rate_hz: float, base_port: int, vehicles: str,
     streams = make_streams(n, rate_hz)
     if vehicles == "sim":
         ports = [sim_endpoint(j, base_port) for j in range(n)]
+        sysids = [j % SIM_GROUP + 1 for j in range(n)]
         args = ["--serve-sim", str(n), str(base_port), str(rate_hz)]
     else:
         ports = [base_port + j for j in range(n)]
+        sysids = [j + 1 for j in range(n)]
         args = ["--serve-sinks", str(n), str(base_port), str(telemetry_hz)]
-    endpoints = {s.vehicle_id: f"udpin://127.0.0.1:{p}" for s, p in zip(streams, ports,
-                                                                        strict=True)}
+    endpoints = {s.vehicle_id: f"udpin://127.0.0.1:{p}@{sysid}"
+                 for s, p, sysid in zip(streams, ports, sysids, strict=True)}
     child = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), *args],
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
     try:
