@@ -19,7 +19,7 @@ from planner.errors import OptionError
 from planner.plan import write_json_atomic
 from planner.trajectory import DEFAULT_RATE_HZ, SetpointStream, SwarmTrajectory
 from sim.disturbances import Disturbances
-from sim.errors import PhysicsBackendError, UnflyablePlanError
+from sim.errors import PhysicsBackendError, UnflyablePlanError, ValidationEngineError
 from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode
 from sim.report import write_figures
 from sim.validate import (
@@ -58,29 +58,6 @@ class ValidateOptions:
 def plan_streams(result: PlanResult, rate_hz: float) -> tuple[SetpointStream, ...]:
     """The setpoint streams of a plan at ``rate_hz``: exactly what is validated and sent."""
     return SwarmTrajectory.from_plan(result).sample(rate_hz)
-
-
-class ValidationEngineError(RuntimeError):
-    """The physics engine failed during validation: not bad input, the job could not run.
-
-    For the stream validation ``OUT/validation.json`` then records ``passed: false``,
-    ``status: engine_error`` and the reason, so no stage downstream will send anything; for the
-    mission-mode validation of ``export`` nothing is written. The CLI reports it in one line
-    with exit code 1.
-
-    Attributes:
-        path: the validation record concerned.
-        operation: the engine operation that failed (``connect``, ``step``…; ``pybullet`` when
-            pybullet raised directly).
-        reason: the engine's message.
-    """
-
-    def __init__(self, path: Path, operation: str, reason: str) -> None:
-        self.path = path
-        self.operation = operation
-        self.reason = reason
-        super().__init__(" ".join(f"{path}: physics engine failed during validation "
-                                  f"({operation}: {reason})".split()))
 
 
 def engine_errors() -> tuple[type[BaseException], ...]:

@@ -7,6 +7,8 @@ their cause as attributes, never only in the message.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 class SimError(Exception):
     """Base class of every deliberate simulation error."""
@@ -75,3 +77,28 @@ class PhysicsBackendError(SimError):
         self.operation = operation
         self.reason = reason
         super().__init__(f"pybullet {operation} failed: {reason}")
+
+
+class ValidationEngineError(RuntimeError):
+    """The physics engine failed during validation: not bad input, the job could not run.
+
+    Deliberately *not* a :class:`SimError` (those mean bad input, exit code 2).
+
+    For the stream validation ``OUT/validation.json`` then records ``passed: false``,
+    ``status: engine_error`` and the reason, so no stage downstream will send anything; for the
+    mission-mode validation of ``export`` nothing is written. The CLI reports it in one line
+    with exit code 1.
+
+    Attributes:
+        path: the validation record concerned.
+        operation: the engine operation that failed (``connect``, ``step``…; ``pybullet`` when
+            pybullet raised directly).
+        reason: the engine's message.
+    """
+
+    def __init__(self, path: Path | str, operation: str, reason: str) -> None:
+        self.path = path
+        self.operation = operation
+        self.reason = reason
+        super().__init__(" ".join(f"{path}: physics engine failed during validation "
+                                  f"({operation}: {reason})".split()))
