@@ -7,6 +7,8 @@ a traceback:
 * a key given twice in one mapping (YAML and JSON alike; the last one would silently win);
 * nesting deeper than :data:`MAX_DEPTH` (no dcaswarm document needs more than a handful of
   levels; Python's parsers would otherwise recurse until ``RecursionError``);
+* more than :data:`MAX_NODES` values once YAML aliases are expanded (a "billion laughs"
+  document of a few hundred bytes would otherwise keep every later step busy for hours);
 * an integer with more digits than Python converts (``ValueError: Exceeds the limit``);
 * text that is not UTF-8, YAML or JSON.
 
@@ -30,7 +32,12 @@ from planner.errors import DocumentError
 MAX_DEPTH = 32
 #: Largest document read [bytes]; far above any real scenario, plan or report.
 MAX_BYTES = 512 * 1024 * 1024
+#: Most values (mappings, lists and scalars, aliases counted each time they are used) in one
+#: document. The largest plan.json within :mod:`planner.limits` (N·K = 20,000) has ~0.3 M;
+#: a "billion laughs" YAML (10⁹ values from 9 aliases) is refused after ~2.5 s here.
+MAX_NODES = 5_000_000
 _TOO_DEEP = f"not valid YAML/JSON (nested more than {MAX_DEPTH} levels deep)"
+_TOO_BIG = f"not valid YAML/JSON (more than {MAX_NODES:,} values, YAML aliases expanded)"
 
 
 class DocumentFormat(str, Enum):
@@ -84,10 +91,15 @@ def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 
 
 def _check_depth(doc: Any) -> None:
-    """Refuse nesting deeper than MAX_DEPTH (iteratively: no recursion on hostile input)."""
+    """Refuse nesting deeper than MAX_DEPTH or more than MAX_NODES values (iteratively: no
+    recursion on hostile input)."""
     stack: list[tuple[Any, int]] = [(doc, 1)]
+    nodes = 0
     while stack:
         node, depth = stack.pop()
+        nodes += 1
+        if nodes > MAX_NODES:
+            raise DocumentError("", _TOO_BIG)
         if isinstance(node, dict):
             children: Any = node.values()
         elif isinstance(node, list):

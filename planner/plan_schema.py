@@ -12,9 +12,10 @@ the trajectories on load; here they are only type-checked.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictBool, StrictStr
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StrictBool, StrictStr
 
 #: ``format`` of every plan file this reader accepts.
 PLAN_FORMAT = "dcaswarm-plan/1"
@@ -33,6 +34,22 @@ Entry = Annotated[
     Field(strict=True, allow_inf_nan=False, ge=-MAX_TRAJECTORY_VALUE, le=MAX_TRAJECTORY_VALUE),
 ]
 Row3 = tuple[Entry, Entry, Entry]
+
+
+def _plain_json(value: dict[str, Any]) -> dict[str, Any]:
+    """Refuse what could not be written back: non-finite floats, integers beyond ±2⁶³."""
+    stack: list[Any] = [value]
+    while stack:  # iterative: the reader already bounds the depth
+        node = stack.pop()
+        if isinstance(node, dict):
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+        elif isinstance(node, float) and not math.isfinite(node):
+            raise ValueError("holds a non-finite number")
+        elif isinstance(node, int) and not isinstance(node, bool) and abs(node) >= 2**63:
+            raise ValueError("holds an integer beyond ±2^63")
+    return value
 
 
 class _Record(BaseModel):
@@ -119,5 +136,5 @@ class PlanDoc(BaseModel):
     """Trajectories, in scenario order; empty when the solver found none."""
     history: list[HistoryDoc] = []
     """DCA iterations."""
-    solver_info: dict[str, Any] = {}
-    """Method-specific facts; a mapping of JSON values."""
+    solver_info: Annotated[dict[str, Any], AfterValidator(_plain_json)] = {}
+    """Method-specific facts; a mapping of JSON values (finite numbers only)."""

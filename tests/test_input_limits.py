@@ -269,6 +269,18 @@ def test_huge_numbers_and_deep_nesting_in_scenario_files(
     assert reason in message
 
 
+def test_yaml_alias_bomb_is_refused(tmp_path: Path) -> None:
+    lines = ["a0: &a0 [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 10)]
+    file = tmp_path / "laughs.yaml"
+    file.write_text("\n".join(lines) + "\n" + yaml.safe_dump(good()), encoding="utf-8")
+    t0 = time.perf_counter()
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(file)
+    assert time.perf_counter() - t0 < 30.0
+    assert "more than 5,000,000 values" in info.value.reason
+
+
 # -- item 20: duplicate keys -------------------------------------------------------------------
 
 _DUP_YAML = {
@@ -441,6 +453,10 @@ _PLAN_CASES: list[tuple[str, Any, str]] = [
     ("history-extra", lambda d: d["history"][0].update(colour=1), "history[0].colour: unknown"),
     ("history-list", lambda d: d.update(history={"a": 1}), "history: input should"),
     ("solver-info", lambda d: d.update(solver_info=[1, 2]), "solver_info: input should"),
+    ("solver-info-inf", lambda d: d["solver_info"].update(x=["@@1e999@@"]),
+     "solver_info: holds a non-finite number"),
+    ("solver-info-int", lambda d: d["solver_info"].update(x={"y": 2**64}),
+     "solver_info: holds an integer beyond"),
     ("vehicles-dict", lambda d: d.update(vehicles={"a": 1}), "vehicles: input should"),
     ("position-short", lambda d: d["vehicles"][0]["position_m"].__setitem__(3, [1.0, 2.0]),
      "vehicles[0].position_m[3]"),
