@@ -18,9 +18,9 @@ from rich.console import Console
 from rich.markup import escape
 
 from dcaswarm.errors import InputError, JobFailedError
-from mavlink_bridge.errors import BridgeError
+from mavlink_bridge.errors import BridgeError, ExportWriteError
 from planner.errors import PlannerError
-from sim.errors import SimError
+from sim.errors import SimError, ValidationEngineError
 
 # click's exceptions, from wherever this typer takes click (vendored in typer ≥ 0.26).
 _click_errors = sys.modules[typer.BadParameter.__module__]
@@ -32,7 +32,8 @@ NoArgsIsHelpError: type[Exception] = getattr(  # type: ignore[assignment]
 #: Library errors that mean "bad input": reported in one line with exit code 2.
 USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError, BridgeError, InputError)
 #: Errors of a job that ran and failed (its result is written): one line, exit code 1.
-JOB_ERRORS: tuple[type[Exception], ...] = (JobFailedError,)
+JOB_ERRORS: tuple[type[Exception], ...] = (JobFailedError, ValidationEngineError,
+                                            ExportWriteError)
 
 app = typer.Typer(
     add_completion=False,

@@ -81,6 +81,19 @@ class ExportError(BridgeError):
         super().__init__(_about(path, reason))
 
 
+class ExportWriteError(ExportError):
+    """The export could not be written (disk full, I/O error): not bad input, the job failed;
+    the previous export is unchanged.
+
+    Attributes:
+        errno: the operating system's error number.
+    """
+
+    def __init__(self, path: str, reason: str, errno: int | None) -> None:
+        self.errno = errno
+        super().__init__(path, reason)
+
+
 class ValidationGateError(BridgeError):
     """The send/export gate refused: no passed validation matches these setpoint streams.
 

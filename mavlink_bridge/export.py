@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from mavlink_bridge.errors import ExportError, MissingHomeError
+from mavlink_bridge.errors import ExportError, ExportWriteError, MissingHomeError
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_validated
 from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_plan_missions
@@ -165,8 +165,8 @@ def export_missions(
         raise ExportError(str(out), f"not written: a value is not a finite number ({err})"
                           ) from None
     except OSError as err:
-        raise ExportError(str(out), f"could not write the export ({err.strerror or err}); "
-                          "the previous export is unchanged") from None
+        raise ExportWriteError(str(out), f"could not write the export ({err.strerror or err}); "
+                               "the previous export is unchanged", err.errno) from None
     files = {rel: out / rel for rel in rels}
     manifest_path = out / MANIFEST_FILE
     return ExportResult(manifest_path, files, dict(missions))
