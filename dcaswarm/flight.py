@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from mavlink_bridge.endpoints import VehicleEndpoint
 from mavlink_bridge.flight_log import FlightReport
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
 from mavlink_bridge.missions import Autopilot, EndAction
@@ -95,7 +96,7 @@ def resolve_origins(plan: PlanResult, config: Mapping[str, Any] | None) -> dict[
 def fly_plan(
     plan: PlanResult,
     streams: tuple[SetpointStream, ...],
-    endpoints: Mapping[str, str],
+    endpoints: Mapping[str, str | VehicleEndpoint],
     out_dir: Path,
     *,
     autopilot: Autopilot = Autopilot.PX4,
@@ -111,6 +112,8 @@ def fly_plan(
     """Stream ``streams`` (validated; the gate re-checks) and write ``OUT/flight.json``.
 
     Args:
+        endpoints: per vehicle ``URL``, ``URL@SYSID`` or a :class:`VehicleEndpoint` (see
+            :func:`mavlink_bridge.endpoints.vehicle_endpoint`).
         simulate: start the embedded simulated swarm (laid out by :func:`sim_layout`) first and
             stop it afterwards; ``endpoints`` and ``origins`` should then come from the layout.
         base_port: first UDP port of the simulated vehicles.
@@ -121,22 +124,26 @@ def fly_plan(
     sc = plan.scenario
     opts = StreamOptions(separation_m=sc.separation_m, end=end)
     vorigins = resolve_origins(plan, origins)
+    # Where the plan origin is on Earth, when known: GLOBAL_POSITION_INT is then checked too.
+    home = None if sc.home is None else GeoPoint.from_home(sc.home)
     swarm = None
     if simulate:
         from sim.mavlink_swarm import SimSwarm
 
         layout = sim_layout(sc, base_port)
+        home = GeoPoint(*layout.home)
         swarm = SimSwarm(sc.n_vehicles, base_port=base_port, signing_key=signing_key,
                          **{**layout.swarm_kwargs(), **(sim_options or {})})
         swarm.start()
     try:
         if monitor_factory is None:
             return stream_swarm(streams, endpoints, autopilot, rate_hz=rate_hz, origins=vorigins,
-                                options=opts, signing_key=signing_key, out_dir=out_dir)
+                                options=opts, signing_key=signing_key, out_dir=out_dir,
+                                home=home)
         with monitor_factory(sc.separation_m) as monitor:
             return stream_swarm(streams, endpoints, autopilot, rate_hz=rate_hz,
                                 origins=vorigins, options=opts, monitor=monitor,
-                                signing_key=signing_key, out_dir=out_dir)
+                                signing_key=signing_key, out_dir=out_dir, home=home)
     finally:
         if swarm is not None:
             swarm.stop()

@@ -14,7 +14,11 @@ ENU frame, must be
 * on the ground below it: horizontally within ``tolerance`` and not above the start by more
   than ``tolerance``,
 
-and not within ``tolerance`` (3-D) of another vehicle's start. The default tolerance is
+and not within ``tolerance`` (3-D) of another vehicle's start. With the plan origin's WGS-84
+position (``home``) the same rule is applied to its GLOBAL_POSITION_INT, which does not depend
+on the configured origins: it catches vehicles whose labels (ids, ports *and* origins) were
+swapped together, which the local position alone cannot (each reports about 0 in its own frame).
+Without LOCAL_POSITION_NED the global check alone decides. The default tolerance is
 0.4·d: starts are at least d apart, so a position within less than d/2 of a start matches only
 that start; the column rule can only confuse vehicles stacked straight above each other, and
 the third condition rejects a vehicle standing at the other one's start.
@@ -35,11 +39,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.endpoints import VehicleEndpoint, check_distinct, vehicle_endpoint
 from mavlink_bridge.errors import (
+    IdentityTimeoutError,
     OutputNotWritableError,
     StreamError,
+    VehicleNotFoundError,
     WrongStartPositionError,
 )
 from mavlink_bridge.flight_log import FLIGHT_FILE
+from mavlink_bridge.frames import from_local_ned
 from mavlink_bridge.missions import EndAction
 from planner.trajectory import SetpointStream
 
@@ -225,6 +232,50 @@ def check_identity(
         "system_id": int(system_id),
         "position_enu_m": seen.tolist(),
         "distance_to_start_m": float(np.linalg.norm(seen - starts_enu_m[vehicle_id])),
+        "horizontal_distance_m": float(np.linalg.norm(seen[:2] - starts_enu_m[vehicle_id][:2])),
         "rule": rule,
         "tolerance_m": float(tolerance_m),
     }
+
+
+def identify(sw: Any, links: Sequence[Any], o: StreamOptions) -> None:
+    """Discovery, then identity (see the module docstring), on the streamer's scheduler ``sw``
+    (``mavlink_bridge.stream._Swarm``) and links. The expected system id is checked on each
+    link's first autopilot HEARTBEAT (``_Swarm._discover``); here the positions.
+
+    Raises:
+        VehicleNotFoundError / IdentityTimeoutError / WrongStartPositionError.
+    """
+    deadline = sw.now() + o.discovery_timeout_s
+
+    def found() -> bool:
+        missing = [ln for ln in links if ln.target is None]
+        if missing and sw.now() > deadline:
+            ln = missing[0]
+            raise VehicleNotFoundError(ln.vid, ln.log.endpoint, o.discovery_timeout_s)
+        return not missing
+
+    sw.run(found, safety=False)
+    sw.phase = "identify"
+    deadline = sw.now() + o.identity_timeout_s
+    geo = sw.home is not None
+
+    def positioned() -> bool:
+        missing = [
+            ln for ln in links if (ln.tel_pos is None and not geo) or (geo and ln.geo_enu is None)
+        ]
+        if missing and sw.now() > deadline:
+            ln = missing[0]
+            raise IdentityTimeoutError(ln.vid, ln.endpoint.url, o.identity_timeout_s)
+        return not missing
+
+    sw.run(positioned, safety=False)
+    starts = {ln.vid: ln.start_enu for ln in links}
+    for ln in links:
+        url, sysid = ln.endpoint.url, ln.target[0]
+        if ln.tel_pos is not None:
+            seen = from_local_ned(ln.tel_pos, ln.origin)
+            ln.log.identity = check_identity(ln.vid, url, sysid, seen, starts, o.identity_tol_m)
+        if geo:
+            record = check_identity(ln.vid, url, sysid, ln.geo_enu, starts, o.identity_tol_m)
+            ln.log.identity = {**(ln.log.identity or record), "global": record}

@@ -52,13 +52,7 @@ from mavlink_bridge import preflight
 from mavlink_bridge import px4_modes as modes
 from mavlink_bridge.datagram_filter import LinkReceiver
 from mavlink_bridge.endpoints import VehicleEndpoint, open_connection, pymavlink_url
-from mavlink_bridge.errors import (
-    IdentityTimeoutError,
-    StartHoldTimeoutError,
-    StreamError,
-    VehicleNotFoundError,
-    WrongSystemIdError,
-)
+from mavlink_bridge.errors import StartHoldTimeoutError, StreamError, WrongSystemIdError
 from mavlink_bridge.flight_log import (
     AbortReason,
     FlightReport,
@@ -67,7 +61,14 @@ from mavlink_bridge.flight_log import (
     update_separation,
     write_flight_json,
 )
-from mavlink_bridge.frames import VehicleOrigin, enu_to_ned, from_local_ned, to_local_ned
+from mavlink_bridge.frames import (
+    GeoPoint,
+    VehicleOrigin,
+    enu_to_ned,
+    from_local_ned,
+    geodetic_to_enu,
+    to_local_ned,
+)
 from mavlink_bridge.gate import require_validated
 from mavlink_bridge.missions import Autopilot, EndAction
 from mavlink_bridge.preflight import StreamOptions
@@ -111,6 +112,8 @@ class _Link:
         self.rx: LinkReceiver | None = None
         self.target: tuple[int, int] | None = None
         self.tel_pos: np.ndarray | None = None
+        self.geo_enu: np.ndarray | None = None
+        """Latest GLOBAL_POSITION_INT in the common ENU frame (with a geodetic home) [m]."""
         self.tel_speed, self.tel_t = math.inf, -math.inf
         self.last_rx_t = -math.inf
         """Stream-clock time of the last message of any kind from the target [s]."""
@@ -120,7 +123,8 @@ class _Link:
 class _Swarm:
     def __init__(self, links: list[_Link], autopilot: Autopilot, rate_hz: float,
                  opts: StreamOptions, monitor: Monitor | None, report: FlightReport,
-                 stop: StopSignals | None = None) -> None:
+                 stop: StopSignals | None = None, home: GeoPoint | None = None) -> None:
+        self.home = home
         self.links, self.ap, self.rate, self.opts, self.stop = links, autopilot, rate_hz, opts, stop
         self.monitor, self.report = monitor, report
         self.ids = [ln.vid for ln in links]
@@ -227,6 +231,8 @@ class _Swarm:
             ln.tel_t = t
             if self.phase == "stream":
                 self._check_tracking(ln, t)
+        elif kind == "GLOBAL_POSITION_INT" and self.home is not None:
+            ln.geo_enu = geodetic_to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, self.home)
         elif kind == "COMMAND_ACK":
             ln.queue.on_ack(msg.command, msg.result, t)
 
@@ -316,13 +322,16 @@ def stream_swarm(
     monitor: Monitor | None = None,
     signing_key: bytes | None = None,
     out_dir: str | Path | None = None,
+    home: GeoPoint | None = None,
 ) -> FlightReport:
     """Fly ``streams`` on the vehicles at ``endpoints`` (see the module docstring).
 
     ``endpoints``: per vehicle a URL, ``URL@SYSID`` or :class:`VehicleEndpoint` (without a
-    system id the PX4 SITL layout must apply). Returns the :class:`FlightReport` (also
-    ``out_dir/flight.json``); an abort or a stop signal (SIGINT, SIGTERM, SIGHUP) returns it
-    with ``aborted`` and ``abort_reason`` set, once every commanded vehicle confirmed its hold.
+    system id the PX4 SITL layout must apply). ``home``: the plan origin's WGS-84 position, to
+    check GLOBAL_POSITION_INT against the plan start too (:mod:`~mavlink_bridge.preflight`).
+    Returns the :class:`FlightReport` (also ``out_dir/flight.json``); an abort or a stop signal
+    (SIGINT, SIGTERM, SIGHUP) returns it with ``aborted`` and ``abort_reason`` set, once every
+    commanded vehicle confirmed its hold.
 
     Raises:
         ValidationGateError / OutputNotWritableError / EndpointError: refused before any
@@ -353,7 +362,7 @@ def stream_swarm(
                           vehicles={ln.vid: ln.log for ln in links}, end_action=options.end.value,
                           identity_tolerance_m=options.identity_tol_m)
     with StopSignals() as stop:
-        sw, failure = _run(links, report, autopilot, options, monitor, signing_key, stop)
+        sw, failure = _run(links, report, autopilot, options, monitor, signing_key, stop, home)
         report.signals_received = list(stop.received)
         _finish_report(report, links, sw, out_dir)
     if failure is not None:
@@ -362,8 +371,8 @@ def stream_swarm(
 
 
 def _run(links: list[_Link], report: FlightReport, autopilot: Autopilot, o: StreamOptions,
-         monitor: Monitor | None, signing_key: bytes | None,
-         stop: StopSignals) -> tuple[_Swarm | None, StreamError | None]:
+         monitor: Monitor | None, signing_key: bytes | None, stop: StopSignals,
+         home: GeoPoint | None) -> tuple[_Swarm | None, StreamError | None]:
     """Connect and fly; on any stop, hold every commanded vehicle. Returns the swarm and the
     StreamError to raise once the report is written (None: completed or aborted)."""
     hold = modes.hold_mode(autopilot, o.ardupilot_brake_on_abort)
@@ -372,7 +381,7 @@ def _run(links: list[_Link], report: FlightReport, autopilot: Autopilot, o: Stre
         for ln in links:
             ln.conn = open_connection(ln.vid, ln.endpoint.url, o.source_component, signing_key)
             ln.rx = LinkReceiver(ln.conn, require_signed=signing_key is not None)
-        sw = _Swarm(links, autopilot, report.rate_hz, o, monitor, report, stop)
+        sw = _Swarm(links, autopilot, report.rate_hz, o, monitor, report, stop, home)
         _fly(sw, links, autopilot, o)
         report.completed = True
         stop.begin_hold()
@@ -413,39 +422,8 @@ def _reason(exc: BaseException, sw: _Swarm | None) -> AbortReason:
     return AbortReason(vid, type(exc).__name__, t, str(exc))
 
 
-def _identify(sw: _Swarm, links: list[_Link], o: StreamOptions) -> None:
-    """Discovery (expected system ids, checked in ``_discover``), then every vehicle's first
-    position checked against its plan start; nothing that moves a vehicle is sent before."""
-    deadline = sw.now() + o.discovery_timeout_s
-
-    def found() -> bool:
-        missing = [ln for ln in links if ln.target is None]
-        if missing and sw.now() > deadline:
-            raise VehicleNotFoundError(missing[0].vid, missing[0].log.endpoint,
-                                       o.discovery_timeout_s)
-        return not missing
-
-    sw.run(found, safety=False)
-    sw.phase = "identify"
-    deadline = sw.now() + o.identity_timeout_s
-
-    def positioned() -> bool:
-        missing = [ln for ln in links if ln.tel_pos is None]
-        if missing and sw.now() > deadline:
-            raise IdentityTimeoutError(missing[0].vid, missing[0].endpoint.url,
-                                       o.identity_timeout_s)
-        return not missing
-
-    sw.run(positioned, safety=False)
-    starts = {ln.vid: ln.start_enu for ln in links}
-    for ln in links:
-        ln.log.identity = preflight.check_identity(
-            ln.vid, ln.endpoint.url, ln.target[0], from_local_ned(ln.tel_pos, ln.origin),
-            starts, o.identity_tol_m)
-
-
 def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions) -> None:
-    _identify(sw, links, o)
+    preflight.identify(sw, links, o)  # nothing that moves a vehicle is sent before it passes
     sw.phase, sw.tick_origin, sw.n = "start", time.monotonic(), 0
     sw.sender = lambda ln: (ln.pos[0], np.zeros(3), np.zeros(3))
     t_cmd = sw.now() + o.start_stream_s

@@ -18,7 +18,7 @@ from test_pipeline import dcaswarm
 from dcaswarm.delivery import validated_streams
 from dcaswarm.flight import fly_plan, sim_layout
 from dcaswarm.pipeline import ValidateOptions, validate_plan
-from mavlink_bridge.errors import BridgeError
+from mavlink_bridge.errors import BridgeError, WrongStartPositionError, WrongSystemIdError
 from planner import PlanResult, load_scenario, plan
 from sim.faults import Faults, VehicleFaults
 
@@ -28,7 +28,8 @@ BASE_PORT = 18540
 #: Each concurrent flight's first port: its clients use ``port + i``, its simulated vehicles
 #: ``port + 40 + i`` (``sim.mavlink_swarm.source_offset``), so blocks 50 apart never overlap.
 PORTS = {name: BASE_PORT + 50 * k
-         for k, name in enumerate(("paper5", "cli", "killed", "lossy", "missing", "signing"))}
+         for k, name in enumerate(("paper5", "cli", "killed", "lossy", "missing", "signing",
+                                   "swapped"))}
 #: When the fault test's vehicle 2 dies [s of simulated time] (see :func:`flights`).
 KILL_AT_S = 19.0
 
@@ -84,6 +85,31 @@ def _missing_vehicle(out: Path, port: int) -> BaseException | None:
     return None
 
 
+def _swapped(out: Path, port: int) -> dict[str, Any]:
+    """uav1 and uav2 swapped on a running simulated swarm: their ports only (each link then
+    answers with the other's system id), then their whole endpoints (ids agree with the ports,
+    but each vehicle stands below the other's start). Both must be refused before arming."""
+    from sim.mavlink_swarm import SimSwarm
+
+    result = PlanResult.load(out)
+    streams = validated_streams(result, out)
+    layout = sim_layout(result.scenario, port)
+    eps = layout.endpoints
+    ports_swapped = {**eps, "uav1": f"udpin://127.0.0.1:{port + 1}@1",
+                     "uav2": f"udpin://127.0.0.1:{port}@2"}
+    labels_swapped = {**eps, "uav1": eps["uav2"], "uav2": eps["uav1"]}
+    got: dict[str, Any] = {}
+    with SimSwarm(result.scenario.n_vehicles, base_port=port, **layout.swarm_kwargs()) as swarm:
+        for name, endpoints in (("ports", ports_swapped), ("labels", labels_swapped)):
+            try:
+                fly_plan(result, streams, endpoints, out, origins=layout.origins)
+                got[name] = None
+            except BridgeError as err:
+                got[name] = err
+        got["stats"] = swarm.stats()
+    return got
+
+
 def _unsigned_then_signed(out: Path, port: int) -> dict[str, Any]:
     """A signing swarm flown first without the key (refused), then with it."""
     key = os.urandom(32)
@@ -111,7 +137,7 @@ def outs(paper5: Path, demo: Path, tmp_path_factory) -> dict[str, Path]:
     """Each flight's output folder: paper5's own, the CLI's new one, or a copy of demo's."""
     tmp = tmp_path_factory.mktemp("flights")
     copies = {name: Path(shutil.copytree(demo, tmp / name))
-              for name in ("killed", "lossy", "missing", "signing")}
+              for name in ("killed", "lossy", "missing", "signing", "swapped")}
     return {"paper5": paper5, "cli": tmp / "cli" / "demo", **copies}
 
 
@@ -143,6 +169,7 @@ def flights(outs: dict[str, Path]) -> Concurrent:
         "lossy": lambda: fly(outs["lossy"], PORTS["lossy"], sim_options={"faults": lossy_faults}),
         "killed": lambda: fly(outs["killed"], PORTS["killed"], sim_options={"faults": killed}),
         "missing": lambda: _missing_vehicle(outs["missing"], PORTS["missing"]),
+        "swapped": lambda: _swapped(outs["swapped"], PORTS["swapped"]),
     }, at_most=3)
 
 
@@ -163,6 +190,10 @@ def test_paper5_flies_end_to_end(flights, outs) -> None:
         assert "MAV_CMD_COMPONENT_ARM_DISARM(arm)" in accepted, v.commands
         assert "MAV_CMD_DO_SET_MODE(OFFBOARD)" in accepted, v.commands
     assert doc["send_jitter_ms"]["p50"] is not None
+    for vid, v in doc["vehicles"].items():  # each the expected system, found at its start
+        assert v["system_id"] == v["expected_system_id"] == int(vid.removeprefix("uav")), vid
+        assert v["identity"]["rule"] in ("at start", "below start"), v["identity"]
+        assert v["identity"]["horizontal_distance_m"] <= v["identity"]["tolerance_m"]
 
 
 def test_cli_fly_demo_on_simulated_vehicles(flights, outs) -> None:
@@ -216,3 +247,15 @@ def test_signing_unsigned_ignored_signed_flies(flights) -> None:
     assert report.completed and not report.aborted
     end = np.array([v.final_error_to_goal_m for v in report.vehicles.values()])
     assert np.all(end < 0.5)
+
+
+def test_swapped_vehicles_refused_before_arming(flights) -> None:
+    got = flights["swapped"]
+    ports, labels = got["ports"], got["labels"]
+    assert isinstance(ports, WrongSystemIdError), ports
+    assert {ports.expected_system_id, ports.seen_system_id} == {1, 2}
+    assert isinstance(labels, WrongStartPositionError), labels
+    assert labels.vehicle_id in ("uav1", "uav2") and labels.distance_m > labels.tolerance_m
+    assert "from its plan start" in str(labels)
+    assert not any(s["armed"] for s in got["stats"])
+    assert all(s["setpoints_received"] == 0 and s["commands"] == 0 for s in got["stats"])
