@@ -52,7 +52,12 @@ from mavlink_bridge import preflight
 from mavlink_bridge import px4_modes as modes
 from mavlink_bridge.datagram_filter import LinkReceiver
 from mavlink_bridge.endpoints import VehicleEndpoint, open_connection, pymavlink_url
-from mavlink_bridge.errors import StartHoldTimeoutError, StreamError, WrongSystemIdError
+from mavlink_bridge.errors import (
+    BridgeError,
+    StartHoldTimeoutError,
+    StreamError,
+    WrongSystemIdError,
+)
 from mavlink_bridge.flight_log import (
     AbortReason,
     FlightReport,
@@ -372,9 +377,9 @@ def stream_swarm(
 
 def _run(links: list[_Link], report: FlightReport, autopilot: Autopilot, o: StreamOptions,
          monitor: Monitor | None, signing_key: bytes | None, stop: StopSignals,
-         home: GeoPoint | None) -> tuple[_Swarm | None, StreamError | None]:
-    """Connect and fly; on any stop, hold every commanded vehicle. Returns the swarm and the
-    StreamError to raise once the report is written (None: completed or aborted)."""
+         home: GeoPoint | None) -> tuple[_Swarm | None, Exception | None]:
+    """Connect and fly; on any stop or error, hold every commanded vehicle. Returns the swarm
+    and the error to raise once the report is written (None: completed or aborted)."""
     hold = modes.hold_mode(autopilot, o.ardupilot_brake_on_abort)
     sw: _Swarm | None = None
     try:
@@ -388,21 +393,22 @@ def _run(links: list[_Link], report: FlightReport, autopilot: Autopilot, o: Stre
         sw.phase = "end"
         end = modes.land_mode(autopilot) if o.end is EndAction.LAND else hold
         sw.command_all(end, strict=False, safety=False)
-    except (_Abort, KeyboardInterrupt, StopRequested, StreamError) as exc:
+    except (KeyboardInterrupt, Exception) as exc:  # any error too: hold whatever happened
         stop.begin_hold()  # from here on, further signals are recorded and ignored
         reason = _reason(exc, sw)
         report.aborted, report.abort_reason = True, reason
         # A refusal is reported once, by the caller; an in-flight stop is logged here.
-        level = logging.INFO if isinstance(exc, StreamError) else logging.ERROR
+        level = logging.INFO if isinstance(exc, BridgeError) else logging.ERROR
         log.log(level, "abort: %s %s at t=%.2f s (%s)", reason.vehicle, reason.reason,
                 reason.t_s, reason.detail)
         if sw is not None and sw.commanded:
             sw.sender, sw.phase = None, "abort"
             try:
                 sw.command_all(hold, strict=False, safety=False)
-            except KeyboardInterrupt:  # only without our handlers (not the main thread)
-                log.error("interrupted again while commanding hold")
-        return sw, exc if isinstance(exc, StreamError) else None
+            except (KeyboardInterrupt, Exception):  # KeyboardInterrupt: not the main thread
+                log.exception("interrupted again while commanding hold")
+        stopped = isinstance(exc, _Abort | StopRequested | KeyboardInterrupt)
+        return sw, None if stopped else exc
     finally:
         for ln in links:
             if ln.conn is not None:

@@ -511,3 +511,28 @@ def test_receiver_keeps_signing_verified():
         assert (c.not_mavlink, c.unsigned, c.accepted) == (1, 1, 2)  # wrong key: parsed, refused
     finally:
         conn.close()
+
+
+def test_unexpected_error_mid_flight_still_holds_and_reports(tmp_path, monkeypatch):
+    """A bug (here: the tracking check raising) must not leave vehicles flying unheld."""
+    port = PORT + 24
+    out = tmp_path / "out"
+    write_validation(out, make_streams(2))
+
+    def broken(self, ln, t):
+        raise RuntimeError("bug in the tracking check")
+
+    monkeypatch.setattr(stream_mod._Swarm, "_check_tracking", broken)
+    fakes = (FakeVehicle(port, 1), FakeVehicle(port + 1, 2, position_ned=below_start(1)))
+    with fleet(*fakes), pytest.raises(RuntimeError, match="bug in the tracking check"):
+        stream_swarm(
+            make_streams(2),
+            two_endpoints(port),
+            options=StreamOptions(separation_m=1.0),
+            out_dir=out,
+        )
+    doc = json.loads((out / "flight.json").read_text())
+    assert doc["aborted"] is True and doc["abort_reason"]["reason"] == "RuntimeError"
+    for fake, v in zip(fakes, doc["vehicles"].values(), strict=True):
+        assert fake.mode == (4, 3)
+        assert any(c["command"] == HOLD and c["result"] == "ACCEPTED" for c in v["commands"])
