@@ -34,9 +34,9 @@ import numpy as np
 
 from planner.cuts import CutSet, Linearisation, straight_line_state
 from planner.dynamics import objective_terms
-from planner.errors import SolverError
+from planner.errors import SolverError, SubproblemTooLargeError
 from planner.lazy import CUT_MARGIN_FRACTION, KEEP_MARGIN_FRACTION, PairScreen, Screened, merge
-from planner.limits import Deadline
+from planner.limits import MAX_CUT_ROWS, Deadline
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import (
     CutPolicy,
@@ -173,7 +173,9 @@ class _AllPairs:
     """Every pair-step in every subproblem (the paper; required for ``accumulate``)."""
 
     def __init__(self, scenario: Scenario, intersample: bool) -> None:
-        self.cuts = CutSet(scenario, intersample=intersample)
+        rows = CutSet.full_rows(scenario, intersample)
+        _check_rows(scenario, len(rows))  # one block; accumulate stacks one per iteration
+        self.cuts = CutSet(scenario, intersample=intersample, rows=rows)
         self.sub = make_subproblem(scenario, self.cuts)
         self.accumulate = scenario.planner.cuts is CutPolicy.ACCUMULATE
         self.lins: list[Linearisation] = []
@@ -237,6 +239,7 @@ class _ScreenedPairs:
         for _ in range(self.MAX_ROUNDS):
             if deadline.expired():
                 return _TIMED_OUT, len(chosen.rows)
+            _check_rows(self.scenario, len(chosen.rows))
             cuts, sub = self._subproblem(chosen)
             lin = cuts.linearise(*hat, sigma=chosen.sigma_s)
             sol = sub.solve([lin], tau, deadline.solver_limit_s())
@@ -255,6 +258,12 @@ class _ScreenedPairs:
         self.max_active = max(self.max_active, len(chosen.rows))
         self.max_pair_steps = max(self.max_pair_steps, self.screen.hold(chosen.rows))
         return sol, len(chosen.rows)
+
+
+def _check_rows(scenario: Scenario, rows: int) -> None:
+    """Refuse a subproblem above :data:`planner.limits.MAX_CUT_ROWS` before building it."""
+    if rows > MAX_CUT_ROWS:
+        raise SubproblemTooLargeError(solver_name(scenario), rows, MAX_CUT_ROWS)
 
 
 def _keep_fraction(intersample: bool) -> float:
@@ -482,7 +491,7 @@ def _solve_subproblem(
             run.penalty_resolves += 1  # τ' was below a multiplier: solve P_τ itself
             sol, n_cuts = manager.solve(hat, tau, deadline)
     except SolverError as err:
-        raise SolverError(err.solver, err.status, m + 1) from err
+        raise err.at_iteration(m + 1) from err
     return sol, n_cuts
 
 

@@ -102,5 +102,39 @@ class SolverError(PlannerError):
         self.solver = solver
         self.status = status
         self.iteration = iteration
-        where = f" in iteration {iteration}" if iteration is not None else ""
-        super().__init__(f"{solver} returned {status}{where}")
+        super().__init__(self._line())
+
+    def _where(self) -> str:
+        return f" in iteration {self.iteration}" if self.iteration is not None else ""
+
+    def _line(self) -> str:
+        return f"{self.solver} returned {self.status}{self._where()}"
+
+    def at_iteration(self, iteration: int) -> SolverError:
+        """The same error (same class and attributes), naming the DCA iteration."""
+        again = type(self).__new__(type(self))
+        again.__dict__.update(self.__dict__)
+        again.iteration = iteration
+        Exception.__init__(again, again._line())
+        return again
+
+
+class SubproblemTooLargeError(SolverError):
+    """A DCA subproblem needs more collision cut rows than :mod:`planner.limits` allows.
+
+    Attributes:
+        rows: the cut rows it would have.
+        limit: :data:`planner.limits.MAX_CUT_ROWS`.
+    """
+
+    def __init__(self, solver: str, rows: int, limit: int, iteration: int | None = None) -> None:
+        self.rows = rows
+        self.limit = limit
+        super().__init__(solver, "too many cut rows", iteration)
+
+    def _line(self) -> str:
+        return (
+            f"a subproblem{self._where()} needs {self.rows:,} collision cut rows, above the "
+            f"limit {self.limit:,} (planner.limits.MAX_CUT_ROWS): the swarm is too dense to "
+            f"plan on this machine"
+        )

@@ -33,12 +33,20 @@ if TYPE_CHECKING:
 MAX_VEHICLES = 200
 #: Most plan points K per vehicle (the benchmarks use 30–40; 1000 steps of 1 s is 16 minutes).
 MAX_STEPS = 1_000
-#: Most plan points over the swarm, N·K (each is 11 solver variables and 3 cones); the 100-UAV
-#: benchmark has 4,000.
-MAX_PLAN_POINTS = 20_000
-#: Most pair-steps N(N−1)/2·K, the rows the collision screen examines every iteration
-#: (the 100-UAV, K = 40 benchmark has 198,000; each costs ~100 bytes per screen pass).
-MAX_PAIR_STEPS = 1_000_000
+#: Most plan points over the swarm, N·K (each is 11 solver variables and 3 cones): twice the
+#: largest benchmark (100 UAVs × K = 40 = 4,000, which takes 76–300 s to plan). Measured at
+#: 100 UAVs × K = 200 (20,000): the first subproblem took 10 s, and the second, with the
+#: 192,729 cut rows the lazy check found, 60 s and 3.6 GiB for one interior-point iteration.
+MAX_PLAN_POINTS = 8_000
+#: Most pair-steps N(N−1)/2·K, the rows the collision screen examines every iteration: twice
+#: the largest benchmark (198,000 at 100 UAVs, K = 40).
+MAX_PAIR_STEPS = 400_000
+#: Most collision cut rows in one DCA subproblem (the lazy screen's rows plus those its check
+#: adds); a plan that needs more ends with status ``solver_error``. About 5× the largest
+#: benchmark subproblem (19,000 rows, the 100-UAV continuous-safe swap, ~79 s per iteration).
+#: Measured per interior-point iteration: 54,110 rows (40 UAVs, all pairs) 0.6 s, 0.4 GiB;
+#: 108,229 rows (57 UAVs) 3.3 s, 0.8 GiB; 192,729 dense rows (100 UAVs) 60 s, 3.6 GiB.
+MAX_CUT_ROWS = 100_000
 #: Longest plan, (K − 1)·ΔT [s]: an hour, above any multirotor's endurance.
 MAX_DURATION_S = 3_600.0
 #: Shortest plan step ΔT [s] (the force gains ΔT²/2m must stay far from underflow).

@@ -164,6 +164,7 @@ def test_status_map_is_explicit() -> None:
     assert STATUS_MAP["AlmostSolved"] is SubproblemStatus.INACCURATE
     assert STATUS_MAP["PrimalInfeasible"] is SubproblemStatus.INFEASIBLE
     assert STATUS_MAP["AlmostPrimalInfeasible"] is SubproblemStatus.INFEASIBLE
+    assert STATUS_MAP["MaxTime"] is SubproblemStatus.TIME_LIMIT  # only with the plan's limit
     assert "MaxIterations" not in STATUS_MAP and "NumericalError" not in STATUS_MAP
 
 

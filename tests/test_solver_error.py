@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from planner import PlanResult, PlanStatus, load_scenario, plan
+from planner import PlanResult, PlanStatus, dca, load_scenario, plan
 from planner import micp as micp_module
 from planner.backend_clarabel import LatestClarabelSubproblem
 from planner.errors import SolverError
 from planner.plan import Method
-from planner.scenario import Backend, Scenario
+from planner.scenario import Backend, CutPolicy, Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 DEMO = ROOT / "missions" / "demo_3.yaml"
@@ -100,6 +100,17 @@ def test_cvxpy_backend_is_named_as_such(monkeypatch: pytest.MonkeyPatch) -> None
     monkeypatch.setattr(cp.Problem, "solve", broken)
     result = plan(_demo(Backend.CVXPY))
     _assert_solver_error(result, "cvxpy/CLARABEL", "cvxpy/CLARABEL returned Solver 'CLARABEL'")
+
+
+@pytest.mark.parametrize("cuts", [CutPolicy.LATEST, CutPolicy.ACCUMULATE])
+def test_too_many_cut_rows_is_a_solver_error(monkeypatch: pytest.MonkeyPatch,
+                                             cuts: CutPolicy) -> None:
+    monkeypatch.setattr(dca, "MAX_CUT_ROWS", 5)
+    sc = _demo()
+    result = plan(sc.model_copy(update={"planner": sc.planner.model_copy(update={"cuts": cuts})}))
+    _assert_solver_error(result, "CLARABEL", "collision cut rows, above the limit 5",
+                         "planner.limits.MAX_CUT_ROWS")
+    assert result.iterations == 0
 
 
 def test_bugs_are_not_hidden(monkeypatch: pytest.MonkeyPatch) -> None:
