@@ -24,6 +24,7 @@ import numpy as np
 import pymap3d
 
 from mavlink_bridge.errors import OriginConfigError
+from planner import limits
 from planner.scenario import Scenario
 
 #: WGS-84, named explicitly so no pymap3d default can change it.
@@ -182,12 +183,11 @@ def vehicle_home(origin: VehicleOrigin, home: GeoPoint) -> GeoPoint:
 
 # -- delivery config ----------------------------------------------------------------------------
 _GEO_KEYS = ("lat_deg", "lon_deg", "alt_m")
-#: Largest |component| of an ``enu_offset_m`` origin [m]: 100 km, far beyond any field a swarm
-#: flies; a larger one is a typo (and 1e300 overflows the geodetic conversion).
-MAX_ORIGIN_OFFSET_M = 1.0e5
-#: Geodetic origin altitude range [m AMSL]: the Dead Sea shore to above the highest airfields.
-ORIGIN_ALT_RANGE_M = (-500.0, 10_000.0)
-_GEO_RANGE = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0), "alt_m": ORIGIN_ALT_RANGE_M}
+#: Largest |component| of an ``enu_offset_m`` origin [m], as for every scenario coordinate; a
+#: larger one is a typo (and 1e300 overflows the geodetic conversion).
+MAX_ORIGIN_OFFSET_M = limits.MAX_COORDINATE_M
+_GEO_RANGE = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0),
+              "alt_m": (limits.MIN_HOME_ALT_M, limits.MAX_HOME_ALT_M)}
 
 
 def _finite_number(value: Any, field: str) -> float:
