@@ -108,6 +108,7 @@ def fly_plan(
     base_port: int = SIM_BASE_PORT,
     sim_options: Mapping[str, Any] | None = None,
     monitor_factory: Callable[[float], Any] | None = None,
+    identity_tolerance_m: float | None = None,
 ) -> FlightReport:
     """Stream ``streams`` (validated; the gate re-checks) and write ``OUT/flight.json``.
 
@@ -120,9 +121,12 @@ def fly_plan(
         sim_options: extra :class:`sim.mavlink_swarm.SimSwarm` arguments (faults, speed_factor).
         monitor_factory: called with d, returns a context manager that is also the monitor
             callback (the CLI's live table).
+        identity_tolerance_m: how far from its plan start (or the ground below) a vehicle may
+            stand before arming (default 0.4·d; see :mod:`mavlink_bridge.preflight`).
     """
     sc = plan.scenario
-    opts = StreamOptions(separation_m=sc.separation_m, end=end)
+    opts = StreamOptions(separation_m=sc.separation_m, end=end,
+                         identity_tolerance_m=identity_tolerance_m)
     vorigins = resolve_origins(plan, origins)
     # Where the plan origin is on Earth, when known: GLOBAL_POSITION_INT is then checked too.
     home = None if sc.home is None else GeoPoint.from_home(sc.home)
