@@ -33,6 +33,8 @@ from planner import PlanResult, load_scenario
 from planner.trajectory import SetpointStream
 
 FLIGHT_FILE = "flight.json"
+#: Largest ``--identity-tolerance`` [m]; the match stays unambiguous only below d/2 anyway.
+MAX_IDENTITY_TOLERANCE_M = 100.0
 #: Highest ``--rate`` of ``stream`` [Hz] (the validated rate must equal it anyway).
 MAX_RATE_HZ = 400.0
 #: Fastest ``--speed-factor`` of ``sim-vehicles`` (simulated seconds per second).
@@ -60,6 +62,11 @@ EndOpt = Annotated[EndAction, typer.Option("--end", help="After the stream: hold
 KeyOpt = Annotated[
     Path | None,
     typer.Option("--signing-key-file", help="MAVLink 2 signing key (64 hex chars or 32 bytes)."),
+]
+IdentityOpt = Annotated[
+    float | None,
+    typer.Option("--identity-tolerance", help="How far from its plan start (or the ground below "
+                 "it) a vehicle may report itself before arming [m]; default 0.4·d."),
 ]
 OriginsOpt = Annotated[
     Path | None, typer.Option("--origins", help="Per-vehicle local NED origins (YAML/JSON).")
@@ -129,6 +136,11 @@ def _ms(value: object) -> str:
     return f"{value:.2f}" if isinstance(value, float) else str(value)
 
 
+def _check_tolerance(value: float | None) -> None:
+    if value is not None:
+        check_number("--identity-tolerance", value, 0.0, MAX_IDENTITY_TOLERANCE_M)
+
+
 def _key(path: Path | None) -> bytes | None:
     if path is None:
         return None
@@ -161,14 +173,16 @@ def stream_command(
     end: EndOpt = EndAction.HOLD,
     origins: OriginsOpt = None,
     signing_key_file: KeyOpt = None,
+    identity_tolerance: IdentityOpt = None,
 ) -> None:
     """Fly OUT's validated setpoint streams on MAVLink vehicles (PX4 OFFBOARD, ArduPilot GUIDED)."""
-    from mavlink_bridge.endpoints import parse_endpoints
+    from mavlink_bridge.endpoints import parse_vehicle_endpoints
 
     if not vehicle:
         raise typer.BadParameter("give at least one --vehicle ID=URL", param_hint="--vehicle")
-    endpoints = parse_endpoints(vehicle)
+    endpoints = parse_vehicle_endpoints(vehicle)
     check_out_dir(out, [FLIGHT_FILE])
+    _check_tolerance(identity_tolerance)
     if rate is not None:
         check_number("--rate", rate, 0.0, MAX_RATE_HZ)
     key = _key(signing_key_file)
@@ -178,7 +192,7 @@ def stream_command(
     resolve_delivery_origins(plan.scenario, origin_cfg)
     streams = validated_streams(plan, out)
     _fly_and_print(plan, streams, endpoints, out, key, autopilot=autopilot, end=end,
-                   origins=origin_cfg, rate_hz=rate)
+                   origins=origin_cfg, rate_hz=rate, identity_tolerance_m=identity_tolerance)
 
 
 @app.command("fly")
@@ -197,9 +211,10 @@ def fly_command(
     sim_base_port: Annotated[
         int, typer.Option("--sim-base-port", help="First UDP port of the --sim vehicles.")
     ] = SIM_BASE_PORT,
+    identity_tolerance: IdentityOpt = None,
 ) -> None:
     """Plan → validate → export → stream, stopping at the first failed stage."""
-    from mavlink_bridge.endpoints import parse_endpoints
+    from mavlink_bridge.endpoints import parse_vehicle_endpoints
 
     if sim == bool(vehicle):
         raise typer.BadParameter("give either --sim or --vehicle ID=URL", param_hint="--vehicle")
@@ -207,7 +222,8 @@ def fly_command(
     out_dir = out if out is not None else default_out_dir(sc.name)
     require_home(sc, scenario, "fly")
     check_out_dir(out_dir, (*RUN_OUTPUTS, FLIGHT_FILE))
-    endpoints = parse_endpoints(vehicle or [])
+    endpoints = parse_vehicle_endpoints(vehicle or [])
+    _check_tolerance(identity_tolerance)
     key = _key(signing_key_file)
     origin_cfg = load_origins_file(origins)
     if sim and origins is not None:
@@ -235,7 +251,7 @@ def fly_command(
     streams = validated_streams(outcome.plan, out_dir)
     _fly_and_print(outcome.plan, streams, endpoints, out_dir, key,
                    autopilot=autopilot, end=end, origins=origin_cfg, simulate=sim,
-                   base_port=sim_base_port)
+                   base_port=sim_base_port, identity_tolerance_m=identity_tolerance)
 
 
 @app.command("sim-vehicles")

@@ -164,6 +164,8 @@ def _write(tmp_path: Path, name: str, text: str) -> Path:
     ([*SITL, "--origins", "{far_origins}"], "enu_offset_m[0]"),
     ([*SITL[:2]], "missing: uav3"),
     ([*SITL, "--vehicle", "uav9=udpin://127.0.0.1:14549"], "not in the plan: uav9"),
+    ([f"--vehicle=uav{i + 1}=udpin://127.0.0.1:{16000 + i}" for i in range(3)], "@SYSID"),
+    ([*SITL, "--identity-tolerance", "nan"], "--identity-tolerance"),
 ])
 def test_fly_inputs_refused_before_planning(tmp_path: Path, extra: list[str],
                                             needle: str) -> None:

@@ -88,9 +88,9 @@ def refused(out: Path, command: str, *names: str, code: int = 2) -> str:
     args = {"export": ["export", str(out), "--waypoint-every", "6"],
             "upload": ["upload", str(out), "--vehicle", "uav1=udpin://127.0.0.1:15999",
                        "--timeout", "2"],
-            "stream": ["stream", str(out), "--vehicle", "uav1=udpin://127.0.0.1:15998",
-                       "--vehicle", "uav2=udpin://127.0.0.1:15997",
-                       "--vehicle", "uav3=udpin://127.0.0.1:15996"]}[command]
+            "stream": ["stream", str(out), "--vehicle", "uav1=udpin://127.0.0.1:15998@1",
+                       "--vehicle", "uav2=udpin://127.0.0.1:15997@2",
+                       "--vehicle", "uav3=udpin://127.0.0.1:15996@3"]}[command]
     proc = dcaswarm(*args, cwd=ROOT)
     err = proc.stderr.strip()
     assert proc.returncode == code, f"{command}: exit {proc.returncode}\n{proc.stdout}{err}"
