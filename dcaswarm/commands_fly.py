@@ -24,7 +24,7 @@ from dcaswarm.inputs import (
     check_vehicle_ids,
     resolve_delivery_origins,
 )
-from dcaswarm.pipeline import ValidateOptions, run_pipeline
+from dcaswarm.pipeline import ValidateOptions, check_validation_work, run_pipeline
 from dcaswarm.progress import IterationPrinter
 from mavlink_bridge.export import ExportFormat
 from mavlink_bridge.flight_log import FlightReport
@@ -235,6 +235,7 @@ def fly_command(
         endpoints, origin_cfg = layout.endpoints, layout.origins
     check_vehicle_ids("--vehicle", endpoints, sc.ids)
     resolve_delivery_origins(sc, origin_cfg)
+    check_validation_work(sc, ValidateOptions())
     with IterationPrinter(console) as printer:
         outcome = run_pipeline(sc, out_dir, ValidateOptions(), progress=printer.update)
     print_plan_summary(outcome.plan, outcome.plan_path)

@@ -19,6 +19,7 @@ from dcaswarm.pipeline import (
     VALIDATION_FILE,
     MissionMargin,
     ValidateOptions,
+    check_validation_work,
     run_pipeline,
     validate_plan,
     with_margin,
@@ -148,6 +149,7 @@ def validate_command(
     result = PlanResult.load(out)
     folder = out if out.is_dir() else out.parent
     check_out_dir(folder, VALIDATE_OUTPUTS)
+    check_validation_work(result.scenario, options)
     if not result.has_trajectories:
         from planner.errors import PlanFileError
 
@@ -191,6 +193,7 @@ def run_command(
     sample_times(1.0, rate)  # refuse a bad --rate before the (long) planning stage
     require_home(sc, scenario, "run")
     check_out_dir(out_dir, RUN_OUTPUTS)
+    check_validation_work(sc, options)
     for attempt in range(MAX_CLEARANCE_REPLANS + 1):
         with IterationPrinter(console) as printer:
             outcome = run_pipeline(sc, out_dir, options, progress=printer.update)

@@ -16,6 +16,7 @@ from planner import IterationRecord, PlanResult, Scenario
 from planner import plan as run_plan
 from planner.digest import plan_sha256, scenario_sha256
 from planner.errors import OptionError
+from planner.limits import WorkEstimate, estimate_work
 from planner.plan import write_json_atomic
 from planner.trajectory import DEFAULT_RATE_HZ, SetpointStream, SwarmTrajectory
 from sim.disturbances import Disturbances
@@ -96,6 +97,17 @@ def _record_engine_error(result: PlanResult, out_dir: Path, options: ValidateOpt
     return failure
 
 
+def check_validation_work(scenario: Scenario, options: ValidateOptions) -> WorkEstimate:
+    """The sampling and replay work ``options`` ask for on ``scenario``, refused above
+    :mod:`planner.limits` (before anything is planned or replayed).
+
+    Raises:
+        WorkLimitError: naming the option, with the estimate and the limit.
+    """
+    return estimate_work(scenario, options.rate_hz, options.physics_hz,
+                         replays=max(1, options.monte_carlo_runs))
+
+
 def validate_plan(
     result: PlanResult, out_dir: Path, options: ValidateOptions
 ) -> ValidationReport:
@@ -106,9 +118,11 @@ def validate_plan(
             collision-free at its plan points): nothing is validated or written.
         ValidationEngineError: the physics engine failed; ``validation.json`` records it.
         ReplayInputError: bad replay options (input errors stay input errors).
+        WorkLimitError: the replay would be larger than :mod:`planner.limits` allows.
     """
     if not result.flyable:
         raise UnflyablePlanError(str(out_dir / "plan.json"), result.status.value)
+    check_validation_work(result.scenario, options)
     streams = plan_streams(result, options.rate_hz)
     kwargs = {"mode": options.mode, "physics_hz": options.physics_hz, "gravity": options.gravity}
     try:

@@ -124,6 +124,8 @@ def test_sim_vehicles_numbers_refused(tmp_path: Path, args: list[str], needle: s
 @pytest.mark.parametrize(("args", "needle"), [
     (["--latency", "1e9"], "--latency"),
     (["--monte-carlo", "100000000"], "--monte-carlo"),
+    (["--monte-carlo", "10000"], "physics"),
+    (["--physics-hz", "10000", "--monte-carlo", "500"], "physics"),
 ])
 def test_validate_numbers_refused(tmp_path: Path, planned: Path, args: list[str],
                                   needle: str) -> None:
@@ -206,6 +208,19 @@ def test_stream_inputs_refused_before_connecting(tmp_path: Path, planned: Path,
     before = snapshot(planned)
     refused(run("stream", planned, *args, cwd=tmp_path, timeout=30), needle)
     assert snapshot(planned) == before
+
+
+def test_validation_work_refused_before_planning(tmp_path: Path) -> None:
+    """Five vehicles hovering for an hour at 240 Hz: 4.3 M vehicle physics steps, more than one
+    validation may take; `run` says so before it plans."""
+    vehicles = "".join(f"  - {{id: v{i}, start_m: [{10 * i}, 0, 10], goal_m: [{10 * i}, 0, 10]}}\n"
+                       for i in range(5))
+    scenario = _write(tmp_path, "long.yaml", (
+        "name: long\nseparation_m: 5.0\nhorizon: {steps: 1000, dt_s: 3.6}\n"
+        "bounds_m: {min: [-10, -10, 0], max: [60, 10, 20]}\n"
+        "home: {lat_deg: 47.4, lon_deg: 8.5, alt_m: 488.0}\nvehicles:\n" + vehicles))
+    refused(run("run", scenario, "-o", tmp_path / "out", cwd=tmp_path), "physics", "limit")
+    assert not (tmp_path / "out").exists()
 
 
 def test_duplicate_key_refused(tmp_path: Path) -> None:
