@@ -28,16 +28,16 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from planner.cuts import CutSet, Linearisation, straight_line_state
+from planner.dca_run import SLACK_TOL_M, Run, plan_of, timed_out
 from planner.dynamics import objective_terms
 from planner.errors import SolverError, SubproblemTooLargeError
 from planner.lazy import CUT_MARGIN_FRACTION, KEEP_MARGIN_FRACTION, PairScreen, Screened, merge
 from planner.limits import MAX_CUT_ROWS, Deadline
-from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
+from planner.plan import IterationRecord, PlanResult, PlanStatus
 from planner.scenario import (
     CutPolicy,
     InitialPoint,
@@ -59,8 +59,6 @@ from planner.warm_start import repulsion_start
 
 log = logging.getLogger(__name__)
 
-#: Largest final slack [m] still counted as zero (Clarabel's feasibility accuracy is ~1e-8).
-SLACK_TOL_M = 1e-6
 #: Size of the symmetry-breaking bump on the straight-line initial point, as a fraction of d.
 PERTURBATION_FRACTION = 0.01
 #: Seed of the deterministic perturbation directions.
@@ -296,24 +294,6 @@ def _continuous_gap(scenario: Scenario, p: np.ndarray, v: np.ndarray, f: np.ndar
     return clearance - continuous_min_separation(traj)[0]
 
 
-@dataclass
-class _Run:
-    """What a DCA run has so far: enough to build its plan whenever and however it stops."""
-
-    status: PlanStatus = PlanStatus.MAX_ITERATIONS
-    """How it ended (so far)."""
-    history: list[IterationRecord] = field(default_factory=list)
-    """One record per solved iteration."""
-    solution: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-    """The latest iterate (p, v, f), each (N, K, 3)."""
-    max_slack: float = 0.0
-    """Largest slack of the latest iterate [m]."""
-    penalty_resolves: int = 0
-    """Subproblems solved again with τ_max after τ' left slack."""
-    info: dict[str, object] = field(default_factory=dict)
-    """``solver_info`` under construction."""
-
-
 def solve_dca(
     scenario: Scenario,
     *,
@@ -340,7 +320,7 @@ def solve_dca(
     t0 = time.perf_counter()
     deadline = Deadline(time_limit_s, t0)
     opts = scenario.planner
-    run = _Run()
+    run = Run()
     manager: _AllPairs | _ScreenedPairs | None = None
     try:
         intersample = opts.intersample is Intersample.ON
@@ -369,19 +349,13 @@ def solve_dca(
         log.warning("DCA stopped by a solver failure: %s", failure[1])
     if time_limit_s is not None:
         run.info["time_limit_s"] = float(time_limit_s)
-    return _result(scenario, manager, run, time.perf_counter() - t0)
-
-
-def _timed_out(run: _Run, phase: str) -> None:
-    run.status = PlanStatus.TIME_LIMIT
-    run.info["time_limit_phase"] = phase
-    log.warning("DCA stopped at the time limit (%s)", phase)
+    return plan_of(scenario, manager, run, time.perf_counter() - t0)
 
 
 def _iterate(
     scenario: Scenario,
     manager: _AllPairs | _ScreenedPairs,
-    run: _Run,
+    run: Run,
     deadline: Deadline,
     progress: Callable[[IterationRecord], None] | None,
 ) -> None:
@@ -393,7 +367,7 @@ def _iterate(
     v, f = straight_line_state(p, scenario.horizon.dt_s)
     run.info["initial_point_s"] = time.perf_counter() - t_start
     if deadline.expired():
-        _timed_out(run, "warm start")
+        timed_out(run, "warm start")
         return
     tau = opts.tau0
     prev_merit: float | None = None
@@ -408,7 +382,7 @@ def _iterate(
         sol, n_cuts = _solve_subproblem(scenario, manager, run, hat, tau, multipliers,
                                         deadline, m)
         if sol.status is SubproblemStatus.TIME_LIMIT:
-            _timed_out(run, f"subproblem {m + 1}")
+            timed_out(run, f"subproblem {m + 1}")
             break
         if not sol.usable:
             first = m == 0 and sol.status is SubproblemStatus.INFEASIBLE
@@ -464,7 +438,7 @@ def _iterate(
                 run.status = PlanStatus.CONVERGED
                 break
         if deadline.expired():
-            _timed_out(run, f"after iteration {m + 1}")
+            timed_out(run, f"after iteration {m + 1}")
             break
         tau = next_tau(scenario, tau, max_slack)
 
@@ -472,7 +446,7 @@ def _iterate(
 def _solve_subproblem(
     scenario: Scenario,
     manager: _AllPairs | _ScreenedPairs,
-    run: _Run,
+    run: Run,
     hat: tuple[np.ndarray, np.ndarray, np.ndarray],
     tau: float,
     multipliers: np.ndarray | None,
@@ -493,46 +467,3 @@ def _solve_subproblem(
     except SolverError as err:
         raise err.at_iteration(m + 1) from err
     return sol, n_cuts
-
-
-def _result(
-    scenario: Scenario,
-    manager: _AllPairs | _ScreenedPairs | None,
-    run: _Run,
-    wall_time_s: float,
-) -> PlanResult:
-    """The plan of a finished (or stopped) run."""
-    info = run.info
-    if manager is not None:
-        info["resolves"] = manager.resolves
-        info["penalty_resolves"] = run.penalty_resolves
-        if isinstance(manager, _ScreenedPairs):
-            info["max_cut_rows"] = manager.max_active  # rows: a pair-step may have several
-            info["max_active_pair_steps"] = manager.max_pair_steps
-    status = run.status
-    if run.solution is not None and run.max_slack > SLACK_TOL_M:
-        info["max_slack_m"] = run.max_slack
-        if status is PlanStatus.CONVERGED or status is PlanStatus.MAX_ITERATIONS:
-            status = PlanStatus.INFEASIBLE
-            info["reason"] = (
-                f"final slack {run.max_slack:.3g} m > {SLACK_TOL_M:g} m: paths collide"
-            )
-    trajectories: tuple[VehicleTrajectory, ...] = ()
-    if run.solution is not None:
-        p, v, f = run.solution
-        f = f.copy()
-        f[:, -1] = 0.0
-        trajectories = tuple(
-            VehicleTrajectory(id=vid, position_m=p[i], velocity_m_s=v[i], force_n=f[i])
-            for i, vid in enumerate(scenario.ids)
-        )
-    return PlanResult(
-        scenario=scenario,
-        method=Method.DCA,
-        status=status,
-        trajectories=trajectories,
-        iterations=len(run.history),
-        wall_time_s=wall_time_s,
-        history=tuple(run.history),
-        solver_info=info,
-    )
