@@ -56,6 +56,16 @@ MAX_NAME_LENGTH = 64
 #: Most DCA iterations a scenario may ask for (the benchmarks need ≤ 50).
 MAX_ITERATIONS = 10_000
 
+#: Longest planning time limit [s] (11.6 days): beyond it the limit means nothing, and the
+#: solver process's wait and SCIP's clock need moderate finite values.
+MAX_TIME_LIMIT_S = 1e6
+#: Finest MICP polyhedral level L: 2^L·(2^(L−1) − 1) + 2 facets, 6 / 26 / 114 / 482 binaries
+#: per pair-step for L = 2..5.
+MAX_MICP_LEVELS = 5
+#: Most MICP binaries, pairs × (K − 2) × facets. The cube MICP of paper_15 has 17,640 and SCIP
+#: finds no incumbent in 300 s; the model is built in Python first (minutes at 10⁶).
+MAX_MICP_BINARIES = 200_000
+
 # -- magnitudes --------------------------------------------------------------------------------
 
 #: Largest |coordinate| of any position, bound or EKF origin [m]: 100 km, an order above any
@@ -134,6 +144,28 @@ def check_scenario_size(n_vehicles: int, steps: int, dt_s: float) -> None:
             f"{n_vehicles} vehicles × {steps} steps = {pair_steps:,} pair-steps "
             f"(N(N−1)/2·K), above the limit {MAX_PAIR_STEPS:,}",
         )
+
+
+def micp_facets(levels: int) -> int:
+    """Facets (binaries per pair-step) of the level-``levels`` polyhedral approximation."""
+    return 2**levels * (2 ** (levels - 1) - 1) + 2
+
+
+def check_micp_size(n_vehicles: int, steps: int, levels: int) -> int:
+    """The MICP's binary count, refused above :data:`MAX_MICP_BINARIES`.
+
+    Raises:
+        WorkLimitError: naming ``method`` with the count and the limit.
+    """
+    pairs = n_vehicles * (n_vehicles - 1) // 2
+    binaries = pairs * max(steps - 2, 0) * micp_facets(levels)
+    if binaries > MAX_MICP_BINARIES:
+        raise WorkLimitError(
+            "method",
+            f"micp: {pairs:,} pairs × {max(steps - 2, 0)} steps × {micp_facets(levels)} facets = "
+            f"{binaries:,} binaries, above the limit {MAX_MICP_BINARIES:,}",
+        )
+    return binaries
 
 
 def check_minimum(field: str, value: float | None, minimum: float, unit: str) -> None:

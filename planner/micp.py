@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from planner import limits
 from planner.dynamics import force_gains, goal_weights, pair_indices
 from planner.errors import OptionError
 from planner.plan import Method, PlanResult, PlanStatus, VehicleTrajectory
@@ -97,8 +98,14 @@ def facet_normals(levels: int) -> np.ndarray:
 
 
 def _validate(time_limit_s: float, levels: int, mip_gap: float) -> None:
-    if isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or levels < 2:
-        raise OptionError("levels", f"must be an integer ≥ 2, got {levels!r}")
+    if (isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or levels < 2
+            or levels > limits.MAX_MICP_LEVELS):
+        raise OptionError(
+            "levels", f"must be an integer from 2 to {limits.MAX_MICP_LEVELS}, got {levels!r}"
+        )
+    if isinstance(time_limit_s, numbers.Real) and time_limit_s > limits.MAX_TIME_LIMIT_S:
+        raise OptionError("time_limit_s", f"{time_limit_s:g} s is above the limit "
+                          f"{limits.MAX_TIME_LIMIT_S:g} s")
     for name, value, positive in (
         ("time_limit_s", time_limit_s, True),
         ("mip_gap", mip_gap, False),
@@ -370,6 +377,7 @@ def solve_micp(
         ``levels``, ``time_limit_s`` or ``mip_gap`` out of range.
     """
     _validate(time_limit_s, levels, mip_gap)
+    limits.check_micp_size(scenario.n_vehicles, scenario.horizon.steps, int(levels))
     t0 = time.perf_counter()
     data = _payload(scenario, time_limit_s, int(levels), mip_gap)
     n, k_steps = scenario.n_vehicles, scenario.horizon.steps

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from planner.errors import OptionError
+from planner.limits import MAX_TIME_LIMIT_S
 from planner.plan import IterationRecord, Method, PlanResult
 from planner.scenario import Scenario
 
@@ -34,15 +35,18 @@ def plan(
         ``solver_info["solver"]`` / ``["reason"]``, never an exception.
 
     Raises:
-        OptionError: unknown method or invalid option value.
+        OptionError: unknown method or invalid option value (a time limit above
+            :data:`planner.limits.MAX_TIME_LIMIT_S`, an MICP above
+            :data:`planner.limits.MAX_MICP_BINARIES` binaries included).
     """
     try:
         method = Method(method)
     except ValueError:
         choices = ", ".join(m.value for m in Method)
         raise OptionError("method", f"unknown method {method!r} (choose {choices})") from None
-    if time_limit_s is not None and not time_limit_s > 0:
-        raise OptionError("time_limit_s", f"must be positive, got {time_limit_s}")
+    if time_limit_s is not None and not 0 < time_limit_s <= MAX_TIME_LIMIT_S:
+        bound = f"must be positive and at most {MAX_TIME_LIMIT_S:g} s"
+        raise OptionError("time_limit_s", f"{bound}, got {time_limit_s}")
     if method is Method.DCA:
         from planner.dca import solve_dca
 

@@ -20,7 +20,7 @@ import pytest
 import yaml
 
 from planner import PlanResult, PlanStatus, limits, load_scenario, plan, scenario_from_dict
-from planner.errors import PlanFileError, ScenarioError, WorkLimitError
+from planner.errors import OptionError, PlanFileError, ScenarioError, WorkLimitError
 from planner.limits import estimate_work
 from planner.plan import Method
 from planner.plan_schema import PlanDoc
@@ -426,6 +426,33 @@ def test_micp_build_past_the_deadline_is_a_time_limit() -> None:
     out = micp._solve_in_process(data)
     assert out["scip_status"] == "timelimit" and out["p"] is None
     assert "built" in out["reason"]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "option", "needle"),
+    [
+        ({"time_limit_s": 1e300}, "time_limit_s", "at most 1e+06 s"),
+        ({"time_limit_s": float("nan")}, "time_limit_s", "must be positive"),
+        ({"method": Method.MICP, "micp_levels": 30}, "levels", "from 2 to 5"),
+        ({"method": Method.MICP, "time_limit_s": 1e300}, "time_limit_s", "at most"),
+    ],
+)
+def test_planning_options_are_bounded(kwargs: dict[str, Any], option: str, needle: str) -> None:
+    sc = load_scenario(ROOT / "missions" / "demo_3.yaml")
+    with pytest.raises(OptionError) as info:
+        plan(sc, **kwargs)
+    assert info.value.option == option and needle in info.value.reason
+
+
+def test_micp_size_is_estimated_and_refused() -> None:
+    sc = scenario_from_dict(circle_swap(60, model="paper"))  # 1,770 pairs × 28 steps × 6
+    t0 = time.perf_counter()
+    with pytest.raises(WorkLimitError) as info:
+        plan(sc, Method.MICP, time_limit_s=5.0)
+    assert time.perf_counter() - t0 < 5.0
+    assert info.value.option == "method"
+    assert "297,360 binaries, above the limit 200,000" in info.value.reason
+    assert limits.check_micp_size(15, 30, 2) == 17_640  # paper_15's cube MICP fits
 
 
 # -- item 13: plan.json fields -----------------------------------------------------------------
