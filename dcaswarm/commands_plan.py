@@ -11,12 +11,10 @@ from rich.table import Table
 from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
 from dcaswarm.inputs import check_number, check_out_dir
 from dcaswarm.progress import IterationPrinter
-from planner import Method, PlanResult, load_scenario
+from planner import Method, PlanResult, limits, load_scenario
 from planner import plan as run_plan
 
 PLAN_FILE = "plan.json"
-#: Longest --time-limit accepted [s] (a day).
-MAX_TIME_LIMIT_S = 86_400.0
 
 
 def print_plan_summary(result: PlanResult, path: Path) -> None:
@@ -35,7 +33,7 @@ def print_plan_summary(result: PlanResult, path: Path) -> None:
     if sep is not None:
         d = result.scenario.separation_m
         table.add_row("min separation", f"{sep:.4f} m  (required {d:g} m, at plan points)")
-    for key in ("mip_gap", "reason", "max_slack_m"):
+    for key in ("solver", "mip_gap", "reason", "max_slack_m", "time_limit_phase"):
         if result.solver_info.get(key) is not None:
             table.add_row(key.replace("_", " "), str(result.solver_info[key]))
     table.add_row("wall time", f"{result.wall_time_s:.2f} s")
@@ -55,7 +53,8 @@ def plan_command(
         float | None, typer.Option("--time-limit", help="Wall-time limit [s].", min=0.001)
     ] = None,
     micp_levels: Annotated[
-        int, typer.Option("--micp-levels", help="MICP polyhedral level L (2 = cube).", min=2, max=6)
+        int, typer.Option("--micp-levels", help="MICP polyhedral level L (2 = cube).", min=2,
+                     max=limits.MAX_MICP_LEVELS)
     ] = 2,
 ) -> None:
     """Plan a scenario and write OUT/plan.json."""
@@ -63,7 +62,7 @@ def plan_command(
     out_dir = out if out is not None else default_out_dir(sc.name)
     check_out_dir(out_dir, [PLAN_FILE])
     if time_limit is not None:
-        check_number("--time-limit", time_limit, 0.0, MAX_TIME_LIMIT_S)
+        check_number("--time-limit", time_limit, 0.0, limits.MAX_TIME_LIMIT_S)
     with IterationPrinter(console, enabled=method is Method.DCA) as printer:
         result = run_plan(
             sc, method, time_limit_s=time_limit, progress=printer.update, micp_levels=micp_levels
