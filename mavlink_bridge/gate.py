@@ -45,13 +45,13 @@ from mavlink_bridge.records import (
     parse_record,
     read_json,
 )
+from planner.check_limits import CheckLimits
 from planner.digest import plan_sha256, scenario_sha256
 from planner.plan import SEPARATION_TOL_M, PlanResult
-from planner.scenario import Scenario
 from planner.trajectory import SetpointStream, SwarmTrajectory, stream_sha256
 
 __all__ = ["VALIDATION_FILE", "VALIDATION_FORMAT", "MISSION_VALIDATION_FILE", "ValidationRecord",
-           "verdict", "require_validated", "require_mission_validated", "expected_limits"]
+           "verdict", "require_validated", "require_mission_validated"]
 
 #: Relative tolerance on the force and speed ratios (the planner's 1e-6 contract).
 RATIO_RTOL = 1e-6
@@ -87,24 +87,6 @@ class ValidationRecord:
     """Replay mode (``track``, ``forces``, ``mission``)."""
 
 
-def expected_limits(sc: Scenario) -> dict[str, object]:
-    """The limits a validation of ``sc`` must have used (independently of ``sim``)."""
-    d = float(sc.separation_m)
-    return {
-        "separation_m": d,
-        "goal_error_m": max(0.05 * d, 0.25),
-        "tracking_error_m": d / 4.0,
-        "max_force_ratio": 1.0,
-        "max_speed_ratio": 1.0,
-        "geofence_violations": 0,
-        "mass_kg": [float(x) for x in sc.mass_kg],
-        "max_speed_m_s": [float(x) for x in sc.max_speed_m_s],
-        "max_force_n": [float(x) for x in sc.max_force_n],
-        "bounds_m": {"min": [float(x) for x in sc.bounds_m.min],
-                     "max": [float(x) for x in sc.bounds_m.max]},
-    }
-
-
 def _same(a: object, b: object) -> bool:
     """Equal numbers (to 1e-12 relative) / lists / dicts."""
     if isinstance(a, dict) and isinstance(b, dict):
@@ -116,21 +98,20 @@ def _same(a: object, b: object) -> bool:
     return a == b
 
 
-def _check_limits(doc: ValidationDoc, want: dict[str, object]) -> list[Problem]:
+def _check_limits(doc: ValidationDoc, want: CheckLimits) -> list[Problem]:
     """Per check: expected limit and the largest (upper) or smallest (lower) passing value."""
-    d = float(want["separation_m"])  # type: ignore[arg-type]
     rules = {  # name: (limit, upper bound?, tolerance)
-        "separation": (d, False, SEPARATION_TOL_M),
-        "max_force": (1.0, True, RATIO_RTOL),
-        "max_speed": (1.0, True, RATIO_RTOL),
-        "geofence": (0.0, True, 0.0),
-        "goal_error": (float(want["goal_error_m"]), True, 0.0),  # type: ignore[arg-type]
-        "tracking_error": (float(want["tracking_error_m"]), True, 0.0),  # type: ignore[arg-type]
+        "separation": (want.separation_m, False, SEPARATION_TOL_M),
+        "max_force": (want.max_force_ratio, True, RATIO_RTOL),
+        "max_speed": (want.max_speed_ratio, True, RATIO_RTOL),
+        "geofence": (float(want.geofence_violations), True, 0.0),
+        "goal_error": (want.goal_error_m, True, 0.0),
+        "tracking_error": (want.tracking_error_m, True, 0.0),
         "pybullet_crosscheck": (0.0, True, 0.0),
         "monte_carlo": (0.0, True, 0.0),
     }
     problems: list[Problem] = []
-    n = len(want["mass_kg"])  # type: ignore[arg-type]
+    n = len(want.mass_kg)
     for i, c in enumerate(doc.checks):
         where = f"checks[{i}]"
         if c.name not in rules:
@@ -236,7 +217,7 @@ def verdict(doc: ValidationDoc, plan: PlanResult,
     the module docstring); the ``passed`` flag itself counts only as one more condition.
     """
     sc = plan.scenario
-    want = expected_limits(sc)
+    want = CheckLimits.of(sc)
     d = float(sc.separation_m)
     problems = []
     if not doc.passed:
@@ -249,8 +230,9 @@ def verdict(doc: ValidationDoc, plan: PlanResult,
         if getattr(doc, field) != expected:
             problems.append(Problem(field, "validated for another plan", expected,
                                     getattr(doc, field)))
-    limits = doc.limits.model_dump(include=set(want))
-    for key, expected in want.items():
+    wanted = want.to_dict()
+    limits = doc.limits.model_dump(include=set(wanted))
+    for key, expected in wanted.items():
         if not _same(limits.get(key), expected):
             problems.append(Problem(f"limits.{key}", f"{limits.get(key)} is not the scenario's "
                                     f"{expected}", expected, limits.get(key)))

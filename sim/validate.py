@@ -39,10 +39,10 @@ from typing import Any
 
 import numpy as np
 
+from planner.check_limits import CheckLimits
 from planner.digest import plan_sha256, scenario_sha256
 from planner.dynamics import pair_indices
 from planner.plan import SEPARATION_TOL_M, PlanResult
-from planner.scenario import Scenario
 from planner.trajectory import SetpointStream, stream_sha256
 from sim.controller import ControllerGains
 from sim.disturbances import Disturbances
@@ -67,24 +67,6 @@ class ValidationStatus(str, Enum):
     FAILED = "failed"
     #: The physics engine itself failed; nothing was checked.
     ENGINE_ERROR = "engine_error"
-
-
-def scenario_limits(sc: Scenario) -> dict[str, Any]:
-    """Every limit the checks compare against, derived from the scenario alone."""
-    d = float(sc.separation_m)
-    return {
-        "separation_m": d,
-        "goal_error_m": max(0.05 * d, 0.25),
-        "tracking_error_m": d / 4.0,
-        "max_force_ratio": 1.0,
-        "max_speed_ratio": 1.0,
-        "geofence_violations": 0,
-        "mass_kg": [float(x) for x in sc.mass_kg],
-        "max_speed_m_s": [float(x) for x in sc.max_speed_m_s],
-        "max_force_n": [float(x) for x in sc.max_force_n],
-        "bounds_m": {"min": [float(x) for x in sc.bounds_m.min],
-                     "max": [float(x) for x in sc.bounds_m.max]},
-    }
 
 
 def _num(x: Any) -> float | int | None:
@@ -142,7 +124,7 @@ class ValidationReport:
     plan_status: str = ""
     """The plan's status when it was validated (``converged``, ``optimal``…)."""
     limits: dict[str, Any] | None = None
-    """The limits the checks used, as the scenario implies them (:func:`scenario_limits`)."""
+    """The limits the checks used (:meth:`planner.check_limits.CheckLimits.to_dict`)."""
     run: SimRun | None = field(default=None, repr=False, compare=False)
     """The simulated time series (not part of the document)."""
 
@@ -245,8 +227,8 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
     if run.plan_point_steps is not None:
         at_points = pos[:, run.plan_point_steps]
         drift = float(np.linalg.norm(at_points - plan.positions_m, axis=-1).max())
-    limits = scenario_limits(sc)
-    goal_limit = limits["goal_error_m"]
+    limits = CheckLimits.of(sc)
+    goal_limit = limits.goal_error_m
     forces_mode = run.mode is ReplayMode.FORCES
     checks = [
         _check("separation", min_sep >= d - SEPARATION_TOL_M, min_sep, d, upper=False),
@@ -256,7 +238,8 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
         _check("geofence", int(outside.sum()) == 0, int(outside.sum()), 0, upper=True,
                max_excursion_m=_num(excursion.max())),
         _check("goal_error", goal_err.max() <= goal_limit, goal_err.max(), goal_limit, upper=True),
-        _check("tracking_error", forces_mode or track.max() <= d / 4.0, track.max(), d / 4.0,
+        _check("tracking_error", forces_mode or track.max() <= limits.tracking_error_m,
+               track.max(), limits.tracking_error_m,
                upper=True, informational=forces_mode),
         _check("pybullet_crosscheck", agree, disagreements, 0, upper=True,
                queries=len(run.queries)),
@@ -299,7 +282,7 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
         plan_sha256=plan_sha256(plan),
         scenario_sha256=scenario_sha256(sc),
         plan_status=plan.status.value,
-        limits=limits,
+        limits=limits.to_dict(),
         run=run,
     )
 

@@ -42,7 +42,7 @@ from mavlink_bridge.records import ValidationDoc
 from planner.plan import PlanStatus
 from planner.trajectory import SwarmTrajectory
 from sim.errors import PhysicsBackendError, UnflyablePlanError
-from sim.validate import monte_carlo, scenario_limits, validate
+from sim.validate import monte_carlo, validate
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The module (``sim.validate`` the attribute is the function of the same name).
@@ -359,11 +359,15 @@ def test_verdict_checks_monte_carlo(lanes):
     assert any(p.field == "monte_carlo" for p in _problems(plan, bad))
 
 
-def test_gate_and_sim_derive_the_same_limits(demo, lanes):
+def test_recorded_limits_are_the_scenarios(demo, lanes):
+    from planner.check_limits import CheckLimits
     from planner.plan import PlanResult
 
-    for plan in (PlanResult.load(demo), lanes[0]):
-        assert gate.expected_limits(plan.scenario) == scenario_limits(plan.scenario)
+    plan = PlanResult.load(demo)
+    recorded = json.loads((demo / "validation.json").read_text())["limits"]
+    assert recorded == CheckLimits.of(plan.scenario).to_dict()
+    assert recorded["separation_m"] == 5.0 and recorded["tracking_error_m"] == 1.25
+    assert recorded["goal_error_m"] == 0.25
     assert gate.RATIO_RTOL == sim_validate.FORCE_RTOL == sim_validate.SPEED_RTOL
 
 
