@@ -30,27 +30,18 @@ from mavlink_bridge.stream import (
     stream_swarm,
     write_flight_json,
 )
-from planner.scenario import Discretization
-from planner.trajectory import SwarmTrajectory, stream_sha256
+from planner.trajectory import stream_sha256
 
 RATE_HZ = 20.0
 BASE_PORT = 17540
 
 
 def make_streams(n: int, rate_hz: float = RATE_HZ):
-    """n vehicles 4 m apart (north), each flies 2 m east in 3 s (ZOH, 1 kg, ΔT = 1 s)."""
-    forces = np.array([[1.0, 0, 0], [0, 0, 0], [-1.0, 0, 0], [0, 0, 0]])
-    p = np.zeros((n, 4, 3))
-    v = np.zeros((n, 4, 3))
-    for i in range(n):
-        p[i, 0] = [0.0, 4.0 * i, 5.0]
-        for k in range(3):
-            p[i, k + 1] = p[i, k] + v[i, k] + 0.5 * forces[k]
-            v[i, k + 1] = v[i, k] + forces[k]
-    f = np.broadcast_to(forces, (n, 4, 3))
-    traj = SwarmTrajectory([f"uav{i + 1}" for i in range(n)], 1.0, Discretization.ZOH, p, v, f,
-                           np.ones(n))
-    return traj.sample(rate_hz)
+    """n vehicles 4 m apart (north), each flies 2 m east in 3 s (ZOH, 1 kg, ΔT = 1 s): the
+    streams of :func:`validated_plan.lane_plan`."""
+    from validated_plan import lane_streams
+
+    return lane_streams(n, rate_hz)
 
 
 def write_validation(out: Path, streams) -> None:
