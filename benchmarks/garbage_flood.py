@@ -153,7 +153,7 @@ def run_case(
         ru0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
         original = datagram_filter.LinkReceiver.poll
         if not screened:
-            datagram_filter.LinkReceiver.poll = _unscreened_poll
+            datagram_filter.LinkReceiver.poll = datagram_filter.LinkReceiver.poll_unscreened
         try:
             report, error = stream_swarm(streams, endpoints, rate_hz=RATE_HZ, options=opts), None
         except BridgeError as err:
@@ -206,17 +206,6 @@ def run_case(
         "foreign_dropped": sum(v.foreign_datagrams for v in logs),
         "max_tracking_m": max(v.max_tracking_error_m for v in logs),
     }
-
-
-def _unscreened_poll(self) -> list:
-    """pymavlink's own read path (every datagram parsed; its source becomes a client)."""
-    out = []
-    for _ in range(self.max_per_poll):
-        msg = self.conn.recv_match(blocking=False)
-        if msg is None:
-            break
-        out.append((msg, None))
-    return out
 
 
 # -- report -------------------------------------------------------------------------------------

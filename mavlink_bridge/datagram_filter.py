@@ -164,15 +164,18 @@ class LinkReceiver:
 
     def poll(self) -> list[tuple[Any, tuple[str, int] | None]]:
         """Messages received since the last call, each with its source address (None off UDP)."""
-        if not self.udp:
-            out = []
-            for _ in range(self.max_per_poll):
-                msg = self.conn.recv_match(blocking=False)
-                if msg is None:
-                    break
-                out.append((msg, None))
-            return out
-        return self._poll_udp()
+        return self._poll_udp() if self.udp else self.poll_unscreened()
+
+    def poll_unscreened(self) -> list[tuple[Any, tuple[str, int] | None]]:
+        """pymavlink's own read path (every datagram parsed, no source address): used off UDP,
+        where a stream carries no datagram boundaries to screen."""
+        out = []
+        for _ in range(self.max_per_poll):
+            msg = self.conn.recv_match(blocking=False)
+            if msg is None:
+                break
+            out.append((msg, None))
+        return out
 
     def _poll_udp(self) -> list[tuple[Any, tuple[str, int] | None]]:
         sock, mav, out = self.conn.port, self.conn.mav, []
