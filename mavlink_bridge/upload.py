@@ -98,6 +98,12 @@ DEFAULT_TRANSFER_TIMEOUT_S = 20.0
 RETRY_BACKOFF_S = 0.5
 #: Longest wait for MAVSDK to cancel a transfer or tear an instance down [s].
 TEARDOWN_TIMEOUT_S = 5.0
+#: Before a teardown, longest wait for the result callbacks of cancelled transfers [s]:
+#: ``Mavsdk.destroy()`` while one of them is running inside MAVSDK crashed the process (SIGSEGV
+#: in ``mission_raw``'s callback) when a transfer timed out.
+CALLBACK_SETTLE_S = 3.0
+#: Pause after the last callback returned, so MAVSDK's callback thread is out of it too [s].
+CALLBACK_UNWIND_S = 0.05
 
 
 # -- results ------------------------------------------------------------------------------------
@@ -162,6 +168,9 @@ class _Vehicle:
         self.attempts = 0
         self.items_sent = 0
         self.items_verified = 0
+        self._in_flight = 0
+        """Transfers started whose result callback has not returned yet."""
+        self._in_flight_lock = threading.Lock()
 
     def remaining(self) -> float:
         return self.deadline - time.monotonic()
@@ -227,14 +236,32 @@ class _Vehicle:
             )
 
     def _start(self, stage: str, resolve: Callable[[Any], None]) -> None:
+        with self._in_flight_lock:
+            self._in_flight += 1
+
+        def done(value: Any) -> None:
+            try:
+                resolve(value)
+            finally:
+                with self._in_flight_lock:
+                    self._in_flight -= 1
+
         if stage == "upload":
             self.plugin.upload_mission_async(
-                _mavsdk_items(self.items), lambda result, _ud: resolve((result, None))
+                _mavsdk_items(self.items), lambda result, _ud: done((result, None))
             )
         else:
-            self.plugin.download_mission_async(
-                lambda result, items, _ud: resolve((result, items))
-            )
+            self.plugin.download_mission_async(lambda result, items, _ud: done((result, items)))
+
+    async def _settle_callbacks(self) -> None:
+        """Wait (bounded) until no result callback can still be running inside MAVSDK."""
+        deadline = time.monotonic() + CALLBACK_SETTLE_S
+        while self._in_flight > 0 and time.monotonic() < deadline:
+            await asyncio.sleep(0.02)
+        if self._in_flight > 0:
+            log.debug("%s: %d transfer callback(s) never came; tearing down anyway", self.vid,
+                      self._in_flight)
+        await asyncio.sleep(CALLBACK_UNWIND_S)
 
     async def _transfer(self, stage: str) -> Any:
         """One stage, retried on transient results until the vehicle's deadline."""
@@ -276,6 +303,7 @@ class _Vehicle:
 
     async def close(self) -> None:
         if self.mavsdk is not None:
+            await self._settle_callbacks()
             mav, self.mavsdk, self.plugin = self.mavsdk, None, None
             await in_daemon_thread(mav.destroy, TEARDOWN_TIMEOUT_S, f"{self.vid} teardown")
 
