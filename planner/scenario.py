@@ -40,19 +40,16 @@ def _not_a_path(value: str) -> str:
     return value
 
 
-def _bounded(low: float | None = None, high: float | None = None, *, gt: bool = False) -> Any:
-    """A strict, finite float in [low, high] (or (low, high] with ``gt``)."""
-    bounds: dict[str, float] = {}
-    if low is not None:
-        bounds["gt" if gt else "ge"] = low
-    if high is not None:
-        bounds["le"] = high
-    return Annotated[float, Field(strict=True, allow_inf_nan=False, **bounds)]
-
-
-Real = _bounded()
-PositiveReal = _bounded(0.0, gt=True)
-Coordinate = _bounded(-limits.MAX_COORDINATE_M, limits.MAX_COORDINATE_M)
+# Strict, finite floats in a range. Each alias is a literal ``Annotated[...]`` (not built by a
+# function) so that type checkers can use it as a type; pydantic reads the same constraints.
+Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+PositiveReal = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0)]
+Coordinate = Annotated[
+    float,
+    Field(
+        strict=True, allow_inf_nan=False, ge=-limits.MAX_COORDINATE_M, le=limits.MAX_COORDINATE_M
+    ),
+]
 Vec3 = Annotated[tuple[Real, Real, Real], BeforeValidator(_three_numbers)]
 Position3 = Annotated[tuple[Coordinate, Coordinate, Coordinate], BeforeValidator(_three_numbers)]
 Name = Annotated[
@@ -61,11 +58,33 @@ Name = Annotated[
           pattern=r"^[A-Za-z0-9_.-]+$"),
     AfterValidator(_not_a_path),
 ]
-Mass = _bounded(0.0, limits.MAX_MASS_KG, gt=True)  # and ≥ MIN_MASS_KG, see _check_physics
-SpeedLimit = _bounded(0.0, limits.MAX_SPEED_LIMIT_M_S, gt=True)
-ForceLimit = _bounded(0.0, limits.MAX_FORCE_LIMIT_N, gt=True)
-Weight = _bounded(0.0, limits.MAX_WEIGHT)
-Tau = _bounded(0.0, limits.MAX_TAU, gt=True)
+# Mass is also ≥ MIN_MASS_KG, see _check_physics.
+Mass = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_MASS_KG)]
+SpeedLimit = Annotated[
+    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_SPEED_LIMIT_M_S)
+]
+ForceLimit = Annotated[
+    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_FORCE_LIMIT_N)
+]
+Weight = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=limits.MAX_WEIGHT)]
+Tau = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_TAU)]
+Duration = Annotated[
+    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_DURATION_S)
+]
+HomeAltitude = Annotated[
+    float,
+    Field(strict=True, allow_inf_nan=False, ge=limits.MIN_HOME_ALT_M, le=limits.MAX_HOME_ALT_M),
+]
+Growth = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1.0, le=limits.MAX_MU)]
+Tolerance = Annotated[
+    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_EPSILON)
+]
+Clearance = Annotated[
+    float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=limits.MAX_SEPARATION_M)
+]
+Separation = Annotated[
+    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_SEPARATION_M)
+]
 
 
 class _Model(BaseModel):
@@ -149,7 +168,7 @@ class Horizon(_Model):
 
     steps: Annotated[int, Field(strict=True, ge=2, le=limits.MAX_STEPS)]
     """K, the number of plan points (2 ≤ K ≤ :data:`planner.limits.MAX_STEPS`)."""
-    dt_s: _bounded(0.0, limits.MAX_DURATION_S, gt=True)  # type: ignore[valid-type]
+    dt_s: Duration
     """ΔT, the step length [s] (see :mod:`planner.limits` for the range and the duration)."""
 
     @property
@@ -170,20 +189,20 @@ class Bounds(_Model):
 class Weights(_Model):
     """Objective weights of the paper's eq. (6)."""
 
-    force: Weight = 1.0  # type: ignore[valid-type]
+    force: Weight = 1.0
     """ρ^f, cost per newton of force magnitude per step [1/N]."""
-    goal_per_step: Weight = 0.1  # type: ignore[valid-type]
+    goal_per_step: Weight = 0.1
     """a in ρ^k = a·k, cost per metre of distance to goal at step k [1/m]."""
 
 
 class VehicleLimits(_Model):
     """Physical parameters shared by all vehicles unless overridden per vehicle."""
 
-    mass_kg: Mass = 1.0  # type: ignore[valid-type]
+    mass_kg: Mass = 1.0
     """Point mass m [kg]."""
-    max_speed_m_s: SpeedLimit = 4.0  # type: ignore[valid-type]
+    max_speed_m_s: SpeedLimit = 4.0
     """Speed limit ‖v‖₂ [m/s]."""
-    max_force_n: ForceLimit = 2.0  # type: ignore[valid-type]
+    max_force_n: ForceLimit = 2.0
     """Force limit ‖f‖₂ [N]."""
 
 
@@ -194,7 +213,7 @@ class Home(_Model):
     """WGS-84 latitude [deg]."""
     lon_deg: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-180.0, le=180.0)]
     """WGS-84 longitude [deg]."""
-    alt_m: _bounded(limits.MIN_HOME_ALT_M, limits.MAX_HOME_ALT_M)  # type: ignore[valid-type]
+    alt_m: HomeAltitude
     """Altitude above mean sea level [m]."""
 
 
@@ -212,11 +231,11 @@ class VehicleSpec(_Model):
     """Velocity at k = 1, ENU [m/s]."""
     goal_velocity_m_s: Vec3 = (0.0, 0.0, 0.0)
     """Velocity at k = K, ENU [m/s]."""
-    mass_kg: Mass | None = None  # type: ignore[valid-type]
+    mass_kg: Mass | None = None
     """Override of ``vehicle_defaults.mass_kg`` [kg]."""
-    max_speed_m_s: SpeedLimit | None = None  # type: ignore[valid-type]
+    max_speed_m_s: SpeedLimit | None = None
     """Override of ``vehicle_defaults.max_speed_m_s`` [m/s]."""
-    max_force_n: ForceLimit | None = None  # type: ignore[valid-type]
+    max_force_n: ForceLimit | None = None
     """Override of ``vehicle_defaults.max_force_n`` [N]."""
     origin_enu_m: Position3 | None = None
     """Where this vehicle's local NED (EKF) origin is — usually where it is armed — as an ENU
@@ -228,13 +247,13 @@ class VehicleSpec(_Model):
 class PlannerOptions(_Model):
     """Penalty DCA settings (paper Section V)."""
 
-    tau0: Tau = 1.0  # type: ignore[valid-type]
+    tau0: Tau = 1.0
     """τ₀, initial penalty weight on the slack sum."""
-    mu: _bounded(1.0, limits.MAX_MU) = 1.5  # type: ignore[valid-type]
+    mu: Growth = 1.5
     """μ ≥ 1, penalty growth factor: τ_{m+1} = min(μ τ_m, τ_max)."""
-    tau_max: Tau = 1.0e4  # type: ignore[valid-type]
+    tau_max: Tau = 1.0e4
     """τ̄, penalty cap."""
-    epsilon: _bounded(0.0, limits.MAX_EPSILON, gt=True) = 1.0e-3  # type: ignore[valid-type]
+    epsilon: Tolerance = 1.0e-3
     """ε, stop when τ = τ̄ and |δ_m| ≤ ε (objective change between iterations)."""
     max_iterations: Annotated[int, Field(strict=True, ge=1, le=limits.MAX_ITERATIONS)] = 200
     """Iteration cap; ending there gives status ``max_iterations``."""
@@ -242,7 +261,7 @@ class PlannerOptions(_Model):
     """Which linearisations each subproblem keeps."""
     intersample: Annotated[Intersample, BeforeValidator(_on_off)] = Intersample.ON
     """Continuous-time separation (``on``) or plan points only (``off``, paper-exact)."""
-    margin_m: _bounded(0.0, limits.MAX_SEPARATION_M) = 0.0  # type: ignore[valid-type]
+    margin_m: Clearance = 0.0
     """Extra clearance [m] the planner keeps beyond ``separation_m`` (room for tracking error
     and for waypoint missions, which give up the plan's timing); checks still use d."""
     pairs: PairSelection = PairSelection.LAZY
@@ -261,7 +280,7 @@ class Scenario(_Model):
     name: Name
     """Scenario name (letters, digits, ``_ . -``, at most 64, not only dots); default output
     folder is ``out/<name>/``."""
-    separation_m: _bounded(0.0, limits.MAX_SEPARATION_M, gt=True)  # type: ignore[valid-type]
+    separation_m: Separation
     """d, the minimum distance between any two UAVs [m]."""
     horizon: Horizon
     """Time grid."""
@@ -399,7 +418,9 @@ def _check_physics(sc: Scenario) -> None:
 
 def _check_physics_unguarded(sc: Scenario) -> None:
     limits.check_scenario_size(sc.n_vehicles, sc.horizon.steps, sc.horizon.dt_s)
-    masses = [("vehicle_defaults.mass_kg", sc.vehicle_defaults.mass_kg)]
+    masses: list[tuple[str, float | None]] = [
+        ("vehicle_defaults.mass_kg", sc.vehicle_defaults.mass_kg)
+    ]
     masses += [(f"vehicles[{i}].mass_kg", v.mass_kg) for i, v in enumerate(sc.vehicles)]
     for field, mass in masses:
         limits.check_minimum(field, mass, limits.MIN_MASS_KG, "kg")
@@ -441,7 +462,7 @@ def _check_physics_unguarded(sc: Scenario) -> None:
             continue
         diff = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
         diff[np.tril_indices(len(pts))] = np.inf
-        i, j = np.unravel_index(int(np.argmin(diff)), diff.shape)
+        i, j = (int(k) for k in np.unravel_index(int(np.argmin(diff)), diff.shape))
         if diff[i, j] < d * (1 - _GEOMETRY_RTOL):
             raise ScenarioError(
                 f"vehicles[{j}].{name}",
