@@ -25,9 +25,8 @@ from sim.errors import SimError, ValidationEngineError
 # click's exceptions, from wherever this typer takes click (vendored in typer ≥ 0.26).
 _click_errors = sys.modules[typer.BadParameter.__module__]
 ClickException: type[Exception] = _click_errors.ClickException
-NoArgsIsHelpError: type[Exception] = getattr(  # type: ignore[assignment]
-    _click_errors, "NoArgsIsHelpError", ()
-)
+#: click < 8.2 has no NoArgsIsHelpError (it printed help itself); then nothing matches it.
+NoArgsIsHelpError: type[Exception] | tuple[()] = getattr(_click_errors, "NoArgsIsHelpError", ())
 
 #: Library errors that mean "bad input": reported in one line with exit code 2.
 USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError, BridgeError, InputError)

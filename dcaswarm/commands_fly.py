@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -26,6 +27,7 @@ from dcaswarm.inputs import (
 )
 from dcaswarm.pipeline import ValidateOptions, check_validation_work, run_pipeline
 from dcaswarm.progress import IterationPrinter
+from mavlink_bridge.endpoints import VehicleEndpoint
 from mavlink_bridge.export import ExportFormat
 from mavlink_bridge.flight_log import FlightReport
 from mavlink_bridge.missions import Autopilot, EndAction
@@ -150,7 +152,8 @@ def _key(path: Path | None) -> bytes | None:
 
 
 def _fly_and_print(plan: PlanResult, streams: tuple[SetpointStream, ...],
-                   endpoints: dict[str, str], out_dir: Path, signing_key: bytes | None,
+                   endpoints: Mapping[str, str | VehicleEndpoint], out_dir: Path,
+                   signing_key: bytes | None,
                    **options: Any) -> None:
     """Fly (:func:`~dcaswarm.flight.fly_plan`) with the live monitor, print the flight summary,
     and exit with ``EXIT_FAILED`` unless the flight completed."""
@@ -222,7 +225,7 @@ def fly_command(
     out_dir = out if out is not None else default_out_dir(sc.name)
     require_home(sc, scenario, "fly")
     check_out_dir(out_dir, (*RUN_OUTPUTS, FLIGHT_FILE))
-    endpoints = parse_vehicle_endpoints(vehicle or [])
+    endpoints: Mapping[str, str | VehicleEndpoint] = parse_vehicle_endpoints(vehicle or [])
     _check_tolerance(identity_tolerance)
     key = _key(signing_key_file)
     origin_cfg = load_origins_file(origins)

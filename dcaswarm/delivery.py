@@ -81,7 +81,7 @@ class MissionValidationFailed(BridgeError):
         self.plan_margin_m = plan_margin_m
         failed = ", ".join(report.failed_checks)
         where, hints = "", []
-        if self.separation_only:
+        if self.separation_only and report.worst_pair is not None:
             a, b, t = report.worst_pair
             where = (f": {a} and {b} come within {report.min_separation_m:.3f} m "
                      f"(d = {report.required_separation_m:g} m) at t = {t:.2f} s")

@@ -82,7 +82,7 @@ def _record_engine_error(result: PlanResult, out_dir: Path, options: ValidateOpt
                          err: BaseException) -> ValidationEngineError:
     failure = engine_failure(out_dir / VALIDATION_FILE, err)
     operation, reason, path = failure.operation, failure.reason, failure.path
-    write_json_atomic(path, {
+    write_json_atomic(Path(path), {
         "format": VALIDATION_FORMAT,
         "passed": False,
         "status": ValidationStatus.ENGINE_ERROR.value,
@@ -124,7 +124,7 @@ def validate_plan(
         raise UnflyablePlanError(str(out_dir / "plan.json"), result.status.value)
     check_validation_work(result.scenario, options)
     streams = plan_streams(result, options.rate_hz)
-    kwargs = {"mode": options.mode, "physics_hz": options.physics_hz, "gravity": options.gravity}
+    replay = {"mode": options.mode, "physics_hz": options.physics_hz, "gravity": options.gravity}
     try:
         if options.monte_carlo_runs > 0:
             report = monte_carlo(
@@ -133,10 +133,11 @@ def validate_plan(
                 runs=options.monte_carlo_runs,
                 seed=options.disturbances.seed,
                 disturbances=options.disturbances,
-                **kwargs,
+                **replay,
             )
         else:
-            report = validate(result, streams, disturbances=options.disturbances, **kwargs)
+            report = validate(result, streams, mode=options.mode, physics_hz=options.physics_hz,
+                              gravity=options.gravity, disturbances=options.disturbances)
     except engine_errors() as err:
         raise _record_engine_error(result, out_dir, options, err) from err
     if options.figures:

@@ -169,7 +169,7 @@ class LinkReceiver:
     def poll_unscreened(self) -> list[tuple[Any, tuple[str, int] | None]]:
         """pymavlink's own read path (every datagram parsed, no source address): used off UDP,
         where a stream carries no datagram boundaries to screen."""
-        out = []
+        out: list[tuple[Any, tuple[str, int] | None]] = []
         for _ in range(self.max_per_poll):
             msg = self.conn.recv_match(blocking=False)
             if msg is None:

@@ -101,6 +101,7 @@ def vehicle_endpoint(vehicle_id: str, value: str | VehicleEndpoint) -> VehicleEn
     Raises:
         EndpointError: a malformed URL or suffix, or no ``@SYSID`` outside the SITL layout.
     """
+    sysid: int | None
     if isinstance(value, VehicleEndpoint):
         url, sysid = value.url, value.system_id
     else:

@@ -229,7 +229,8 @@ def update_separation(
         for i, vid in enumerate(ids):
             log = report.vehicles[vid]
             log.min_separation_m = min(log.min_separation_m, float(dist[i].min()))
-        i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        flat = np.unravel_index(int(np.argmin(dist)), dist.shape)
+        i, j = int(flat[0]), int(flat[1])
         d = float(dist[i, j])
     else:
         row = np.linalg.norm(enu_m - enu_m[moved], axis=1)

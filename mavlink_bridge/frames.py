@@ -229,13 +229,13 @@ def _one_origin(spec: Any, field: str, home: GeoPoint | None) -> VehicleOrigin:
             raise OriginConfigError(
                 f"{field}.{key}", "missing (lat_deg, lon_deg, alt_m go together)"
             )
-    vals = {k: _finite_number(spec[k], f"{field}.{k}") for k in _GEO_KEYS}
+    geo = {k: _finite_number(spec[k], f"{field}.{k}") for k in _GEO_KEYS}
     for key, (lo, hi) in _GEO_RANGE.items():
-        if not lo <= vals[key] <= hi:
+        if not lo <= geo[key] <= hi:
             raise OriginConfigError(f"{field}.{key}", f"must be within [{lo:g}, {hi:g}]")
     if home is None:
         raise OriginConfigError(field, "a geodetic origin needs the scenario's home")
-    return VehicleOrigin.from_geodetic(GeoPoint(**vals), home)
+    return VehicleOrigin.from_geodetic(GeoPoint(**geo), home)
 
 
 def scenario_origins(scenario: Scenario) -> dict[str, VehicleOrigin]:

@@ -124,6 +124,24 @@ class _Link:
         """Stream-clock time of the last message of any kind from the target [s]."""
         self.last_sp: np.ndarray = self.pos[0]
 
+    @property
+    def ids(self) -> tuple[int, int]:
+        """(system id, component id) of the discovered vehicle."""
+        if self.target is None:
+            raise StreamError(self.vid, "used before the vehicle was discovered")
+        return self.target
+
+    @property
+    def receiver(self) -> LinkReceiver:
+        """The link's screened reader (set when the connection opens)."""
+        if self.rx is None:
+            raise StreamError(self.vid, "used before the connection was opened")
+        return self.rx
+
+    def send_command(self, command: int, confirmation: int, params: tuple[float, ...]) -> None:
+        """COMMAND_LONG to the vehicle (the command queue's sender)."""
+        self.conn.mav.command_long_send(*self.ids, command, confirmation, *params)
+
 
 class _Swarm:
     def __init__(self, links: list[_Link], autopilot: Autopilot, rate_hz: float,
@@ -165,7 +183,7 @@ class _Swarm:
                 pos, vel, acc = self.sender(ln)
                 ms = int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
                 ln.conn.mav.set_position_target_local_ned_send(
-                    ms, ln.target[0], ln.target[1], FRAME, TYPE_MASK, *map(float, pos),
+                    ms, *ln.ids, FRAME, TYPE_MASK, *map(float, pos),
                     *map(float, vel), *map(float, acc), 0.0, 0.0)
                 ln.last_sp = pos
                 sent = time.monotonic()
@@ -188,14 +206,13 @@ class _Swarm:
         """Send/resend queued commands; True when every queue is empty."""
         t = self.now()
         for ln in self.links:
-            ln.queue.service(t, lambda cmd, conf, p, ln=ln: ln.conn.mav.command_long_send(
-                ln.target[0], ln.target[1], cmd, conf, *p))
+            ln.queue.service(t, ln.send_command)
         return all(ln.queue.done for ln in self.links)
 
     # -- receiving ---------------------------------------------------------------------------
     def _poll(self) -> None:
         for ln in self.links:
-            for msg, addr in ln.rx.poll():
+            for msg, addr in ln.receiver.poll():
                 self._handle(ln, msg, addr)
 
     def _discover(self, ln: _Link, msg: Any, addr: tuple[str, int] | None) -> None:
@@ -204,7 +221,7 @@ class _Swarm:
         if src[0] != ln.endpoint.system_id:
             raise WrongSystemIdError(ln.vid, ln.endpoint.url, ln.endpoint.system_id, src[0])
         ln.target = src
-        ln.rx.pin(addr, src[0])
+        ln.receiver.pin(addr, src[0])
         ln.log.system_id, ln.log.component_id = src
         ln.log.source_address = "" if addr is None else f"{addr[0]}:{addr[1]}"
         ln.log.autopilot = modes.mav_autopilot_name(msg.autopilot)
@@ -243,6 +260,8 @@ class _Swarm:
 
     # -- safety ------------------------------------------------------------------------------
     def _check_tracking(self, ln: _Link, t: float) -> None:
+        if ln.tel_pos is None:
+            return
         err = float(np.linalg.norm(ln.tel_pos - ln.last_sp))
         ln.log.max_tracking_error_m = max(ln.log.max_tracking_error_m, err)
         if err > self.opts.tracking_limit_m:
@@ -267,7 +286,8 @@ class _Swarm:
             if ln.log.last_heartbeat_t_s is not None and t - seen > lim:
                 raise _Abort(AbortReason(ln.vid, "heartbeat lost", t,
                                          f"no heartbeat or telemetry for {t - seen:.2f} s"))
-            if self.phase == "stream" and t - max(ln.tel_t, self.report.stream_start_t_s) > lim:
+            start = self.report.stream_start_t_s
+            if self.phase == "stream" and start is not None and t - max(ln.tel_t, start) > lim:
                 raise _Abort(AbortReason(ln.vid, "telemetry lost", t,
                                          f"no LOCAL_POSITION_NED for more than {lim:g} s"))
 
@@ -296,6 +316,9 @@ class _Swarm:
                 select.select(fds, [], [], wait) if fds else time.sleep(min(wait, 0.001))
 
     def _notify(self) -> None:
+        monitor = self.monitor
+        if monitor is None:
+            return
         t = self.now()
         rows = {ln.vid: {"system_id": ln.log.system_id, "setpoints_sent": ln.log.setpoints_sent,
                          "telemetry_received": ln.log.telemetry_received,
@@ -304,7 +327,7 @@ class _Swarm:
                          "position_enu": None if ln.tel_pos is None else
                          from_local_ned(ln.tel_pos, ln.origin).tolist()} for ln in self.links}
         try:
-            self.monitor({"phase": self.phase, "t_s": t, "sample": self.k, "vehicles": rows,
+            monitor({"phase": self.phase, "t_s": t, "sample": self.k, "vehicles": rows,
                           "samples": len(self.links[0].pos),
                           "min_separation_m": self.report.min_separation_m})
         except Exception:  # a broken display must not break the flight
@@ -407,8 +430,9 @@ def _run(links: list[_Link], report: FlightReport, autopilot: Autopilot, o: Stre
                 sw.command_all(hold, strict=False, safety=False)
             except (KeyboardInterrupt, Exception):  # KeyboardInterrupt: not the main thread
                 log.exception("interrupted again while commanding hold")
-        stopped = isinstance(exc, _Abort | StopRequested | KeyboardInterrupt)
-        return sw, None if stopped else exc
+        if isinstance(exc, _Abort | StopRequested | KeyboardInterrupt):
+            return sw, None
+        return sw, exc
     finally:
         for ln in links:
             if ln.conn is not None:
