@@ -181,7 +181,7 @@ class _AllPairs:
 
     def solve(
         self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float, deadline: Deadline
-    ):
+    ) -> tuple[SubproblemSolution, int]:
         """Solve P^m_τ linearised at ``hat`` within the deadline; returns ``(solution, cut
         rows in the problem)``."""
         if deadline.expired():
@@ -227,7 +227,7 @@ class _ScreenedPairs:
 
     def solve(
         self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float, deadline: Deadline
-    ):
+    ) -> tuple[SubproblemSolution, int]:
         """Solve P^m_τ linearised at ``hat``; returns ``(solution, active cut rows)``.
 
         Past ``deadline`` no solve or lazy-pair check starts: the result is then status
@@ -245,7 +245,7 @@ class _ScreenedPairs:
                 break
             if deadline.expired():
                 return _TIMED_OUT, len(chosen.rows)
-            extra = self.screen.violated(chosen.rows, hat, (sol.p, sol.v, sol.f))
+            extra = self.screen.violated(chosen.rows, hat, sol.arrays()[:3])
             if not len(extra.rows):
                 break
             self.resolves += 1
@@ -400,9 +400,8 @@ def _iterate(
             log.warning("iteration %d: the solver reports an inaccurate solution", m + 1)
         prev_sol = (p, v, f) if m > 0 else None
         multipliers = sol.multipliers
-        p, v, f = sol.p, sol.v, sol.f
+        p, v, f, slack = sol.arrays()
         run.solution = (p, v, f)
-        slack = sol.slack
         run.max_slack = max_slack = float(slack.max(initial=0.0))
         f0 = objective_terms(scenario, p, f).total
         penalty = tau * float(slack.sum())
@@ -459,7 +458,7 @@ def _solve_subproblem(
     try:
         sol, n_cuts = manager.solve(hat, tau_solve, deadline)
         retry = sol.status is not SubproblemStatus.TIME_LIMIT and not (
-            sol.usable and sol.slack.max(initial=0.0) <= SLACK_TOL_M
+            sol.usable and sol.arrays()[3].max(initial=0.0) <= SLACK_TOL_M
         )
         if tau_solve < tau and retry:
             run.penalty_resolves += 1  # τ' was below a multiplier: solve P_τ itself

@@ -59,6 +59,16 @@ class SubproblemSolution:
         """True when the solution can be the next iterate."""
         return self.status in (SubproblemStatus.SOLVED, SubproblemStatus.INACCURATE)
 
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(p, v, f, slack)`` of a usable solution (the backends fill all four then).
+
+        Raises:
+            ValueError: if the solution has no arrays (it is not usable).
+        """
+        if self.p is None or self.v is None or self.f is None or self.slack is None:
+            raise ValueError(f"a {self.status.value} subproblem solution has no arrays")
+        return self.p, self.v, self.f, self.slack
+
 
 class Subproblem(Protocol):
     """A convex subproblem family, built once, solved once per DCA iteration."""
