@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -27,6 +27,16 @@ class _Manager(Protocol):
 
     resolves: int
     """Subproblems solved again because the lazy check found violated rows."""
+
+
+@runtime_checkable
+class _ScreenedManager(_Manager, Protocol):
+    """A row manager that screens pairs (lazy or all-pairs rows) and counts its rows."""
+
+    max_active: int
+    """Most cut rows in one subproblem."""
+    max_pair_steps: int
+    """Most pair-steps in one subproblem (a pair-step may have several rows)."""
 
 
 @dataclass
@@ -65,7 +75,7 @@ def plan_of(
     if manager is not None:
         info["resolves"] = manager.resolves
         info["penalty_resolves"] = run.penalty_resolves
-        if hasattr(manager, "max_active"):  # the screened (lazy or all-pairs) rows
+        if isinstance(manager, _ScreenedManager):  # the screened (lazy or all-pairs) rows
             info["max_cut_rows"] = manager.max_active  # rows: a pair-step may have several
             info["max_active_pair_steps"] = manager.max_pair_steps
     status = run.status
