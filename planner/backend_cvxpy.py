@@ -47,10 +47,17 @@ class _CvxpySubproblem:
             return expr if index is None else expr[index]
 
         lhs = cp.multiply(a_p, rows(self._dp))
-        if self._dv is not None:
+        if self._dv is not None and self._df is not None:  # both or neither (uses_velocity)
             lhs = lhs + cp.multiply(a_v, rows(self._dv)) + cp.multiply(a_f, rows(self._df))
-        s = self.slack if index is None else self.slack[index]
+        slack = self._slack()
+        s = slack if index is None else slack[index]
         return cp.sum(lhs, axis=1) >= target - s
+
+    def _slack(self) -> cp.Variable:
+        """The slacks s of the cut rows (only a subproblem with cut rows has them)."""
+        if self.slack is None:
+            raise ValueError("a subproblem without cut rows has no slack variable")
+        return self.slack
 
     def solve(self, lins: Sequence[Linearisation], tau: float,
               time_limit_s: float | None = None) -> SubproblemSolution:
@@ -81,7 +88,7 @@ class _CvxpySubproblem:
         slack = np.zeros(0)
         multipliers = np.zeros(0)
         if len(self.cuts):  # the cut rows are the last constraint of either policy
-            slack = np.maximum(np.asarray(self.slack.value), 0.0)
+            slack = np.maximum(np.asarray(self._slack().value), 0.0)
             multipliers = np.maximum(np.asarray(problem.constraints[-1].dual_value), 0.0)
         return SubproblemSolution(status, problem.status, solve_time, p, v, f, slack,
                                   multipliers)
@@ -125,9 +132,9 @@ class AccumulateCvxpySubproblem(_CvxpySubproblem):
         objective = self.model.f0
         if len(self.cuts):
             index = np.tile(np.arange(len(self.cuts)), len(lins))
-            stacked = [np.concatenate([getattr(lin, a) for lin in lins]) for a in
-                       ("a_p", "a_v", "a_f", "target_m")]
-            constraints.append(self._cut(*stacked, index=index))
+            a_p, a_v, a_f, target = (np.concatenate([getattr(lin, a) for lin in lins]) for a in
+                                     ("a_p", "a_v", "a_f", "target_m"))
+            constraints.append(self._cut(a_p, a_v, a_f, target, index=index))
             objective = objective + tau * cp.sum(self.slack)
         problem = cp.Problem(cp.Minimize(objective), constraints)
         return self._run(problem, time_limit_s)
