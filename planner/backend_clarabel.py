@@ -211,8 +211,9 @@ class ConicLayout:
         blocks["dyn_v"] = (top, top + n_dyn)
         top += n_dyn
         b.append(np.zeros(n_dyn))
-        terms = [(xyz(self.off_p, nxt), 1.0), (xyz(self.off_p, cur), -1.0),
-                 (xyz(self.off_v, cur), -dt)]
+        terms: list[tuple[np.ndarray, np.ndarray | float]] = [
+            (xyz(self.off_p, nxt), 1.0), (xyz(self.off_p, cur), -1.0), (xyz(self.off_v, cur), -dt)
+        ]
         if np.any(pos_gain):
             terms.append((xyz(self.off_f, cur), -pg))
         for c, v in terms:

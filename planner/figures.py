@@ -16,6 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" projection)
+from numpy.typing import ArrayLike
 
 from planner.dynamics import pair_indices
 from planner.plan import IterationRecord, PlanResult, write_bytes_atomic
@@ -104,9 +105,10 @@ def plot_pairwise_distance(
 
     fig = new_figure(7.0, 4.2)
     ax = fig.add_subplot()
-    label_pairs = ids is not None and len(shown) <= 10
+    pair_names = ids if ids is not None and len(shown) <= 10 else None
+    label_pairs = pair_names is not None
     for q in shown:
-        label = f"{ids[ii[q]]}–{ids[jj[q]]}" if label_pairs else None
+        label = f"{pair_names[ii[q]]}–{pair_names[jj[q]]}" if pair_names is not None else None
         ax.plot(t, dist[q], lw=0.8, alpha=0.7, label=label)
     ax.plot(t, envelope, color="black", lw=2.2, label="minimum over all pairs")
     ax.axhline(separation_m, color="red", ls="--", lw=1.2, label=f"d = {separation_m:g} m")
@@ -180,7 +182,7 @@ def plot_convergence(
     return save_png(fig, path)
 
 
-def _bounds_arrays(bounds: Bounds | tuple[Sequence[float], Sequence[float]]) -> tuple:
+def _bounds_arrays(bounds: Bounds | tuple[ArrayLike, ArrayLike]) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(bounds, Bounds):
         return np.asarray(bounds.min, dtype=float), np.asarray(bounds.max, dtype=float)
     lo, hi = bounds
@@ -190,7 +192,7 @@ def _bounds_arrays(bounds: Bounds | tuple[Sequence[float], Sequence[float]]) -> 
 def plot_trajectories(
     positions_m: np.ndarray,
     ids: Sequence[str],
-    bounds: Bounds | tuple[Sequence[float], Sequence[float]],
+    bounds: Bounds | tuple[ArrayLike, ArrayLike],
     path_3d: str | Path,
     path_top: str | Path,
     starts_m: np.ndarray | None = None,
