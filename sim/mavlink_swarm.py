@@ -182,7 +182,7 @@ class SimSwarm:
                 out.append((float(lat), float(lon), float(alt)))
             return out
         if arr.shape == (self.count, 3) and np.all(np.isfinite(arr)):
-            return [tuple(map(float, h)) for h in arr]
+            return [(float(h[0]), float(h[1]), float(h[2])) for h in arr]
         raise SwarmConfigError("home", f"need (lat, lon, alt) or {self.count} of them")
 
     # ---------------------------------------------------------------- life
@@ -309,6 +309,8 @@ class SimSwarm:
 
     def _iterate(self) -> None:
         world = self._world
+        if world is None:  # only if stop() closed it while the loop still ran
+            raise RuntimeError("the simulated world is closed")
         now = self._step / self.physics_hz
         self._sim_t = now
         pos, vel = world.state()
