@@ -401,7 +401,9 @@ class Vehicle:
 
     # ------------------------------------------------------------ state/tick
     def landed(self) -> bool:
-        return self.pos[2] - self.ground_z < LANDED_HEIGHT_M and np.linalg.norm(self.vel) < 0.3
+        return bool(
+            self.pos[2] - self.ground_z < LANDED_HEIGHT_M and np.linalg.norm(self.vel) < 0.3
+        )
 
     def tick(self, now_s: float, pos: np.ndarray, vel: np.ndarray) -> None:
         """Advance timers and modes to ``now_s`` and send the telemetry that is due."""

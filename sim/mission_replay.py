@@ -71,6 +71,7 @@ from sim.replay import (
     DEFAULT_PHYSICS_HZ,
     MAX_PHYSICS_HZ,
     MIN_PHYSICS_HZ,
+    ClosestPointQuery,
     ReplayMode,
     SimRun,
     check_streams,
@@ -296,7 +297,8 @@ def validate_missions(
     draws, wind = draw(dist, n, 1, cap_steps), np.asarray(dist.wind_n, dtype=float)[None, :]
     positions, velocities = np.zeros((n, cap_steps + 1, 3)), np.zeros((n, cap_steps + 1, 3))
     command, demand = np.zeros((n, cap_steps, 3)), np.zeros((n, cap_steps))
-    pairs, queries = pair_indices(n), []
+    pairs = pair_indices(n)
+    queries: list[ClosestPointQuery] = []
     best, end_step, f_prev, half = math.inf, None, np.zeros((n, 3)), (h / (2.0 * m))[:, None]
     p0 = np.stack([r.positions_m[0] for r in routes])
     world = World(m, d / 2.0, p0, np.zeros((n, 3)), physics_hz, False)
