@@ -13,6 +13,7 @@ from dcaswarm.inputs import check_number, check_out_dir
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.export import ExportFormat, ExportResult
 from mavlink_bridge.missions import Autopilot, EndAction
+from mavlink_bridge.signing import load_signing_key_file
 from sim.validate import ValidationReport
 
 #: What ``export`` writes in OUT (a folder in a file's place is refused before the gate).
@@ -137,6 +138,7 @@ def upload_command(
     """Upload each vehicle's exported mission with MAVSDK and verify it by downloading it back."""
     check_number("--timeout", timeout, 0.0, MAX_UPLOAD_TIMEOUT_S)
     check_out_dir(out, [UPLOAD_FILE])
+    key = None if signing_key_file is None else load_signing_key_file(signing_key_file)
     from dcaswarm.delivery import missions_for_upload
     from mavlink_bridge.endpoints import parse_endpoints
     from mavlink_bridge.upload import summarize, upload_missions_sync
@@ -148,13 +150,9 @@ def upload_command(
         raise BridgeError(f"--vehicle {unknown[0]}: not a vehicle of this plan")
     chosen = {vid: missions[vid] for vid in endpoints}
     fw = autopilot or next(iter(chosen.values())).autopilot
-    if signing_key_file is not None:
-        from mavlink_bridge.mission_upload_signed import (
-            load_signing_key_file,
-            upload_missions_signed,
-        )
+    if key is not None:
+        from mavlink_bridge.mission_upload_signed import upload_missions_signed
 
-        key = load_signing_key_file(signing_key_file)
         results = upload_missions_signed(chosen, endpoints, key, timeout_s=timeout)
     else:
         results = upload_missions_sync(chosen, endpoints, fw, timeout_s=timeout)

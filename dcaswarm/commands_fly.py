@@ -146,7 +146,7 @@ def _check_tolerance(value: float | None) -> None:
 def _key(path: Path | None) -> bytes | None:
     if path is None:
         return None
-    from mavlink_bridge.mission_upload_signed import load_signing_key_file
+    from mavlink_bridge.signing import load_signing_key_file
 
     return load_signing_key_file(path)
 

@@ -26,14 +26,12 @@ import math
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.endpoints import open_connection
 from mavlink_bridge.errors import (
-    BridgeError,
     DiscoveryTimeoutError,
     MissionProtocolError,
     UploadError,
@@ -54,27 +52,6 @@ MAX_RETRIES = 5
 #: Default bound on waiting for the first autopilot heartbeat [s].
 DEFAULT_DISCOVERY_TIMEOUT_S = 10.0
 _MISSION = int(mavlink.MAV_MISSION_TYPE_MISSION)
-
-
-def load_signing_key_file(path: str | Path) -> bytes:
-    """The 32-byte key from a file holding 64 hex characters (whitespace ignored) or 32 bytes.
-
-    Raises:
-        BridgeError: unreadable, or neither form.
-    """
-    try:
-        raw = Path(path).read_bytes()
-    except OSError as err:
-        raise BridgeError(f"--signing-key-file {path}: cannot read ({err.strerror})") from None
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(raw) == 32:
-        return raw
-    raise BridgeError(f"--signing-key-file {path}: need 64 hex characters or exactly 32 bytes")
 
 
 class _Session:

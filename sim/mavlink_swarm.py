@@ -29,11 +29,12 @@ import socket
 import threading
 import time
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 import pymap3d
 
+from mavlink_bridge.errors import BridgeError
+from mavlink_bridge.signing import KEY_BYTES, load_signing_key_file
 from sim.controller import ControllerGains
 from sim.errors import SwarmConfigError, SwarmLoopError
 from sim.faults import Faults, VehicleFaultState
@@ -60,24 +61,16 @@ def source_offset(count: int) -> int:
 
 
 def load_signing_key(key: bytes | str | os.PathLike) -> bytes:
-    """The 32-byte secret key: given directly, or read from a file (64 hex chars or 32 bytes)."""
+    """The 32-byte secret key: given directly, or read from a file (64 hex chars or 32 bytes,
+    :func:`mavlink_bridge.signing.load_signing_key_file`)."""
     if isinstance(key, bytes | bytearray):
-        if len(key) != 32:
-            raise SwarmConfigError("signing_key", f"{len(key)} bytes, need 32")
+        if len(key) != KEY_BYTES:
+            raise SwarmConfigError("signing_key", f"{len(key)} bytes, need {KEY_BYTES}")
         return bytes(key)
     try:
-        raw = Path(key).read_bytes()
-    except OSError as err:
-        raise SwarmConfigError("signing_key", f"cannot read {key}: {err}") from err
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(raw) == 32:
-        return raw
-    raise SwarmConfigError("signing_key", f"{key}: need 64 hex characters or 32 raw bytes")
+        return load_signing_key_file(key)
+    except BridgeError as err:
+        raise SwarmConfigError("signing_key", str(err)) from None
 
 
 def _as_points(value, count: int, name: str) -> np.ndarray:

@@ -111,6 +111,13 @@ def test_upload_timeout_refused(tmp_path: Path, planned: Path, value: str) -> No
     assert not (planned / "upload.json").exists()
 
 
+def test_upload_key_file_checked_before_the_export(tmp_path: Path, planned: Path) -> None:
+    """``planned`` has no export: a bad key must be what is reported, before that is found."""
+    key = _write(tmp_path, "bad.key", "zz")
+    refused(run("upload", planned, "--vehicle", "uav1=udpin://127.0.0.1:14540",
+                "--signing-key-file", key, cwd=tmp_path), "--signing-key-file", "bad.key")
+
+
 @pytest.mark.parametrize(("args", "needle"), [
     (["--duration", "nan"], "--duration"),
     (["--duration", "-5"], "--duration"),

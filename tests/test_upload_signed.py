@@ -13,8 +13,9 @@ import pytest
 from typer.testing import CliRunner
 
 from mavlink_bridge.errors import BridgeError, DiscoveryTimeoutError
-from mavlink_bridge.mission_upload_signed import load_signing_key_file, upload_missions_signed
+from mavlink_bridge.mission_upload_signed import upload_missions_signed
 from mavlink_bridge.missions import MissionItem
+from mavlink_bridge.signing import load_signing_key_file
 from sim.mavlink_swarm import SimSwarm
 
 KEY = bytes(range(1, 33))
