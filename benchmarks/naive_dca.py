@@ -124,8 +124,9 @@ def solve_naive(scenario: Scenario, *, time_limit_s: float | None = None) -> Nai
         max_slack = float(slack.max(initial=0.0))
         merit = objective_terms(scenario, p, f).total + tau * float(slack.sum())
         delta = None if prev_merit is None else merit - prev_merit
-        log.debug("naive iteration %d: tau=%.4g merit=%.6g slack=%.3g", m + 1, tau, merit,
-                  max_slack)
+        log.debug(
+            "naive iteration %d: tau=%.4g merit=%.6g slack=%.3g", m + 1, tau, merit, max_slack
+        )
         prev_merit = merit
         p_hat = p
         if tau >= opts.tau_max and delta is not None and abs(delta) <= opts.epsilon:
@@ -137,8 +138,9 @@ def solve_naive(scenario: Scenario, *, time_limit_s: float | None = None) -> Nai
         tau = min(opts.mu * tau, opts.tau_max)
 
     wall = time.perf_counter() - t0
-    result = NaiveResult(status=status, iterations=iterations, wall_time_s=wall,
-                         pair_steps=m_rows, reason=reason)
+    result = NaiveResult(
+        status=status, iterations=iterations, wall_time_s=wall, pair_steps=m_rows, reason=reason
+    )
     if solution is not None:
         p, v, f = solution
         f = f.copy()

@@ -70,11 +70,14 @@ def with_cuts(scenario: Scenario, cuts: CutPolicy) -> Scenario:
 
     That is the problem the MICP solves too, so the costs compare like the paper's Table I.
     """
-    update = {"cuts": cuts, "intersample": Intersample.OFF, "margin_m": 0.0,
-              "schedule": Schedule.PAPER, "initial": InitialPoint.STRAIGHT}
-    return scenario.model_copy(
-        update={"planner": scenario.planner.model_copy(update=update)}
-    )
+    update = {
+        "cuts": cuts,
+        "intersample": Intersample.OFF,
+        "margin_m": 0.0,
+        "schedule": Schedule.PAPER,
+        "initial": InitialPoint.STRAIGHT,
+    }
+    return scenario.model_copy(update={"planner": scenario.planner.model_copy(update=update)})
 
 
 def _run(label: str, scenario: Scenario, method: str, time_limit_s: float | None) -> Run:
@@ -84,7 +87,11 @@ def _run(label: str, scenario: Scenario, method: str, time_limit_s: float | None
         if rec.iteration % 10 == 0:
             log.info(
                 "  %s iteration %d: tau=%.3g f0=%.6g max_slack=%.2e",
-                label, rec.iteration, rec.tau, rec.objective, rec.max_slack,
+                label,
+                rec.iteration,
+                rec.tau,
+                rec.objective,
+                rec.max_slack,
             )
 
     try:
@@ -100,7 +107,11 @@ def _run(label: str, scenario: Scenario, method: str, time_limit_s: float | None
     run = Run(label, result)
     log.info(
         "%s: %s -> %s, cost %s, %d iterations, %.1f s",
-        scenario.name, label, result.status.value, _num(run.cost), result.iterations,
+        scenario.name,
+        label,
+        result.status.value,
+        _num(run.cost),
+        result.iterations,
         result.wall_time_s,
     )
     return run
@@ -227,7 +238,9 @@ def render(missions: Sequence[MissionRuns], micp_time_limit_s: float) -> str:
     lines += [
         "",
         "Min sep. is the smallest pairwise distance over the plan points (d = "
-        f"{missions[0].scenario.separation_m:g} m) when there is a plan." if missions else "",
+        f"{missions[0].scenario.separation_m:g} m) when there is a plan."
+        if missions
+        else "",
         "",
         "## Comparison with the paper",
         "",
@@ -251,9 +264,7 @@ def _comparison(missions: Sequence[MissionRuns]) -> str:
     paper_rows = ", ".join(
         f"{n}: {a:.2f} vs. {b:.2f} (Δ {a - b:.2f})" for n, (a, b, _) in PAPER.items()
     )
-    text = (
-        f"The paper reports the DCP cost below the MICP cost in every row ({paper_rows}); "
-    )
+    text = f"The paper reports the DCP cost below the MICP cost in every row ({paper_rows}); "
     if compared:
         text += f"here DCP is below MICP in {below} of the {compared} mission(s) with both plans"
         text += "." if compared == len(missions) else f" ({len(missions)} run)."

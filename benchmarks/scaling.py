@@ -71,8 +71,13 @@ SHORT = {
 #: Largest N each method runs at (larger sizes are reported as "not run: budget").
 MAX_N = {"dcaswarm": 10**9, "dcaswarm_safe": 10**9, "dcaswarm_cvxpy": 15, "naive": 25, "dccp": 25}
 #: Wall-time cap per run [s].
-CAP_S = {"dcaswarm": 300.0, "dcaswarm_safe": 300.0, "dcaswarm_cvxpy": 300.0, "naive": 300.0,
-         "dccp": 300.0}
+CAP_S = {
+    "dcaswarm": 300.0,
+    "dcaswarm_safe": 300.0,
+    "dcaswarm_cvxpy": 300.0,
+    "naive": 300.0,
+    "dccp": 300.0,
+}
 #: Address-space limit of every worker [bytes] (the machine is shared; dccp OOMs at 25 UAVs).
 MEMORY_LIMIT_B = 8 * 1024**3
 #: ε of the stopping rule in every scaling scenario (the planner default; the paper's value).
@@ -150,9 +155,7 @@ def _run_dccp(sc) -> dict[str, Any]:
     # Same straight-line initial point as the naive DCA (dcaswarm's `initial: straight`).
     p0 = initial_guess(sc)
     v0, f0 = straight_line_state(p0, sc.horizon.dt_s)
-    model.P.value, model.V.value, model.F.value = (
-        x.reshape(-1, 3) for x in (p0, v0, f0)
-    )
+    model.P.value, model.V.value, model.F.value = (x.reshape(-1, 3) for x in (p0, v0, f0))
     settings = DCCPSettings(max_iter=200, tau_ini=1.0, mu=1.5, tau_max=1e4, ep=1e-3)
     solver = DCCP(prob, settings=settings, solver=cp.CLARABEL)
     solver()
@@ -225,13 +228,21 @@ def run_job(family: str, n: int, method: str) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="scaling_") as tmp:
         out = Path(tmp) / "result.json"
         spec = {"family": family, "n": n, "method": method, "cap_s": cap, "out": str(out)}
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-               "MKL_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+        env = {
+            **os.environ,
+            "OMP_NUM_THREADS": "1",
+            "OPENBLAS_NUM_THREADS": "1",
+            "MKL_NUM_THREADS": "1",
+            "PYTHONWARNINGS": "ignore",
+        }
         t0 = time.perf_counter()
         proc = subprocess.Popen(  # noqa: S603 - our own script
             [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)],
-            cwd=str(REPO), env=env, preexec_fn=_limit_memory,
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            cwd=str(REPO),
+            env=env,
+            preexec_fn=_limit_memory,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
         )
         killed = False
         while True:
@@ -253,30 +264,36 @@ def run_job(family: str, n: int, method: str) -> dict[str, Any]:
         if out.exists():
             rec = json.loads(out.read_text(encoding="utf-8"))
         elif killed:
-            rec = {"status": "time_limit", "reason": f"killed at the {hard:.0f} s cap",
-                   "wall_time_s": None}
+            rec = {
+                "status": "time_limit",
+                "reason": f"killed at the {hard:.0f} s cap",
+                "wall_time_s": None,
+            }
         else:
             code = proc.returncode
             peak = usage.ru_maxrss / 1024.0
             why = "likely the 8 GiB memory limit" if peak > 0.7 * MEMORY_LIMIT_B / 1024**2 else ""
-            rec = {"status": "memory_limit" if why else "crashed",
-                   "reason": f"exit {code} {why}; " + stderr.strip()[-300:]}
-    rec.update({
-        "family": family,
-        "n": n,
-        "method": method,
-        "label": LABELS[method],
-        "cap_s": cap,
-        "process_wall_s": elapsed,
-        "peak_mem_mib": usage.ru_maxrss / 1024.0,  # ru_maxrss is KiB on Linux
-    })
+            rec = {
+                "status": "memory_limit" if why else "crashed",
+                "reason": f"exit {code} {why}; " + stderr.strip()[-300:],
+            }
+    rec.update(
+        {
+            "family": family,
+            "n": n,
+            "method": method,
+            "label": LABELS[method],
+            "cap_s": cap,
+            "process_wall_s": elapsed,
+            "peak_mem_mib": usage.ru_maxrss / 1024.0,  # ru_maxrss is KiB on Linux
+        }
+    )
     return rec
 
 
 def plan_jobs(families: list[str], sizes: list[int], methods: list[str]) -> list[tuple]:
     """Jobs in run order: cheap ones first, naive/dccp at 25 UAVs last."""
-    jobs = [(f, n, m) for n in sorted(sizes) for f in families for m in methods
-            if n <= MAX_N[m]]
+    jobs = [(f, n, m) for n in sorted(sizes) for f in families for m in methods if n <= MAX_N[m]]
     return sorted(jobs, key=lambda j: (j[1] >= 25 and j[2] in ("naive", "dccp"), j[1]))
 
 
@@ -284,7 +301,10 @@ def skipped_jobs(families: list[str], sizes: list[int], methods: list[str]) -> l
     """Placeholder records for method/size combinations not run for budget reasons."""
     return [
         {"family": f, "n": n, "method": m, "label": LABELS[m], "status": "not run: budget"}
-        for n in sizes for f in families for m in methods if n > MAX_N[m]
+        for n in sizes
+        for f in families
+        for m in methods
+        if n > MAX_N[m]
     ]
 
 
@@ -427,13 +447,17 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
         fam_sizes = [n for n in sizes if any(r["family"] == fam and r["n"] == n for r in runs)]
         info = {r["n"]: r.get("scenario") for r in runs if r["family"] == fam and r.get("scenario")}
         if info:
-            lines += ["| N | K | ΔT [s] | box half-width [m] | straight-line conflicts |",
-                      "|---:|---:|---:|---:|---:|"]
+            lines += [
+                "| N | K | ΔT [s] | box half-width [m] | straight-line conflicts |",
+                "|---:|---:|---:|---:|---:|",
+            ]
             for n in fam_sizes:
                 s = info.get(n)
                 if s:
-                    lines.append(f"| {n} | {s['steps']} | {s['dt_s']:g} | {s['half_width_m']:.1f}"
-                                 f" | {s['conflicts']} |")
+                    lines.append(
+                        f"| {n} | {s['steps']} | {s['dt_s']:g} | {s['half_width_m']:.1f}"
+                        f" | {s['conflicts']} |"
+                    )
             lines.append("")
         lines += [
             "| N | method | status | time [s] | iters | objective | gap vs best ref [%] "
@@ -460,23 +484,35 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
                     f"{_fmt(gap, '+.3f', '')} | {_fmt(r.get('min_separation_continuous_m'), '.3f')}"
                     f" | {_fmt(r.get('peak_mem_mib'), '.0f')} | {cuts} |"
                 )
-        lines += ["", f"Time ratios ({fam}, same run; > 1 means dcaswarm is faster):", "",
-                  "| N | naive / dcaswarm | dccp / dcaswarm | cvxpy backend / dcaswarm "
-                  "| best reference | objective gap [%] |",
-                  "|---:|---:|---:|---:|---|---:|"]
+        lines += [
+            "",
+            f"Time ratios ({fam}, same run; > 1 means dcaswarm is faster):",
+            "",
+            "| N | naive / dcaswarm | dccp / dcaswarm | cvxpy backend / dcaswarm "
+            "| best reference | objective gap [%] |",
+            "|---:|---:|---:|---:|---|---:|",
+        ]
         for n in fam_sizes:
             if n > 25:
                 continue
             rn, rd, rc = (_ratio(idx, fam, n, m) for m in ("naive", "dccp", "dcaswarm_cvxpy"))
             _, who = _best_reference(idx, fam, n)
-            lines.append(f"| {n} | {_ratio_cell(idx, fam, n, 'naive', rn)} | "
-                         f"{_ratio_cell(idx, fam, n, 'dccp', rd)} | {_fmt(rc, '.1f')} | "
-                         f"{who or '—'} | {_fmt(_gap(idx, fam, n), '+.3f')} |")
+            lines.append(
+                f"| {n} | {_ratio_cell(idx, fam, n, 'naive', rn)} | "
+                f"{_ratio_cell(idx, fam, n, 'dccp', rd)} | {_fmt(rc, '.1f')} | "
+                f"{who or '—'} | {_fmt(_gap(idx, fam, n), '+.3f')} |"
+            )
         lines.append("")
-    lines += ["## Targets", ""] + _targets(idx, families) + [
-        "", "Times on this shared machine vary by up to a third between runs of the same plan. "
-        "Why the missed targets are missed, with per-iteration traces: README, *Performance*.",
-        ""]
+    lines += (
+        ["## Targets", ""]
+        + _targets(idx, families)
+        + [
+            "",
+            "Times on this shared machine vary by up to a third between runs of the same plan. "
+            "Why the missed targets are missed, with per-iteration traces: README, *Performance*.",
+            "",
+        ]
+    )
     odd = doc.get("notes") or []
     if odd:
         lines += ["## Notes", ""] + [f"- {x}" for x in odd] + [""]
@@ -534,8 +570,11 @@ def _targets(idx: dict, families: list[str]) -> list[str]:
             t = r.get("wall_time_s")
             mem = r.get("peak_mem_mib")
             ok = conv and safe and t is not None and t < 60.0 and mem is not None and mem < 2048
-            tag = "" if m == "dcaswarm_safe" else " (paper model, for information: not safe "\
-                "between plan points by design)"
+            tag = (
+                ""
+                if m == "dcaswarm_safe"
+                else " (paper model, for information: not safe between plan points by design)"
+            )
             its = r.get("iterations")
             per = f" ({t / its:.1f} s per iteration)" if t and its else ""
             out.append(
@@ -550,22 +589,32 @@ def _targets(idx: dict, families: list[str]) -> list[str]:
     if gaps:
         worst = max(gaps, key=lambda g: g[2])
         listing = ", ".join(f"{f} N={n}: {g:+.3f} %" for f, n, g in gaps)
-        out.append(f"- objective ≤ 1 % above the better of naive/dccp: {met(worst[2] <= 1.0)} — "
-                   f"worst {worst[2]:+.3f} % ({worst[0]} N={worst[1]}); {listing}")
+        out.append(
+            f"- objective ≤ 1 % above the better of naive/dccp: {met(worst[2] <= 1.0)} — "
+            f"worst {worst[2]:+.3f} % ({worst[0]} N={worst[1]}); {listing}"
+        )
     else:
         out.append("- objective ≤ 1 % above the better of naive/dccp: n/a (no comparison)")
     # 4. iterations
-    its = [(fam, n, m, r.get("iterations"), r.get("objective")) for (fam, n, m), r in idx.items()
-           if m in ("dcaswarm", "dcaswarm_safe") and r.get("iterations") is not None]
+    its = [
+        (fam, n, m, r.get("iterations"), r.get("objective"))
+        for (fam, n, m), r in idx.items()
+        if m in ("dcaswarm", "dcaswarm_safe") and r.get("iterations") is not None
+    ]
     if its:
         worst = max(its, key=lambda x: x[3])
         # The stopping rule's ε is absolute: say what it is relative to each row's objective.
-        over = [f"{f} N={n} {SHORT[m]}: {i}" + (f" (ε = {EPSILON / obj:.1e} of its objective)"
-                                               if obj else "")
-                for f, n, m, i, obj in its if i > 40]
-        out.append(f"- iterations ≤ 40 (dcaswarm, both models): {met(not over)} — max "
-                   f"{worst[3]} ({worst[0]} N={worst[1]} {SHORT[worst[2]]})"
-                   + (f"; over 40: {', '.join(over)}" if over else ""))
+        over = [
+            f"{f} N={n} {SHORT[m]}: {i}"
+            + (f" (ε = {EPSILON / obj:.1e} of its objective)" if obj else "")
+            for f, n, m, i, obj in its
+            if i > 40
+        ]
+        out.append(
+            f"- iterations ≤ 40 (dcaswarm, both models): {met(not over)} — max "
+            f"{worst[3]} ({worst[0]} N={worst[1]} {SHORT[worst[2]]})"
+            + (f"; over 40: {', '.join(over)}" if over else "")
+        )
     return out
 
 
@@ -581,8 +630,9 @@ def write_plot(doc: dict[str, Any], path: Path) -> None:
     fig, axes = plt.subplots(1, len(families), figsize=(6.0 * len(families), 4.5), squeeze=False)
     for ax, fam in zip(axes[0], families, strict=True):
         for m in METHODS:
-            rs = sorted((r for r in runs if r["family"] == fam and r["method"] == m),
-                        key=lambda r: r["n"])
+            rs = sorted(
+                (r for r in runs if r["family"] == fam and r["method"] == m), key=lambda r: r["n"]
+            )
             pts = [(r["n"], r.get("wall_time_s") or r.get("cap_s"), r["status"]) for r in rs]
             pts = [p for p in pts if p[1]]
             if not pts:
@@ -590,8 +640,14 @@ def write_plot(doc: dict[str, Any], path: Path) -> None:
             line = ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=SHORT[m])
             bad = [p for p in pts if p[2] != "converged"]
             if bad:
-                ax.plot([p[0] for p in bad], [p[1] for p in bad], "x", ms=11, mew=2,
-                        color=line[0].get_color())
+                ax.plot(
+                    [p[0] for p in bad],
+                    [p[1] for p in bad],
+                    "x",
+                    ms=11,
+                    mew=2,
+                    color=line[0].get_color(),
+                )
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("UAVs N")
@@ -618,8 +674,10 @@ def _notes(runs: list[dict]) -> list[str]:
     notes = []
     for r in runs:
         if r.get("status") not in ("converged", "not run: budget"):
-            notes.append(f"{r['family']} N={r['n']} {SHORT[r['method']]}: {r['status']}"
-                         + (f" — {r['reason']}" if r.get("reason") else ""))
+            notes.append(
+                f"{r['family']} N={r['n']} {SHORT[r['method']]}: {r['status']}"
+                + (f" — {r['reason']}" if r.get("reason") else "")
+            )
     return notes
 
 
@@ -632,11 +690,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--families", nargs="+", choices=scenarios.FAMILIES)
     ap.add_argument("--methods", nargs="+", choices=METHODS)
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
-    ap.add_argument("--report-only", action="store_true",
-                    help="rewrite scaling.md/.png from an existing scaling.json")
-    ap.add_argument("--append", action="store_true",
-                    help="merge these runs into the existing scaling.json (same family, N and "
-                    "method replaced)")
+    ap.add_argument(
+        "--report-only",
+        action="store_true",
+        help="rewrite scaling.md/.png from an existing scaling.json",
+    )
+    ap.add_argument(
+        "--append",
+        action="store_true",
+        help="merge these runs into the existing scaling.json (same family, N and method replaced)",
+    )
     ap.add_argument("--cap", type=float, help="wall-time cap per run [s] for every method")
     args = ap.parse_args(argv)
     if args.worker:
@@ -665,8 +728,11 @@ def main(argv: list[str] | None = None) -> int:
             old = json.loads(json_path.read_text(encoding="utf-8"))
             new_keys = {(f, n, m) for f in families for n in sizes for m in methods}
             kept = [r for r in old["runs"] if (r["family"], r["n"], r["method"]) not in new_keys]
-            doc = {**old, "runs": kept + doc["runs"],
-                   "appended": [*old.get("appended", []), doc["date"]]}
+            doc = {
+                **old,
+                "runs": kept + doc["runs"],
+                "appended": [*old.get("appended", []), doc["date"]],
+            }
         info = {(f, n): _scenario_info(f, n) for f in families for n in sizes}
         jobs = plan_jobs(families, sizes, methods)
         t_start = time.perf_counter()
@@ -674,9 +740,14 @@ def main(argv: list[str] | None = None) -> int:
             log.info("[%d/%d] %s N=%d %s ...", q, len(jobs), fam, n, m)
             rec = run_job(fam, n, m)
             rec["scenario"] = info[(fam, n)]
-            log.info("    %s in %s s, %s it, objective %s, %.0f MiB", rec.get("status"),
-                     _fmt(rec.get("wall_time_s"), ".2f"), rec.get("iterations"),
-                     _fmt(rec.get("objective"), ".3f"), rec.get("peak_mem_mib", 0.0))
+            log.info(
+                "    %s in %s s, %s it, objective %s, %.0f MiB",
+                rec.get("status"),
+                _fmt(rec.get("wall_time_s"), ".2f"),
+                rec.get("iterations"),
+                _fmt(rec.get("objective"), ".3f"),
+                rec.get("peak_mem_mib", 0.0),
+            )
             doc["runs"].append(rec)
             doc["elapsed_s"] = time.perf_counter() - t_start
             json_path.write_text(json.dumps(doc, indent=1), encoding="utf-8")

@@ -157,8 +157,11 @@ def random_box(n: int, seed: int = 0, *, model: str = "paper") -> dict[str, Any]
             pitch = rng.uniform(-0.3, 0.3)
             dist = rng.uniform(15.0, 40.0)
             g = s + dist * np.array(
-                [math.cos(pitch) * math.cos(heading), math.cos(pitch) * math.sin(heading),
-                 math.sin(pitch)]
+                [
+                    math.cos(pitch) * math.cos(heading),
+                    math.cos(pitch) * math.sin(heading),
+                    math.sin(pitch),
+                ]
             )
             if np.any(g < inner_lo) or np.any(g > inner_hi):
                 continue

@@ -51,17 +51,21 @@ def lane_plan(n: int) -> PlanResult:
     vehicles, trajs = [], []
     for i in range(n):
         start = np.array([-100.0, y[i], 10.0])
-        vehicles.append({"id": f"uav{i + 1}", "start_m": start.tolist(),
-                         "goal_m": (start + p[-1]).tolist()})
+        vehicles.append(
+            {"id": f"uav{i + 1}", "start_m": start.tolist(), "goal_m": (start + p[-1]).tolist()}
+        )
         trajs.append(VehicleTrajectory(f"uav{i + 1}", start + p, v.copy(), forces.copy()))
     doc = {
-        "name": f"lanes_{n}", "separation_m": 5.0, "horizon": {"steps": STEPS, "dt_s": DT_S},
+        "name": f"lanes_{n}",
+        "separation_m": 5.0,
+        "horizon": {"steps": STEPS, "dt_s": DT_S},
         "bounds_m": {"min": [-150, float(y[0] - 20), 0], "max": [150, float(y[-1] + 20), 30]},
         "vehicle_defaults": {"mass_kg": 1.0, "max_speed_m_s": 12.0, "max_force_n": 2.0},
         "vehicles": vehicles,
     }
-    return PlanResult(scenario_from_dict(doc), Method.DCA, PlanStatus.CONVERGED, tuple(trajs),
-                      1, 0.0)
+    return PlanResult(
+        scenario_from_dict(doc), Method.DCA, PlanStatus.CONVERGED, tuple(trajs), 1, 0.0
+    )
 
 
 def measure(n: int, mode: ReplayMode) -> dict[str, float]:
@@ -73,8 +77,15 @@ def measure(n: int, mode: ReplayMode) -> dict[str, float]:
     report = validate(plan, streams, mode=mode)
     wall = time.perf_counter() - t0
     sim_s = (STEPS - 1) * DT_S
-    return {"vehicles": n, "mode": mode.value, "sim_s": sim_s, "wall_s": wall,
-            "cpu_s": time.process_time() - cpu0, "rtf": sim_s / wall, "passed": report.passed}
+    return {
+        "vehicles": n,
+        "mode": mode.value,
+        "sim_s": sim_s,
+        "wall_s": wall,
+        "cpu_s": time.process_time() - cpu0,
+        "rtf": sim_s / wall,
+        "passed": report.passed,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,8 +106,10 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['vehicles']} | {r['mode']} | {r['sim_s']:.0f} | {r['wall_s']:.2f} | "
-                     f"{r['cpu_s']:.2f} | {r['rtf']:.1f}× | {'yes' if r['passed'] else 'NO'} |")
+        lines.append(
+            f"| {r['vehicles']} | {r['mode']} | {r['sim_s']:.0f} | {r['wall_s']:.2f} | "
+            f"{r['cpu_s']:.2f} | {r['rtf']:.1f}× | {'yes' if r['passed'] else 'NO'} |"
+        )
     path = args.out / "sim_speed.md"
     write_text_atomic(path, "\n".join(lines) + "\n")
     print(path)

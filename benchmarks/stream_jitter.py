@@ -82,8 +82,9 @@ def make_streams(n: int, rate_hz: float):
     for j in range(k):
         p[:, j + 1] = p[:, j] + v[:, j] + 0.5 * f[:, j]
         v[:, j + 1] = v[:, j] + f[:, j]
-    traj = SwarmTrajectory([f"uav{i + 1}" for i in range(n)], 1.0, Discretization.ZOH, p, v, f,
-                           np.ones(n))
+    traj = SwarmTrajectory(
+        [f"uav{i + 1}" for i in range(n)], 1.0, Discretization.ZOH, p, v, f, np.ones(n)
+    )
     return traj.sample(rate_hz)
 
 
@@ -143,8 +144,9 @@ def _sink_handle(s: _Sink, msg, now: float) -> None:
                 s.main, s.sub = main, (0 if main == OFFBOARD else sub)
         else:
             result = mavlink.MAV_RESULT_UNSUPPORTED
-        s.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(),
-                               msg.get_srcComponent())
+        s.mav.command_ack_send(
+            msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
 
 
 def serve_sinks(n: int, base_port: int, telemetry_hz: float = SINK_TELEMETRY_HZ) -> dict:
@@ -155,8 +157,9 @@ def serve_sinks(n: int, base_port: int, telemetry_hz: float = SINK_TELEMETRY_HZ)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", 0))
         sock.setblocking(False)
-        mav = mavlink.MAVLink(_Out(sock, ("127.0.0.1", base_port + i)), srcSystem=i + 1,
-                              srcComponent=1)
+        mav = mavlink.MAVLink(
+            _Out(sock, ("127.0.0.1", base_port + i)), srcSystem=i + 1, srcComponent=1
+        )
         mav.robust_parsing = True
         east = LANE_SPACING_M * i  # standing at its lane start (local NED, origin = plan's)
         sinks.append(_Sink(i + 1, sock, mav, pos=(0.0, east, -ALTITUDE_M)))
@@ -180,17 +183,20 @@ def serve_sinks(n: int, base_port: int, telemetry_hz: float = SINK_TELEMETRY_HZ)
             if now >= next_hb[i]:
                 next_hb[i] += hb_period * max(1, int((now - next_hb[i]) / hb_period) + 1)
                 base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-                    mavlink.MAV_MODE_FLAG_SAFETY_ARMED if s.armed else 0)
-                s.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base,
-                                     (s.main << 16) | (s.sub << 24),
-                                     mavlink.MAV_STATE_ACTIVE if s.armed
-                                     else mavlink.MAV_STATE_STANDBY)
+                    mavlink.MAV_MODE_FLAG_SAFETY_ARMED if s.armed else 0
+                )
+                s.mav.heartbeat_send(
+                    mavlink.MAV_TYPE_QUADROTOR,
+                    mavlink.MAV_AUTOPILOT_PX4,
+                    base,
+                    (s.main << 16) | (s.sub << 24),
+                    mavlink.MAV_STATE_ACTIVE if s.armed else mavlink.MAV_STATE_STANDBY,
+                )
             if now >= next_tel[i]:
                 next_tel[i] += tel_period * max(1, int((now - next_tel[i]) / tel_period) + 1)
                 # From the start (the streamer checks where each vehicle stands before arming);
                 # then the latest setpoint (a perfect follower).
-                s.mav.local_position_ned_send(int((now - t0) * 1000) & 0xFFFFFFFF, *s.pos,
-                                              *s.vel)
+                s.mav.local_position_ned_send(int((now - t0) * 1000) & 0xFFFFFFFF, *s.pos, *s.vel)
                 s.telemetry += 1
         wait = max(0.0, min(min(next_hb), min(next_tel)) - time.monotonic())
         for fd, _ev in poll.poll(wait):
@@ -211,10 +217,14 @@ def serve_sinks(n: int, base_port: int, telemetry_hz: float = SINK_TELEMETRY_HZ)
     wall = time.monotonic() - t0
     for s in sinks:
         s.sock.close()
-    return {"kind": "sinks", "wall_s": wall, "cpu_s": _cpu(ru1) - _cpu(ru0),
-            "setpoints": sum(s.setpoints for s in sinks),
-            "commands": sum(s.commands for s in sinks),
-            "telemetry": sum(s.telemetry for s in sinks)}
+    return {
+        "kind": "sinks",
+        "wall_s": wall,
+        "cpu_s": _cpu(ru1) - _cpu(ru0),
+        "setpoints": sum(s.setpoints for s in sinks),
+        "commands": sum(s.commands for s in sinks),
+        "telemetry": sum(s.telemetry for s in sinks),
+    }
 
 
 def serve_sim(n: int, base_port: int, rate_hz: float) -> dict:
@@ -225,9 +235,14 @@ def serve_sim(n: int, base_port: int, rate_hz: float) -> dict:
     swarms = []
     for g, lo in enumerate(range(0, n, SIM_GROUP)):
         hi = min(n, lo + SIM_GROUP)
-        swarms.append(SimSwarm(hi - lo, base_port=base_port + 100 * g,
-                               starts_enu=np.array(starts[lo:hi]),
-                               origins_enu=np.zeros((hi - lo, 3))))
+        swarms.append(
+            SimSwarm(
+                hi - lo,
+                base_port=base_port + 100 * g,
+                starts_enu=np.array(starts[lo:hi]),
+                origins_enu=np.zeros((hi - lo, 3)),
+            )
+        )
     t0 = time.monotonic()
     ru0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
@@ -242,10 +257,16 @@ def serve_sim(n: int, base_port: int, rate_hz: float) -> dict:
         for sw in swarms:
             sw.stop()
     ru1 = resource.getrusage(resource.RUSAGE_SELF)
-    return {"kind": "sim", "wall_s": wall, "cpu_s": _cpu(ru1) - _cpu(ru0), "sim_time_s": sim_t,
-            "groups": len(swarms), "setpoints": sum(s["setpoints_received"] for s in stats),
-            "commands": sum(s["commands"] for s in stats),
-            "telemetry": sum(s["messages_out"] for s in stats)}
+    return {
+        "kind": "sim",
+        "wall_s": wall,
+        "cpu_s": _cpu(ru1) - _cpu(ru0),
+        "sim_time_s": sim_t,
+        "groups": len(swarms),
+        "setpoints": sum(s["setpoints_received"] for s in stats),
+        "commands": sum(s["commands"] for s in stats),
+        "telemetry": sum(s["messages_out"] for s in stats),
+    }
 
 
 def sim_endpoint(j: int, base_port: int) -> int:
@@ -257,8 +278,9 @@ def _cpu(ru) -> float:
 
 
 # -- streamer side ------------------------------------------------------------------------------
-def run_case(n: int, rate_hz: float, base_port: int, vehicles: str,
-             telemetry_hz: float = SINK_TELEMETRY_HZ) -> dict:
+def run_case(
+    n: int, rate_hz: float, base_port: int, vehicles: str, telemetry_hz: float = SINK_TELEMETRY_HZ
+) -> dict:
     from mavlink_bridge.stream import StreamOptions, stream_swarm
 
     streams = make_streams(n, rate_hz)
@@ -270,10 +292,17 @@ def run_case(n: int, rate_hz: float, base_port: int, vehicles: str,
         ports = [base_port + j for j in range(n)]
         sysids = [j + 1 for j in range(n)]
         args = ["--serve-sinks", str(n), str(base_port), str(telemetry_hz)]
-    endpoints = {s.vehicle_id: f"udpin://127.0.0.1:{p}@{sysid}"
-                 for s, p, sysid in zip(streams, ports, sysids, strict=True)}
-    child = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), *args],
-                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
+    endpoints = {
+        s.vehicle_id: f"udpin://127.0.0.1:{p}@{sysid}"
+        for s, p, sysid in zip(streams, ports, sysids, strict=True)
+    }
+    child = subprocess.Popen(
+        [sys.executable, str(Path(__file__).resolve()), *args],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     try:
         ready = child.stdout.readline().strip()
         if ready != "READY":
@@ -292,17 +321,27 @@ def run_case(n: int, rate_hz: float, base_port: int, vehicles: str,
     lines = [ln for ln in out.splitlines() if ln.startswith("{")]
     peer = json.loads(lines[-1]) if lines else {}
     stream_s = len(streams[0].t_s) / rate_hz
-    return {"vehicles": n, "rate_hz": rate_hz, "backend": vehicles,
-            "telemetry_hz": telemetry_hz if vehicles == "sinks" else 20.0,
-            "completed": report.completed, "aborted": report.aborted,
-            "abort": None if report.abort_reason is None else
-            f"{report.abort_reason.vehicle} {report.abort_reason.reason}: "
-            f"{report.abort_reason.detail}",
-            "jitter_ms": report.send_jitter_ms, "achieved_hz": report.achieved_rate_hz,
-            "setpoints_per_s": n * rate_hz, "stream_s": stream_s,
-            "max_tracking_m": max(v.max_tracking_error_m for v in report.vehicles.values()),
-            "wall_s": wall, "cpu_s": _cpu(ru1) - _cpu(ru0), "peer": peer,
-            "loadavg_1min": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+    return {
+        "vehicles": n,
+        "rate_hz": rate_hz,
+        "backend": vehicles,
+        "telemetry_hz": telemetry_hz if vehicles == "sinks" else 20.0,
+        "completed": report.completed,
+        "aborted": report.aborted,
+        "abort": None
+        if report.abort_reason is None
+        else f"{report.abort_reason.vehicle} {report.abort_reason.reason}: "
+        f"{report.abort_reason.detail}",
+        "jitter_ms": report.send_jitter_ms,
+        "achieved_hz": report.achieved_rate_hz,
+        "setpoints_per_s": n * rate_hz,
+        "stream_s": stream_s,
+        "max_tracking_m": max(v.max_tracking_error_m for v in report.vehicles.values()),
+        "wall_s": wall,
+        "cpu_s": _cpu(ru1) - _cpu(ru0),
+        "peer": peer,
+        "loadavg_1min": [round(load0, 2), round(os.getloadavg()[0], 2)],
+    }
 
 
 def _fmt(x, spec: str = ".2f") -> str:
@@ -357,7 +396,8 @@ def write_markdown(rows: list[dict], path: Path, command: str) -> None:
             f"| {_fmt(j.get('p50'))} | {_fmt(j.get('p99'))} | {_fmt(j.get('max'))} "
             f"| {_fmt(r['achieved_hz'], '.3f')} | {100 * r['cpu_s'] / r['wall_s']:.0f} "
             f"| {_fmt(peer_cpu, '.0f')} | {_fmt(r['max_tracking_m'], '.3f')} "
-            f"| {'/'.join(map(str, r.get('loadavg_1min', [])))} | {result} |")
+            f"| {'/'.join(map(str, r.get('loadavg_1min', [])))} | {result} |"
+        )
     lines += ["", "Raw rows (JSON):", "", "```json"]
     lines += [json.dumps(r, sort_keys=True) for r in rows]
     lines += ["```", ""]
@@ -368,16 +408,27 @@ def write_markdown(rows: list[dict], path: Path, command: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vehicles", choices=("sinks", "sim"), default="sinks")
-    ap.add_argument("--cases", default="100x50,15x20",
-                    help="comma-separated NxHZ configurations (default %(default)s)")
+    ap.add_argument(
+        "--cases",
+        default="100x50,15x20",
+        help="comma-separated NxHZ configurations (default %(default)s)",
+    )
     ap.add_argument("--base-port", type=int, default=24540)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/stream_jitter.md")
-    ap.add_argument("--append", action="store_true",
-                    help="add the rows to those of --out's JSON block instead of replacing them")
-    ap.add_argument("--telemetry-hz", type=float, default=SINK_TELEMETRY_HZ,
-                    help="LOCAL_POSITION_NED rate of each sink (default %(default)s)")
-    ap.add_argument("--serve-sinks", nargs=3, metavar=("N", "BASE", "TEL_HZ"),
-                    help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--append",
+        action="store_true",
+        help="add the rows to those of --out's JSON block instead of replacing them",
+    )
+    ap.add_argument(
+        "--telemetry-hz",
+        type=float,
+        default=SINK_TELEMETRY_HZ,
+        help="LOCAL_POSITION_NED rate of each sink (default %(default)s)",
+    )
+    ap.add_argument(
+        "--serve-sinks", nargs=3, metavar=("N", "BASE", "TEL_HZ"), help=argparse.SUPPRESS
+    )
     ap.add_argument("--serve-sim", nargs=3, metavar=("N", "BASE", "HZ"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.serve_sinks:
@@ -399,12 +450,14 @@ def main(argv: list[str] | None = None) -> int:
     for case in a.cases.split(","):
         n, hz = case.lower().split("x")
         row = run_case(int(n), float(hz), a.base_port, a.vehicles, a.telemetry_hz)
-        row["command"] = " ".join(["python benchmarks/stream_jitter.py",
-                                   *(argv if argv is not None else sys.argv[1:])])
+        row["command"] = " ".join(
+            ["python benchmarks/stream_jitter.py", *(argv if argv is not None else sys.argv[1:])]
+        )
         print(json.dumps(row), flush=True)
         rows.append(row)
-    cmd = "python benchmarks/stream_jitter.py " + " ".join(argv if argv is not None
-                                                           else sys.argv[1:])
+    cmd = "python benchmarks/stream_jitter.py " + " ".join(
+        argv if argv is not None else sys.argv[1:]
+    )
     write_markdown(rows, a.out, cmd.strip())
     print(f"written {a.out}")
     return 0

@@ -31,8 +31,7 @@ NoArgsIsHelpError: type[Exception] | tuple[()] = getattr(_click_errors, "NoArgsI
 #: Library errors that mean "bad input": reported in one line with exit code 2.
 USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError, BridgeError, InputError)
 #: Errors of a job that ran and failed (its result is written): one line, exit code 1.
-JOB_ERRORS: tuple[type[Exception], ...] = (JobFailedError, ValidationEngineError,
-                                            ExportWriteError)
+JOB_ERRORS: tuple[type[Exception], ...] = (JobFailedError, ValidationEngineError, ExportWriteError)
 
 app = typer.Typer(
     add_completion=False,
@@ -65,8 +64,9 @@ def user_errors(func: F) -> F:
         try:
             return func(*args, **kwargs)
         except JOB_ERRORS as err:
-            err_console.print(f"[bold red]error:[/] {escape(str(err))}", highlight=False,
-                              soft_wrap=True)
+            err_console.print(
+                f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True
+            )
             raise typer.Exit(EXIT_FAILED) from None
         except USER_ERRORS as err:
             raise fail_bad_input(str(err)) from None

@@ -23,9 +23,7 @@ UPLOAD_FILE = "upload.json"
 MAX_UPLOAD_TIMEOUT_S = 3600.0
 
 AutopilotOpt = Annotated[Autopilot, typer.Option("--autopilot", help="Target firmware.")]
-FormatsOpt = Annotated[
-    str, typer.Option("--formats", help="Comma-separated: plan,waypoints,csv.")
-]
+FormatsOpt = Annotated[str, typer.Option("--formats", help="Comma-separated: plan,waypoints,csv.")]
 EveryOpt = Annotated[
     float | None,
     typer.Option("--waypoint-every", help="A waypoint every S seconds of the stream.", min=0.0),
@@ -80,8 +78,7 @@ def print_export(out: Path, result: ExportResult, report: ValidationReport) -> N
 
 def print_export_failure(out: Path, err: MissionValidationFailed) -> None:
     """Why the missions were refused, and what was still written."""
-    err_console.print(f"[bold red]missions not exported:[/] {err}", highlight=False,
-                      soft_wrap=True)
+    err_console.print(f"[bold red]missions not exported:[/] {err}", highlight=False, soft_wrap=True)
     if err.partial is not None:
         for rel in sorted(err.partial.files):
             console.print(f"  {out / rel}  (stream-validated)")
@@ -111,8 +108,11 @@ def export_command(
     """Write QGC .plan, WPL 110 .waypoints and NED setpoint CSV files for a validated plan."""
     check_out_dir(out, EXPORT_OUTPUTS)
     options = MissionOptions(
-        autopilot=autopilot, end=end, waypoint_every_s=waypoint_every,
-        max_deviation_m=max_deviation, origins=load_origins_file(origins),
+        autopilot=autopilot,
+        end=end,
+        waypoint_every_s=waypoint_every,
+        max_deviation_m=max_deviation,
+        origins=load_origins_file(origins),
     )
     run_export(out, parse_formats(formats), options)
 
@@ -131,8 +131,11 @@ def upload_command(
     timeout: Annotated[float, typer.Option("--timeout", help="Per-vehicle limit [s].")] = 60.0,
     signing_key_file: Annotated[
         Path | None,
-        typer.Option("--signing-key-file", help="MAVLink 2 signing key (64 hex chars or 32 "
-                     "bytes): upload signed with pymavlink instead of MAVSDK."),
+        typer.Option(
+            "--signing-key-file",
+            help="MAVLink 2 signing key (64 hex chars or 32 "
+            "bytes): upload signed with pymavlink instead of MAVSDK.",
+        ),
     ] = None,
 ) -> None:
     """Upload each vehicle's exported mission with MAVSDK and verify it by downloading it back."""
@@ -158,8 +161,16 @@ def upload_command(
         results = upload_missions_sync(chosen, endpoints, fw, timeout_s=timeout)
     for line in summarize(results):
         console.print(line, highlight=False)
-    doc = {vid: {"ok": r.ok, "items_sent": r.items_sent, "items_verified": r.items_verified,
-                 "error": r.error, "elapsed_s": r.elapsed_s} for vid, r in results.items()}
+    doc = {
+        vid: {
+            "ok": r.ok,
+            "items_sent": r.items_sent,
+            "items_verified": r.items_verified,
+            "error": r.error,
+            "elapsed_s": r.elapsed_s,
+        }
+        for vid, r in results.items()
+    }
     from planner.plan import write_json_atomic
 
     write_json_atomic(out / UPLOAD_FILE, {"format": "dcaswarm-upload/1", "vehicles": doc})

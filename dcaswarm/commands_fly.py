@@ -67,8 +67,11 @@ KeyOpt = Annotated[
 ]
 IdentityOpt = Annotated[
     float | None,
-    typer.Option("--identity-tolerance", help="How far from its plan start (or the ground below "
-                 "it) a vehicle may report itself before arming [m]; default 0.4·d."),
+    typer.Option(
+        "--identity-tolerance",
+        help="How far from its plan start (or the ground below "
+        "it) a vehicle may report itself before arming [m]; default 0.4·d.",
+    ),
 ]
 OriginsOpt = Annotated[
     Path | None, typer.Option("--origins", help="Per-vehicle local NED origins (YAML/JSON).")
@@ -92,15 +95,22 @@ class LiveMonitor:
         if self.live is None:
             return
         sep = snap.get("min_separation_m", math.inf)
-        table = Table(title=f"{snap['phase']}  t = {snap['t_s']:.1f} s  sample "
-                            f"{snap['sample']}/{snap['samples']}  min separation "
-                            f"{sep:.2f} m (d = {self.d:g} m)")
+        table = Table(
+            title=f"{snap['phase']}  t = {snap['t_s']:.1f} s  sample "
+            f"{snap['sample']}/{snap['samples']}  min separation "
+            f"{sep:.2f} m (d = {self.d:g} m)"
+        )
         for col in ("vehicle", "sysid", "setpoints", "telemetry", "max track err [m]", "hb age"):
             table.add_column(col)
         for vid, row in snap["vehicles"].items():
-            table.add_row(vid, str(row["system_id"]), str(row["setpoints_sent"]),
-                          str(row["telemetry_received"]), f"{row['max_tracking_error_m']:.3f}",
-                          f"{row['heartbeat_age_s']:.1f} s")
+            table.add_row(
+                vid,
+                str(row["system_id"]),
+                str(row["setpoints_sent"]),
+                str(row["telemetry_received"]),
+                f"{row['max_tracking_error_m']:.3f}",
+                f"{row['heartbeat_age_s']:.1f} s",
+            )
         self.live.update(table)
 
     def __exit__(self, *exc: object) -> None:
@@ -111,26 +121,43 @@ class LiveMonitor:
 def print_flight(report: FlightReport, out_dir: Path) -> None:
     """The flight summary: separation from telemetry vs d, tracking errors, jitter, abort."""
     table = Table(title="flight")
-    for col in ("vehicle", "setpoints", "telemetry", "max tracking error [m]",
-                "final error to goal [m]", "lost datagrams"):
+    for col in (
+        "vehicle",
+        "setpoints",
+        "telemetry",
+        "max tracking error [m]",
+        "final error to goal [m]",
+        "lost datagrams",
+    ):
         table.add_column(col)
     for vid, v in report.vehicles.items():
         goal = "—" if v.final_error_to_goal_m is None else f"{v.final_error_to_goal_m:.3f}"
-        table.add_row(vid, str(v.setpoints_sent), str(v.telemetry_received),
-                      f"{v.max_tracking_error_m:.3f}", goal, f"{v.seq_lost}/{v.seq_received}")
+        table.add_row(
+            vid,
+            str(v.setpoints_sent),
+            str(v.telemetry_received),
+            f"{v.max_tracking_error_m:.3f}",
+            goal,
+            f"{v.seq_lost}/{v.seq_received}",
+        )
     console.print(table)
     sep = report.min_separation_m
     ok = sep >= report.separation_m
     colour = "green" if ok else "red"
-    console.print(f"min separation from telemetry [{colour}]{sep:.3f} m[/] "
-                  f"(d = {report.separation_m:g} m); send jitter p50/p99/max "
-                  + "/".join(_ms(report.send_jitter_ms.get(k)) for k in ("p50", "p99", "max"))
-                  + " ms")
+    console.print(
+        f"min separation from telemetry [{colour}]{sep:.3f} m[/] "
+        f"(d = {report.separation_m:g} m); send jitter p50/p99/max "
+        + "/".join(_ms(report.send_jitter_ms.get(k)) for k in ("p50", "p99", "max"))
+        + " ms"
+    )
     if report.aborted and report.abort_reason is not None:
         r = report.abort_reason
         console.print(f"[bold red]ABORTED[/] at t = {r.t_s:.2f} s: {r.vehicle} {r.reason}")
-    verdict = "[green]completed[/]" if report.completed and not report.aborted else \
-        "[bold red]not completed[/]"
+    verdict = (
+        "[green]completed[/]"
+        if report.completed and not report.aborted
+        else "[bold red]not completed[/]"
+    )
     console.print(f"{verdict}  {out_dir / 'flight.json'}")
 
 
@@ -151,14 +178,25 @@ def _key(path: Path | None) -> bytes | None:
     return load_signing_key_file(path)
 
 
-def _fly_and_print(plan: PlanResult, streams: tuple[SetpointStream, ...],
-                   endpoints: Mapping[str, str | VehicleEndpoint], out_dir: Path,
-                   signing_key: bytes | None,
-                   **options: Any) -> None:
+def _fly_and_print(
+    plan: PlanResult,
+    streams: tuple[SetpointStream, ...],
+    endpoints: Mapping[str, str | VehicleEndpoint],
+    out_dir: Path,
+    signing_key: bytes | None,
+    **options: Any,
+) -> None:
     """Fly (:func:`~dcaswarm.flight.fly_plan`) with the live monitor, print the flight summary,
     and exit with ``EXIT_FAILED`` unless the flight completed."""
-    report = fly_plan(plan, streams, endpoints, out_dir, signing_key=signing_key,
-                      monitor_factory=LiveMonitor, **options)
+    report = fly_plan(
+        plan,
+        streams,
+        endpoints,
+        out_dir,
+        signing_key=signing_key,
+        monitor_factory=LiveMonitor,
+        **options,
+    )
     print_flight(report, out_dir)
     if report.aborted or not report.completed:
         raise typer.Exit(EXIT_FAILED)
@@ -194,8 +232,18 @@ def stream_command(
     origin_cfg = load_origins_file(origins)
     resolve_delivery_origins(plan.scenario, origin_cfg)
     streams = validated_streams(plan, out)
-    _fly_and_print(plan, streams, endpoints, out, key, autopilot=autopilot, end=end,
-                   origins=origin_cfg, rate_hz=rate, identity_tolerance_m=identity_tolerance)
+    _fly_and_print(
+        plan,
+        streams,
+        endpoints,
+        out,
+        key,
+        autopilot=autopilot,
+        end=end,
+        origins=origin_cfg,
+        rate_hz=rate,
+        identity_tolerance_m=identity_tolerance,
+    )
 
 
 @app.command("fly")
@@ -230,8 +278,11 @@ def fly_command(
     key = _key(signing_key_file)
     origin_cfg = load_origins_file(origins)
     if sim and origins is not None:
-        raise InputError("--origins", "not with --sim: the simulated vehicles boot at the "
-                         "scenario's origin_enu_m, else on the ground below their starts")
+        raise InputError(
+            "--origins",
+            "not with --sim: the simulated vehicles boot at the "
+            "scenario's origin_enu_m, else on the ground below their starts",
+        )
     if sim:
         check_udp_ports_free("--sim-base-port", sim_ports(sc.n_vehicles, sim_base_port))
         layout = sim_layout(sc, sim_base_port)
@@ -253,9 +304,19 @@ def fly_command(
     except typer.Exit:
         console.print("continuing with the stream: it rests on the stream validation")
     streams = validated_streams(outcome.plan, out_dir)
-    _fly_and_print(outcome.plan, streams, endpoints, out_dir, key,
-                   autopilot=autopilot, end=end, origins=origin_cfg, simulate=sim,
-                   base_port=sim_base_port, identity_tolerance_m=identity_tolerance)
+    _fly_and_print(
+        outcome.plan,
+        streams,
+        endpoints,
+        out_dir,
+        key,
+        autopilot=autopilot,
+        end=end,
+        origins=origin_cfg,
+        simulate=sim,
+        base_port=sim_base_port,
+        identity_tolerance_m=identity_tolerance,
+    )
 
 
 @app.command("sim-vehicles")
@@ -287,17 +348,23 @@ def sim_vehicles_command(
     if scenario is not None:
         layout = sim_layout(load_scenario(scenario), base_port)
         if len(layout.starts_enu) != count:
-            raise typer.BadParameter(f"the scenario has {len(layout.starts_enu)} vehicles",
-                                     param_hint="--count")
+            raise typer.BadParameter(
+                f"the scenario has {len(layout.starts_enu)} vehicles", param_hint="--count"
+            )
         kwargs.update(layout.swarm_kwargs())
     if signing_key_file is not None:
         kwargs["signing_key"] = _key(signing_key_file)
     check_udp_ports_free("--base-port", sim_ports(count, base_port, streamer=False))
-    console.print(f"{count} simulated vehicles: system ids 1..{count}, sending to UDP "
-                  f"{base_port}..{base_port + count - 1} from {base_port + source_offset(count)}.."
-                  f"{base_port + source_offset(count) + count - 1}; Ctrl-C stops")
-    stats = run_swarm_until_interrupted(count, base_port=base_port, speed_factor=speed_factor,
-                                        duration_s=duration, **kwargs)
+    console.print(
+        f"{count} simulated vehicles: system ids 1..{count}, sending to UDP "
+        f"{base_port}..{base_port + count - 1} from {base_port + source_offset(count)}.."
+        f"{base_port + source_offset(count) + count - 1}; Ctrl-C stops"
+    )
+    stats = run_swarm_until_interrupted(
+        count, base_port=base_port, speed_factor=speed_factor, duration_s=duration, **kwargs
+    )
     for s in stats:
-        console.print(f"vehicle {s['sysid']}: {s['mode']}, armed={s['armed']}, "
-                      f"setpoints {s['setpoints_received']}")
+        console.print(
+            f"vehicle {s['sysid']}: {s['mode']}, armed={s['armed']}, "
+            f"setpoints {s['setpoints_received']}"
+        )

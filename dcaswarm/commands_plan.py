@@ -26,9 +26,7 @@ def print_plan_summary(result: PlanResult, path: Path) -> None:
     table.add_row("iterations", str(result.iterations))
     obj = result.objective
     if obj is not None:
-        table.add_row(
-            "objective", f"{obj.total:.4f}  (force {obj.force:.4f}, goal {obj.goal:.4f})"
-        )
+        table.add_row("objective", f"{obj.total:.4f}  (force {obj.force:.4f}, goal {obj.goal:.4f})")
     sep = result.min_separation_m
     if sep is not None:
         d = result.scenario.separation_m
@@ -53,8 +51,13 @@ def plan_command(
         float | None, typer.Option("--time-limit", help="Wall-time limit [s].", min=0.001)
     ] = None,
     micp_levels: Annotated[
-        int, typer.Option("--micp-levels", help="MICP polyhedral level L (2 = cube).", min=2,
-                     max=limits.MAX_MICP_LEVELS)
+        int,
+        typer.Option(
+            "--micp-levels",
+            help="MICP polyhedral level L (2 = cube).",
+            min=2,
+            max=limits.MAX_MICP_LEVELS,
+        ),
     ] = 2,
 ) -> None:
     """Plan a scenario and write OUT/plan.json."""

@@ -41,8 +41,14 @@ MAX_LATENCY_S = 10.0
 #: Files ``validate`` writes in OUT (a folder in their place is refused before the replay).
 VALIDATE_OUTPUTS = (VALIDATION_FILE, "figures/")
 #: Files ``run`` writes in OUT.
-RUN_OUTPUTS = ("plan.json", *VALIDATE_OUTPUTS, "mission_validation.json", "manifest.json",
-               "missions/", "setpoints/")
+RUN_OUTPUTS = (
+    "plan.json",
+    *VALIDATE_OUTPUTS,
+    "mission_validation.json",
+    "manifest.json",
+    "missions/",
+    "setpoints/",
+)
 
 ModeOpt = Annotated[ReplayMode, typer.Option("--mode", help="Replay mode.")]
 RateOpt = Annotated[float, typer.Option("--rate", help="Setpoint rate [Hz], 1–400.")]
@@ -58,9 +64,7 @@ MonteCarloOpt = Annotated[
     int, typer.Option("--monte-carlo", help="Seeded disturbed replays; worst one reported.")
 ]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the disturbances.")]
-GravityOpt = Annotated[
-    bool, typer.Option("--gravity", help="Gravity on, compensated by thrust.")
-]
+GravityOpt = Annotated[bool, typer.Option("--gravity", help="Gravity on, compensated by thrust.")]
 
 
 def _options(
@@ -94,8 +98,12 @@ def _options(
 def require_home(scenario: Scenario, path: Path, command: str) -> None:
     """Mission files need the scenario's geodetic ``home``: refuse before planning without it."""
     if scenario.home is None:
-        raise ScenarioError("home", f"required by `dcaswarm {command}` to write mission files "
-                            "(lat_deg, lon_deg, alt_m of the ENU origin)", str(path))
+        raise ScenarioError(
+            "home",
+            f"required by `dcaswarm {command}` to write mission files "
+            "(lat_deg, lon_deg, alt_m of the ENU origin)",
+            str(path),
+        )
 
 
 def print_report(report: ValidationReport, path: Path) -> None:
@@ -144,8 +152,9 @@ def validate_command(
     gravity: GravityOpt = False,
 ) -> None:
     """Replay OUT/plan.json's setpoint streams in pybullet; write OUT/validation.json."""
-    options = _options(mode, rate, physics_hz, wind, noise, latency, drop, monte_carlo, seed,
-                       gravity)
+    options = _options(
+        mode, rate, physics_hz, wind, noise, latency, drop, monte_carlo, seed, gravity
+    )
     result = PlanResult.load(out)
     folder = out if out.is_dir() else out.parent
     check_out_dir(folder, VALIDATE_OUTPUTS)
@@ -153,8 +162,10 @@ def validate_command(
     if not result.has_trajectories:
         from planner.errors import PlanFileError
 
-        raise PlanFileError(str(folder / "plan.json"), f"no trajectories (status "
-                            f"{result.status.value}): nothing to validate")
+        raise PlanFileError(
+            str(folder / "plan.json"),
+            f"no trajectories (status {result.status.value}): nothing to validate",
+        )
     report = validate_plan(result, folder, options)
     print_report(report, folder / VALIDATION_FILE)
     if not report.passed:
@@ -204,8 +215,9 @@ def run_command(
         if not outcome.report.passed:
             raise typer.Exit(EXIT_FAILED)
         try:
-            result, report = export_plan(out_dir, list(ExportFormat),
-                                         MissionOptions(autopilot=autopilot))
+            result, report = export_plan(
+                out_dir, list(ExportFormat), MissionOptions(autopilot=autopilot)
+            )
         except MissionValidationFailed as err:
             if not (margin.auto and err.separation_only and attempt < MAX_CLEARANCE_REPLANS):
                 print_export_failure(out_dir, err)

@@ -83,11 +83,15 @@ class MissionValidationFailed(BridgeError):
         where, hints = "", []
         if self.separation_only and report.worst_pair is not None:
             a, b, t = report.worst_pair
-            where = (f": {a} and {b} come within {report.min_separation_m:.3f} m "
-                     f"(d = {report.required_separation_m:g} m) at t = {t:.2f} s")
-            hints.append("the plan leaves too little clearance for mission-mode tracking: "
-                         f"replan with planner.margin_m ≥ {self.required_margin_m:.2f} m (as "
-                         "`dcaswarm run --mission-margin auto` does)")
+            where = (
+                f": {a} and {b} come within {report.min_separation_m:.3f} m "
+                f"(d = {report.required_separation_m:g} m) at t = {t:.2f} s"
+            )
+            hints.append(
+                "the plan leaves too little clearance for mission-mode tracking: "
+                f"replan with planner.margin_m ≥ {self.required_margin_m:.2f} m (as "
+                "`dcaswarm run --mission-margin auto` does)"
+            )
         if max_deviation_m is not None:
             hints.append(f"try a tighter --max-deviation than {max_deviation_m:g} m")
         else:  # coarse fixed spacing is the likelier cause: say so first
@@ -98,9 +102,11 @@ class MissionValidationFailed(BridgeError):
     @property
     def separation_only(self) -> bool:
         """Separation is the only failed check (more planned clearance can fix it)."""
-        return (self.report.failed_checks == ["separation"]
-                and self.report.worst_pair is not None
-                and self.report.min_separation_m is not None)
+        return (
+            self.report.failed_checks == ["separation"]
+            and self.report.worst_pair is not None
+            and self.report.min_separation_m is not None
+        )
 
     @property
     def required_margin_m(self) -> float:
@@ -144,7 +150,7 @@ def route_from_mission(mission: Mission) -> WaypointRoute:
     speeds, radii, holds = [0.0], [0.5], [0.0]
     speed = float(mission.leg_speeds_m_s[0]) if len(mission.leg_speeds_m_s) else 0.0
     start = 1 if mission.autopilot is Autopilot.ARDUPILOT else 0
-    for item in mission.items[start + 1:]:
+    for item in mission.items[start + 1 :]:
         if item.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
             speed = float(item.param2)
         elif item.command == mavlink.MAV_CMD_NAV_WAYPOINT:
@@ -176,8 +182,14 @@ def build_missions(
     home = GeoPoint.from_home(sc.home)
     origins = load_origins(options.origins, sc.ids, home, defaults=scenario_origins(sc))
     return build_plan_missions(
-        plan, list(streams), home, origins, options.autopilot, options.end,
-        options.waypoint_every_s, options.max_deviation_m,
+        plan,
+        list(streams),
+        home,
+        origins,
+        options.autopilot,
+        options.end,
+        options.waypoint_every_s,
+        options.max_deviation_m,
     )
 
 
@@ -205,8 +217,9 @@ def _mission_validation_bytes(doc: dict[str, Any], out_dir: Path) -> bytes:
     try:
         return (json.dumps(doc, indent=1, allow_nan=False) + "\n").encode("utf-8")
     except ValueError:
-        raise ExportError(str(out_dir / MISSION_VALIDATION_FILE),
-                          "not written: a value is not a finite number") from None
+        raise ExportError(
+            str(out_dir / MISSION_VALIDATION_FILE), "not written: a value is not a finite number"
+        ) from None
 
 
 def export_plan(
@@ -254,10 +267,18 @@ def export_plan(
     }
     if formats:
         result = export_missions(
-            out_dir, plan, streams, formats=formats, autopilot=options.autopilot,
-            origins=options.origins, end=options.end, waypoint_every_s=options.waypoint_every_s,
-            max_deviation_m=options.max_deviation_m, missions=missions,
-            extra_files={MISSION_VALIDATION_FILE: raw}, manifest_extra=extra,
+            out_dir,
+            plan,
+            streams,
+            formats=formats,
+            autopilot=options.autopilot,
+            origins=options.origins,
+            end=options.end,
+            waypoint_every_s=options.waypoint_every_s,
+            max_deviation_m=options.max_deviation_m,
+            missions=missions,
+            extra_files={MISSION_VALIDATION_FILE: raw},
+            manifest_extra=extra,
         )
     else:
         result = None
@@ -284,8 +305,11 @@ def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str,
     manifest, _ = read_manifest(out_dir)
     manifest_path = str(out_dir / MANIFEST_FILE)
     if manifest.mission_options is None or manifest.mission_validation is None:
-        raise RecordFieldError(manifest_path, "mission_validation",
-                               "no mission files were exported; run `dcaswarm export` again")
+        raise RecordFieldError(
+            manifest_path,
+            "mission_validation",
+            "no mission files were exported; run `dcaswarm export` again",
+        )
     mopts, recorded = manifest.mission_options, manifest.mission_validation
     plan = PlanResult.load(out_dir)
     streams = validated_streams(plan, out_dir)
@@ -300,8 +324,12 @@ def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str,
     routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
     rebuilt = routes_sha256(routes)
     if recorded.routes_sha256 != rebuilt:
-        raise RecordHashMismatchError(manifest_path, "mission_validation.routes_sha256", rebuilt,
-                                      recorded.routes_sha256,
-                                      "the missions rebuilt from mission_options")
+        raise RecordHashMismatchError(
+            manifest_path,
+            "mission_validation.routes_sha256",
+            rebuilt,
+            recorded.routes_sha256,
+            "the missions rebuilt from mission_options",
+        )
     require_mission_validated(out_dir, plan, streams, rebuilt, recorded.sha256)
     return missions

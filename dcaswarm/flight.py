@@ -72,8 +72,10 @@ def sim_layout(scenario: Scenario, base_port: int = SIM_BASE_PORT) -> SimLayout:
     geo = DEFAULT_HOME if home is None else (home.lat_deg, home.lon_deg, home.alt_m)
     # On PX4 SITL's ports the layout names each system id; elsewhere the URL carries it.
     suffix = "" if base_port == SIM_BASE_PORT else "@{}"
-    endpoints = {vid: f"udpin://127.0.0.1:{base_port + i}{suffix.format(i + 1)}"
-                 for i, vid in enumerate(scenario.ids)}
+    endpoints = {
+        vid: f"udpin://127.0.0.1:{base_port + i}{suffix.format(i + 1)}"
+        for i, vid in enumerate(scenario.ids)
+    }
     origins = {vid: {"enu_offset_m": starts[i].tolist()} for i, vid in enumerate(scenario.ids)}
     limits = {
         "mass_kg": scenario.mass_kg,
@@ -125,8 +127,9 @@ def fly_plan(
             stand before arming (default 0.4·d; see :mod:`mavlink_bridge.preflight`).
     """
     sc = plan.scenario
-    opts = StreamOptions(separation_m=sc.separation_m, end=end,
-                         identity_tolerance_m=identity_tolerance_m)
+    opts = StreamOptions(
+        separation_m=sc.separation_m, end=end, identity_tolerance_m=identity_tolerance_m
+    )
     vorigins = resolve_origins(plan, origins)
     # Where the plan origin is on Earth, when known: GLOBAL_POSITION_INT is then checked too.
     home = None if sc.home is None else GeoPoint.from_home(sc.home)
@@ -136,18 +139,39 @@ def fly_plan(
 
         layout = sim_layout(sc, base_port)
         home = GeoPoint(*layout.home)
-        swarm = SimSwarm(sc.n_vehicles, base_port=base_port, signing_key=signing_key,
-                         **{**layout.swarm_kwargs(), **(sim_options or {})})
+        swarm = SimSwarm(
+            sc.n_vehicles,
+            base_port=base_port,
+            signing_key=signing_key,
+            **{**layout.swarm_kwargs(), **(sim_options or {})},
+        )
         swarm.start()
     try:
         if monitor_factory is None:
-            return stream_swarm(streams, endpoints, autopilot, rate_hz=rate_hz, origins=vorigins,
-                                options=opts, signing_key=signing_key, out_dir=out_dir,
-                                home=home)
+            return stream_swarm(
+                streams,
+                endpoints,
+                autopilot,
+                rate_hz=rate_hz,
+                origins=vorigins,
+                options=opts,
+                signing_key=signing_key,
+                out_dir=out_dir,
+                home=home,
+            )
         with monitor_factory(sc.separation_m) as monitor:
-            return stream_swarm(streams, endpoints, autopilot, rate_hz=rate_hz,
-                                origins=vorigins, options=opts, monitor=monitor,
-                                signing_key=signing_key, out_dir=out_dir, home=home)
+            return stream_swarm(
+                streams,
+                endpoints,
+                autopilot,
+                rate_hz=rate_hz,
+                origins=vorigins,
+                options=opts,
+                monitor=monitor,
+                signing_key=signing_key,
+                out_dir=out_dir,
+                home=home,
+            )
     finally:
         if swarm is not None:
             swarm.stop()

@@ -67,8 +67,9 @@ def check_out_dir(out_dir: Path, files: Iterable[str] = ()) -> None:
             raise OutputLocationError(str(target), "exists and is not a folder")
 
 
-def check_number(name: str, value: float, low: float, high: float,
-                 low_inclusive: bool = False) -> float:
+def check_number(
+    name: str, value: float, low: float, high: float, low_inclusive: bool = False
+) -> float:
     """``value`` is finite and within (low, high] (or [low, high]); returns it.
 
     Raises:
@@ -94,8 +95,9 @@ def check_udp_ports_free(name: str, ports: Iterable[int], host: str = "127.0.0.1
             try:
                 sock.bind((host, port))
             except OSError as err:
-                raise InputError(name, f"UDP port {port} on {host} is in use ({err.strerror})"
-                                 ) from None
+                raise InputError(
+                    name, f"UDP port {port} on {host} is in use ({err.strerror})"
+                ) from None
 
 
 def check_vehicle_ids(option: str, given: Iterable[str], ids: Iterable[str]) -> None:
@@ -113,12 +115,14 @@ def check_vehicle_ids(option: str, given: Iterable[str], ids: Iterable[str]) -> 
     if missing:
         problems.append(f"missing: {', '.join(missing)}")
     if problems:
-        raise InputError(option, f"{'; '.join(problems)} (the plan's vehicles: "
-                         f"{', '.join(wanted)})")
+        raise InputError(
+            option, f"{'; '.join(problems)} (the plan's vehicles: {', '.join(wanted)})"
+        )
 
 
-def resolve_delivery_origins(scenario: Scenario, config: Mapping[str, Any] | None
-                             ) -> dict[str, VehicleOrigin]:
+def resolve_delivery_origins(
+    scenario: Scenario, config: Mapping[str, Any] | None
+) -> dict[str, VehicleOrigin]:
     """Each vehicle's local NED origin (``--origins``, else the scenario's, else the plan
     origin), each checked to be flyable: not above the vehicle's plan start. Geodetic entries
     need the scenario's ``home``.

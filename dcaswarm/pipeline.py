@@ -78,22 +78,26 @@ def engine_failure(path: Path, err: BaseException) -> ValidationEngineError:
     return ValidationEngineError(path, operation, reason)
 
 
-def _record_engine_error(result: PlanResult, out_dir: Path, options: ValidateOptions,
-                         err: BaseException) -> ValidationEngineError:
+def _record_engine_error(
+    result: PlanResult, out_dir: Path, options: ValidateOptions, err: BaseException
+) -> ValidationEngineError:
     failure = engine_failure(out_dir / VALIDATION_FILE, err)
     operation, reason, path = failure.operation, failure.reason, failure.path
-    write_json_atomic(Path(path), {
-        "format": VALIDATION_FORMAT,
-        "passed": False,
-        "status": ValidationStatus.ENGINE_ERROR.value,
-        "reason": f"{operation}: {reason}",
-        "mode": options.mode.value,
-        "rate_hz": float(options.rate_hz),
-        "required_separation_m": float(result.scenario.separation_m),
-        "plan_sha256": plan_sha256(result),
-        "scenario_sha256": scenario_sha256(result.scenario),
-        "plan_status": result.status.value,
-    })
+    write_json_atomic(
+        Path(path),
+        {
+            "format": VALIDATION_FORMAT,
+            "passed": False,
+            "status": ValidationStatus.ENGINE_ERROR.value,
+            "reason": f"{operation}: {reason}",
+            "mode": options.mode.value,
+            "rate_hz": float(options.rate_hz),
+            "required_separation_m": float(result.scenario.separation_m),
+            "plan_sha256": plan_sha256(result),
+            "scenario_sha256": scenario_sha256(result.scenario),
+            "plan_status": result.status.value,
+        },
+    )
     return failure
 
 
@@ -104,13 +108,12 @@ def check_validation_work(scenario: Scenario, options: ValidateOptions) -> WorkE
     Raises:
         WorkLimitError: naming the option, with the estimate and the limit.
     """
-    return estimate_work(scenario, options.rate_hz, options.physics_hz,
-                         replays=max(1, options.monte_carlo_runs))
+    return estimate_work(
+        scenario, options.rate_hz, options.physics_hz, replays=max(1, options.monte_carlo_runs)
+    )
 
 
-def validate_plan(
-    result: PlanResult, out_dir: Path, options: ValidateOptions
-) -> ValidationReport:
+def validate_plan(result: PlanResult, out_dir: Path, options: ValidateOptions) -> ValidationReport:
     """Sample, replay and check ``result``; write ``OUT/validation.json`` (and figures).
 
     Raises:
@@ -136,8 +139,14 @@ def validate_plan(
                 **replay,
             )
         else:
-            report = validate(result, streams, mode=options.mode, physics_hz=options.physics_hz,
-                              gravity=options.gravity, disturbances=options.disturbances)
+            report = validate(
+                result,
+                streams,
+                mode=options.mode,
+                physics_hz=options.physics_hz,
+                gravity=options.gravity,
+                disturbances=options.disturbances,
+            )
     except engine_errors() as err:
         raise _record_engine_error(result, out_dir, options, err) from err
     if options.figures:

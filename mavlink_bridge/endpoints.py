@@ -90,7 +90,8 @@ def sitl_system_id(url: str) -> int | None:
     if not m:
         return None
     listening = m["scheme"] == "udpin" or (
-        m["scheme"] == "udp" and (m["sep"] == ":" or m["host"] in ("", "0.0.0.0")))
+        m["scheme"] == "udp" and (m["sep"] == ":" or m["host"] in ("", "0.0.0.0"))
+    )
     i = int(m["port"]) - SITL_BASE_PORT
     return i + 1 if listening and 0 <= i < SITL_MAX_INSTANCES else None
 
@@ -110,9 +111,13 @@ def vehicle_endpoint(vehicle_id: str, value: str | VehicleEndpoint) -> VehicleEn
     if sysid is None:
         sysid = sitl_system_id(url)
     if sysid is None:
-        raise EndpointError(vehicle_id, url, "outside the PX4 SITL layout (udpin port 14540+i "
-                                             "is system id i+1): add the vehicle's system id "
-                                             f"as @SYSID, e.g. {vehicle_id}={url}@1")
+        raise EndpointError(
+            vehicle_id,
+            url,
+            "outside the PX4 SITL layout (udpin port 14540+i "
+            "is system id i+1): add the vehicle's system id "
+            f"as @SYSID, e.g. {vehicle_id}={url}@1",
+        )
     return VehicleEndpoint(url, sysid)
 
 
@@ -153,7 +158,9 @@ def normalize_connection_url(url: str, vehicle_id: str = "") -> str:
     text = split_system_id(url, vehicle_id)[0]  # an @SYSID suffix is not MAVSDK's business
     m = _URL.match(text)
     if not m:
-        raise EndpointError(vehicle_id, text, "expected SCHEME://HOST:PORT, e.g. udpin://0.0.0.0:14540")
+        raise EndpointError(
+            vehicle_id, text, "expected SCHEME://HOST:PORT, e.g. udpin://0.0.0.0:14540"
+        )
     scheme, rest = m["scheme"], m["rest"]
     if scheme in _PASS_THROUGH:
         return text
@@ -168,8 +175,14 @@ def normalize_connection_url(url: str, vehicle_id: str = "") -> str:
     listen_any = host in ("", "0.0.0.0")
     if scheme == "udp":
         scheme = "udpin" if listen_any else "udpout"
-        log.info("%s: legacy %s translated to %s://%s:%d", vehicle_id, text, scheme,
-                 "0.0.0.0" if listen_any else host, port)
+        log.info(
+            "%s: legacy %s translated to %s://%s:%d",
+            vehicle_id,
+            text,
+            scheme,
+            "0.0.0.0" if listen_any else host,
+            port,
+        )
     elif scheme == "tcp":
         scheme = "tcpout"
     if scheme == "udpin" and host == "":
@@ -189,7 +202,9 @@ def parse_endpoint_arg(arg: str) -> tuple[str, str]:
     vid, sep, url = str(arg).partition("=")
     vid = vid.strip()
     if not sep or not vid:
-        raise EndpointError("", str(arg), "expected VEHICLE_ID=URL, e.g. uav1=udpin://0.0.0.0:14540")
+        raise EndpointError(
+            "", str(arg), "expected VEHICLE_ID=URL, e.g. uav1=udpin://0.0.0.0:14540"
+        )
     bare, sysid = split_system_id(url, vid)
     norm = normalize_connection_url(bare, vid)
     return vid, norm if sysid is None else f"{norm}@{sysid}"

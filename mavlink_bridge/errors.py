@@ -198,8 +198,11 @@ class PlanNotFlyableError(ValidationGateError):
     def __init__(self, path: str, status: str) -> None:
         self.status = status
         self.field = "status"
-        super().__init__(path, f"status: plan is {status} and not flyable (not collision-free "
-                               "or not solved); refusing to validate, export or send")
+        super().__init__(
+            path,
+            f"status: plan is {status} and not flyable (not collision-free "
+            "or not solved); refusing to validate, export or send",
+        )
 
 
 class PlanMismatchError(ValidationGateError):
@@ -234,8 +237,9 @@ class RecordHashMismatchError(ValidationGateError):
         found: the hash recorded.
     """
 
-    def __init__(self, path: str, field: str, expected: str, found: str,
-                 content: str = "the content") -> None:
+    def __init__(
+        self, path: str, field: str, expected: str, found: str, content: str = "the content"
+    ) -> None:
         self.field = field
         self.expected = expected
         self.found = found
@@ -262,8 +266,9 @@ class VerdictError(ValidationGateError):
         self.field, self.expected, self.found = first.field, first.expected, first.found
         more = len(self.problems) - 1
         extra = f" (+{more} more)" if more else ""
-        super().__init__(path, f"{first}{extra}; the record does not support a pass of this "
-                               "plan: validate again")
+        super().__init__(
+            path, f"{first}{extra}; the record does not support a pass of this plan: validate again"
+        )
 
 
 class StreamMismatchError(ValidationGateError):

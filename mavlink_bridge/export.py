@@ -68,8 +68,7 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _resolve_origins(origins: Any, scenario: Scenario, home: GeoPoint
-                     ) -> dict[str, VehicleOrigin]:
+def _resolve_origins(origins: Any, scenario: Scenario, home: GeoPoint) -> dict[str, VehicleOrigin]:
     ids, defaults = scenario.ids, scenario_origins(scenario)
     if origins is not None and isinstance(origins, Mapping):
         if all(isinstance(v, VehicleOrigin) for v in origins.values()):
@@ -139,34 +138,45 @@ def export_missions(
     vorigins = _resolve_origins(origins, sc, home)
 
     if missions is None:
-        missions = build_plan_missions(plan, streams, home, vorigins, autopilot, end,
-                                       waypoint_every_s, max_deviation_m)
+        missions = build_plan_missions(
+            plan, streams, home, vorigins, autopilot, end, waypoint_every_s, max_deviation_m
+        )
     elif sorted(missions) != sorted(ids):
         raise ExportError(str(out), f"missions for {sorted(missions)}, vehicles {sorted(ids)}")
     _check_finite(missions)
     try:
         with StagedOutputs(out, OWNED_FOLDERS + tuple(extra_files or {}), MANIFEST_FILE) as stage:
-            manifest, rels = _stage_files(stage, sc, streams, missions, vorigins, fmts,
-                                          cruise_speed_m_s)
+            manifest, rels = _stage_files(
+                stage, sc, streams, missions, vorigins, fmts, cruise_speed_m_s
+            )
             for rel, data in (extra_files or {}).items():
                 write_bytes_atomic(stage.path(rel), data)
-            manifest.update({
-                "autopilot": autopilot.value,
-                "end_action": end.value,
-                "home": {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m},
-                "validation": {"file": VALIDATION_FILE, "sha256": record.file_sha256,
-                               "stream_sha256": record.stream_sha256,
-                               "plan_sha256": record.plan_sha256},
-                **dict(manifest_extra or {}),
-            })
+            manifest.update(
+                {
+                    "autopilot": autopilot.value,
+                    "end_action": end.value,
+                    "home": {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m},
+                    "validation": {
+                        "file": VALIDATION_FILE,
+                        "sha256": record.file_sha256,
+                        "stream_sha256": record.stream_sha256,
+                        "plan_sha256": record.plan_sha256,
+                    },
+                    **dict(manifest_extra or {}),
+                }
+            )
             write_json_atomic(stage.path(MANIFEST_FILE), manifest)
             stage.commit()
     except ValueError as err:  # a non-finite number refused by a writer
-        raise ExportError(str(out), f"not written: a value is not a finite number ({err})"
-                          ) from None
+        raise ExportError(
+            str(out), f"not written: a value is not a finite number ({err})"
+        ) from None
     except OSError as err:
-        raise ExportWriteError(str(out), f"could not write the export ({err.strerror or err}); "
-                               "the previous export is unchanged", err.errno) from None
+        raise ExportWriteError(
+            str(out),
+            f"could not write the export ({err.strerror or err}); the previous export is unchanged",
+            err.errno,
+        ) from None
     files = {rel: out / rel for rel in rels}
     manifest_path = out / MANIFEST_FILE
     return ExportResult(manifest_path, files, dict(missions))
@@ -175,26 +185,37 @@ def export_missions(
 def _check_finite(missions: Mapping[str, Mission]) -> None:
     """Refuse a mission with a NaN/inf anywhere before any file is written."""
     for vid, m in missions.items():
-        arrays = {"vehicle_home": m.vehicle_home.as_list(), "home": m.home.as_list(),
-                  "waypoint_enu_m": m.waypoint_enu_m, "arrival_times_s": m.arrival_times_s,
-                  "leg_speeds_m_s": m.leg_speeds_m_s,
-                  "commanded_speeds_m_s": m.commanded_speeds_m_s}
+        arrays = {
+            "vehicle_home": m.vehicle_home.as_list(),
+            "home": m.home.as_list(),
+            "waypoint_enu_m": m.waypoint_enu_m,
+            "arrival_times_s": m.arrival_times_s,
+            "leg_speeds_m_s": m.leg_speeds_m_s,
+            "commanded_speeds_m_s": m.commanded_speeds_m_s,
+        }
         for i, it in enumerate(m.items):
             arrays[f"items[{i}].x/y/z"] = [it.x, it.y, it.z]
             # NaN is MAVLink's "unset" for params (QGC writes null); an infinity never is
             params = np.asarray([it.param1, it.param2, it.param3, it.param4], dtype=float)
-            arrays[f"items[{i}].params"] = np.nan_to_num(params, nan=0.0, posinf=np.inf,
-                                                         neginf=-np.inf)
+            arrays[f"items[{i}].params"] = np.nan_to_num(
+                params, nan=0.0, posinf=np.inf, neginf=-np.inf
+            )
         for name, values in arrays.items():
             if not np.all(np.isfinite(np.asarray(values, dtype=float))):
-                raise ExportError(f"missions/{vid}", f"{name}: not a finite number; nothing "
-                                  "was written")
+                raise ExportError(
+                    f"missions/{vid}", f"{name}: not a finite number; nothing was written"
+                )
 
 
-def _stage_files(stage: StagedOutputs, sc: Scenario, streams: Sequence[SetpointStream],
-                 missions: Mapping[str, Mission], vorigins: Mapping[str, VehicleOrigin],
-                 fmts: frozenset[ExportFormat], cruise_speed_m_s: float
-                 ) -> tuple[dict[str, Any], list[str]]:
+def _stage_files(
+    stage: StagedOutputs,
+    sc: Scenario,
+    streams: Sequence[SetpointStream],
+    missions: Mapping[str, Mission],
+    vorigins: Mapping[str, VehicleOrigin],
+    fmts: frozenset[ExportFormat],
+    cruise_speed_m_s: float,
+) -> tuple[dict[str, Any], list[str]]:
     """Write every vehicle's files into ``stage``; the manifest (without its header) and the
     relative paths written."""
     files: dict[str, Path] = {}
@@ -212,11 +233,16 @@ def _stage_files(stage: StagedOutputs, sc: Scenario, streams: Sequence[SetpointS
             files[vfiles["waypoints"]] = write_waypoints(stage.path(vfiles["waypoints"]), mission)
         if ExportFormat.CSV in fmts:
             vfiles["csv"] = f"setpoints/{vid}.csv"
-            files[vfiles["csv"]] = write_setpoint_csv(stage.path(vfiles["csv"]), stream,
-                                                      vorigins[vid])
+            files[vfiles["csv"]] = write_setpoint_csv(
+                stage.path(vfiles["csv"]), stream, vorigins[vid]
+            )
         vehicles.append(_vehicle_entry(vid, vorigins[vid], mission, vfiles))
-        log.info("%s: %d mission items, %d waypoints", vid, len(mission.items),
-                 len(mission.arrival_times_s))
+        log.info(
+            "%s: %d mission items, %d waypoints",
+            vid,
+            len(mission.items),
+            len(mission.arrival_times_s),
+        )
     manifest = {
         "format": MANIFEST_FORMAT,
         "generator": GENERATOR,
@@ -228,8 +254,9 @@ def _stage_files(stage: StagedOutputs, sc: Scenario, streams: Sequence[SetpointS
     return manifest, sorted(files)
 
 
-def _vehicle_entry(vid: str, origin: VehicleOrigin, mission: Mission,
-                   vfiles: dict[str, str]) -> dict[str, Any]:
+def _vehicle_entry(
+    vid: str, origin: VehicleOrigin, mission: Mission, vfiles: dict[str, str]
+) -> dict[str, Any]:
     return {
         "id": vid,
         "origin": origin.to_dict(),

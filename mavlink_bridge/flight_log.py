@@ -244,7 +244,10 @@ def update_separation(
     a, b = sorted((ids[i], ids[j]))
     if d < report.min_separation_m:
         report.min_separation_m, report.min_separation_pair, report.min_separation_t_s = (
-            d, (a, b), t_s)
+            d,
+            (a, b),
+            t_s,
+        )
     return d, a, b
 
 

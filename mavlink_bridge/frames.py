@@ -186,8 +186,11 @@ _GEO_KEYS = ("lat_deg", "lon_deg", "alt_m")
 #: Largest |component| of an ``enu_offset_m`` origin [m], as for every scenario coordinate; a
 #: larger one is a typo (and 1e300 overflows the geodetic conversion).
 MAX_ORIGIN_OFFSET_M = limits.MAX_COORDINATE_M
-_GEO_RANGE = {"lat_deg": (-90.0, 90.0), "lon_deg": (-180.0, 180.0),
-              "alt_m": (limits.MIN_HOME_ALT_M, limits.MAX_HOME_ALT_M)}
+_GEO_RANGE = {
+    "lat_deg": (-90.0, 90.0),
+    "lon_deg": (-180.0, 180.0),
+    "alt_m": (limits.MIN_HOME_ALT_M, limits.MAX_HOME_ALT_M),
+}
 
 
 def _finite_number(value: Any, field: str) -> float:
@@ -219,8 +222,9 @@ def _one_origin(spec: Any, field: str, home: GeoPoint | None) -> VehicleOrigin:
         vals = [_finite_number(v, f"{field}.enu_offset_m[{i}]") for i, v in enumerate(off)]
         for i, v in enumerate(vals):
             if abs(v) > MAX_ORIGIN_OFFSET_M:
-                raise OriginConfigError(f"{field}.enu_offset_m[{i}]",
-                                        f"{v:g} m: farther than {MAX_ORIGIN_OFFSET_M:g} m")
+                raise OriginConfigError(
+                    f"{field}.enu_offset_m[{i}]", f"{v:g} m: farther than {MAX_ORIGIN_OFFSET_M:g} m"
+                )
         return VehicleOrigin.from_enu_offset(vals)
     if not geo_given:
         raise OriginConfigError(field, "needs enu_offset_m or lat_deg/lon_deg/alt_m")
@@ -241,7 +245,8 @@ def _one_origin(spec: Any, field: str, home: GeoPoint | None) -> VehicleOrigin:
 def scenario_origins(scenario: Scenario) -> dict[str, VehicleOrigin]:
     """``{id: origin}`` from the scenario's ``vehicles[].origin_enu_m`` (plan origin if unset)."""
     return {
-        v.id: VehicleOrigin.plan_origin() if v.origin_enu_m is None
+        v.id: VehicleOrigin.plan_origin()
+        if v.origin_enu_m is None
         else VehicleOrigin.from_enu_offset(v.origin_enu_m)
         for v in scenario.vehicles
     }

@@ -50,14 +50,28 @@ from planner.digest import plan_sha256, scenario_sha256
 from planner.plan import SEPARATION_TOL_M, PlanResult
 from planner.trajectory import SetpointStream, SwarmTrajectory, stream_sha256
 
-__all__ = ["VALIDATION_FILE", "VALIDATION_FORMAT", "MISSION_VALIDATION_FILE", "ValidationRecord",
-           "verdict", "require_validated", "require_mission_validated"]
+__all__ = [
+    "VALIDATION_FILE",
+    "VALIDATION_FORMAT",
+    "MISSION_VALIDATION_FILE",
+    "ValidationRecord",
+    "verdict",
+    "require_validated",
+    "require_mission_validated",
+]
 
 #: Relative tolerance on the force and speed ratios (the planner's 1e-6 contract).
 RATIO_RTOL = 1e-6
 #: Checks every stream or mission validation must contain (plus ``monte_carlo`` if it was one).
-REQUIRED_CHECKS = ("separation", "max_force", "max_speed", "geofence", "goal_error",
-                   "tracking_error", "pybullet_crosscheck")
+REQUIRED_CHECKS = (
+    "separation",
+    "max_force",
+    "max_speed",
+    "geofence",
+    "goal_error",
+    "tracking_error",
+    "pybullet_crosscheck",
+)
 #: Modes whose tracking error is information only.
 INFORMATIONAL_TRACKING = ("forces", "mission")
 STREAM_MODES = ("track", "forces")
@@ -121,34 +135,57 @@ def _check_limits(doc: ValidationDoc, want: CheckLimits) -> list[Problem]:
         if not c.passed:
             problems.append(Problem(f"{where}.passed", f"check {c.name} failed", True, False))
         if c.limit is None or not _same(c.limit, limit):
-            problems.append(Problem(f"{where}.limit", f"{c.name} limit {c.limit} is not the "
-                                    f"{limit:g} the plan's scenario implies", limit, c.limit))
+            problems.append(
+                Problem(
+                    f"{where}.limit",
+                    f"{c.name} limit {c.limit} is not the {limit:g} the plan's scenario implies",
+                    limit,
+                    c.limit,
+                )
+            )
         if c.value is None:
             if not (c.name == "separation" and n < 2):
                 problems.append(Problem(f"{where}.value", f"{c.name} has no value", found=None))
             continue
         informational = c.name == "tracking_error" and doc.mode in INFORMATIONAL_TRACKING
         if c.informational and not informational:
-            problems.append(Problem(f"{where}.informational", f"{c.name} is a pass condition "
-                                    f"in {doc.mode} mode", False, True))
+            problems.append(
+                Problem(
+                    f"{where}.informational",
+                    f"{c.name} is a pass condition in {doc.mode} mode",
+                    False,
+                    True,
+                )
+            )
         if informational:
             continue
         bad = c.value > limit + tol if upper else c.value < limit - tol
         if bad:
             side = "above" if upper else "below"
-            problems.append(Problem(f"{where}.value", f"{c.name} value {c.value:g} is {side} "
-                                    f"its limit {limit:g}", limit, c.value))
+            problems.append(
+                Problem(
+                    f"{where}.value",
+                    f"{c.name} value {c.value:g} is {side} its limit {limit:g}",
+                    limit,
+                    c.value,
+                )
+            )
     return problems
 
 
 def _check_set(doc: ValidationDoc) -> list[Problem]:
     names = [c.name for c in doc.checks]
     required = list(REQUIRED_CHECKS) + (["monte_carlo"] if doc.monte_carlo is not None else [])
-    problems = [Problem("checks", f"check {name} missing", name, None)
-                for name in required if name not in names]
-    problems += [Problem("checks", f"check {name} appears {names.count(name)} times", 1,
-                         names.count(name)) for name in sorted(set(names))
-                 if names.count(name) > 1]
+    problems = [
+        Problem("checks", f"check {name} missing", name, None)
+        for name in required
+        if name not in names
+    ]
+    problems += [
+        Problem("checks", f"check {name} appears {names.count(name)} times", 1, names.count(name))
+        for name in sorted(set(names))
+        if names.count(name) > 1
+    ]
     if doc.monte_carlo is None and "monte_carlo" in names:
         problems.append(Problem("monte_carlo", "a monte_carlo check without its summary"))
     return problems
@@ -160,13 +197,23 @@ def _check_monte_carlo(doc: ValidationDoc, d: float) -> list[Problem]:
         return []
     problems = []
     if len(mc.per_run) != mc.runs or mc.passed_runs != mc.runs:
-        problems.append(Problem("monte_carlo.passed_runs", f"{mc.passed_runs} of {mc.runs} runs "
-                                f"passed ({len(mc.per_run)} listed)", mc.runs, mc.passed_runs))
+        problems.append(
+            Problem(
+                "monte_carlo.passed_runs",
+                f"{mc.passed_runs} of {mc.runs} runs passed ({len(mc.per_run)} listed)",
+                mc.runs,
+                mc.passed_runs,
+            )
+        )
     for i, r in enumerate(mc.per_run):
         sep_bad = r.min_separation_m is not None and r.min_separation_m < d - SEPARATION_TOL_M
         if not r.passed or r.failed_checks or sep_bad:
-            problems.append(Problem(f"monte_carlo.per_run[{i}]", f"run {r.run} did not pass "
-                                    f"({', '.join(r.failed_checks) or 'separation'})"))
+            problems.append(
+                Problem(
+                    f"monte_carlo.per_run[{i}]",
+                    f"run {r.run} did not pass ({', '.join(r.failed_checks) or 'separation'})",
+                )
+            )
     return problems
 
 
@@ -175,8 +222,14 @@ def _check_summary(doc: ValidationDoc, plan: PlanResult, d: float) -> list[Probl
     sc = plan.scenario
     problems = []
     if not _same(doc.required_separation_m, d):
-        problems.append(Problem("required_separation_m", f"{doc.required_separation_m:g} m is "
-                                f"not the scenario's d = {d:g} m", d, doc.required_separation_m))
+        problems.append(
+            Problem(
+                "required_separation_m",
+                f"{doc.required_separation_m:g} m is not the scenario's d = {d:g} m",
+                d,
+                doc.required_separation_m,
+            )
+        )
     sep = doc.min_separation_m
     if sep is None and sc.n_vehicles >= 2:
         problems.append(Problem("min_separation_m", "missing for a swarm", found=None))
@@ -184,33 +237,56 @@ def _check_summary(doc: ValidationDoc, plan: PlanResult, d: float) -> list[Probl
         problems.append(Problem("min_separation_m", f"{sep:g} m is below d = {d:g} m", d, sep))
     sep_check = [c.value for c in doc.checks if c.name == "separation"]
     if sep_check and sep_check[0] != sep:
-        problems.append(Problem("min_separation_m", f"{sep} differs from the separation check's "
-                                f"value {sep_check[0]}", sep_check[0], sep))
+        problems.append(
+            Problem(
+                "min_separation_m",
+                f"{sep} differs from the separation check's value {sep_check[0]}",
+                sep_check[0],
+                sep,
+            )
+        )
     for name in ("max_force_ratio", "max_speed_ratio"):
         value = getattr(doc, name)
         if value is None or value > 1.0 + RATIO_RTOL:
             problems.append(Problem(name, f"{value} exceeds the limit 1", 1.0, value))
     if doc.geofence_violations:
-        problems.append(Problem("geofence_violations", "samples outside the geofence", 0,
-                                doc.geofence_violations))
+        problems.append(
+            Problem(
+                "geofence_violations", "samples outside the geofence", 0, doc.geofence_violations
+            )
+        )
     ids = [v.id for v in doc.per_vehicle]
     if ids != sc.ids:
-        problems.append(Problem("per_vehicle", f"vehicles {ids} are not the plan's {sc.ids}",
-                                sc.ids, ids))
+        problems.append(
+            Problem("per_vehicle", f"vehicles {ids} are not the plan's {sc.ids}", sc.ids, ids)
+        )
     if doc.status not in (None, "passed"):
         problems.append(Problem("status", f"{doc.status!r} with passed true", "passed", doc.status))
     if doc.plan_status != plan.status.value:
-        problems.append(Problem("plan_status", f"validated a {doc.plan_status} plan, plan.json is "
-                                f"{plan.status.value}", plan.status.value, doc.plan_status))
+        problems.append(
+            Problem(
+                "plan_status",
+                f"validated a {doc.plan_status} plan, plan.json is {plan.status.value}",
+                plan.status.value,
+                doc.plan_status,
+            )
+        )
     own = stream_sha256(SwarmTrajectory.from_plan(plan).sample(doc.rate_hz))
     if doc.stream_sha256 != own:
-        problems.append(Problem("stream_sha256", f"not the hash of the plan's own streams at "
-                                f"{doc.rate_hz:g} Hz", own, doc.stream_sha256))
+        problems.append(
+            Problem(
+                "stream_sha256",
+                f"not the hash of the plan's own streams at {doc.rate_hz:g} Hz",
+                own,
+                doc.stream_sha256,
+            )
+        )
     return problems
 
 
-def verdict(doc: ValidationDoc, plan: PlanResult,
-            modes: Sequence[str] = STREAM_MODES) -> list[Problem]:
+def verdict(
+    doc: ValidationDoc, plan: PlanResult, modes: Sequence[str] = STREAM_MODES
+) -> list[Problem]:
     """Every reason ``doc`` does not show that ``plan`` passed; empty when it does.
 
     The pass is re-derived from the record's checks, limits and hashes against ``plan`` (see
@@ -223,19 +299,34 @@ def verdict(doc: ValidationDoc, plan: PlanResult,
     if not doc.passed:
         problems.append(Problem("passed", "the record says it did not pass", True, False))
     if doc.mode not in modes:
-        problems.append(Problem("mode", f"a {doc.mode} validation where {'/'.join(modes)} is "
-                                "needed", list(modes), doc.mode))
-    for field, expected in (("plan_sha256", plan_sha256(plan)),
-                            ("scenario_sha256", scenario_sha256(sc))):
+        problems.append(
+            Problem(
+                "mode",
+                f"a {doc.mode} validation where {'/'.join(modes)} is needed",
+                list(modes),
+                doc.mode,
+            )
+        )
+    for field, expected in (
+        ("plan_sha256", plan_sha256(plan)),
+        ("scenario_sha256", scenario_sha256(sc)),
+    ):
         if getattr(doc, field) != expected:
-            problems.append(Problem(field, "validated for another plan", expected,
-                                    getattr(doc, field)))
+            problems.append(
+                Problem(field, "validated for another plan", expected, getattr(doc, field))
+            )
     wanted = want.to_dict()
     limits = doc.limits.model_dump(include=set(wanted))
     for key, expected in wanted.items():
         if not _same(limits.get(key), expected):
-            problems.append(Problem(f"limits.{key}", f"{limits.get(key)} is not the scenario's "
-                                    f"{expected}", expected, limits.get(key)))
+            problems.append(
+                Problem(
+                    f"limits.{key}",
+                    f"{limits.get(key)} is not the scenario's {expected}",
+                    expected,
+                    limits.get(key),
+                )
+            )
     problems += _check_set(doc)
     problems += _check_limits(doc, want)
     problems += _check_summary(doc, plan, d)
@@ -256,31 +347,44 @@ def _read_passed(path: Path, missing: str = "", file_sha256: str = "") -> tuple[
     ``file_sha256``, its bytes hash to it: the manifest's record of it)."""
     raw, file_sha = read_json(path, missing)
     if file_sha256 and file_sha != file_sha256:
-        raise RecordHashMismatchError(str(path.parent / "manifest.json"),
-                                      "mission_validation.sha256", file_sha, file_sha256,
-                                      f"{path.name} now")
+        raise RecordHashMismatchError(
+            str(path.parent / "manifest.json"),
+            "mission_validation.sha256",
+            file_sha,
+            file_sha256,
+            f"{path.name} now",
+        )
     header = parse_record(raw, ValidationHeader, str(path))
     if not header.passed:
         raise ValidationFailedError(str(path), header.status or "", header.reason or "")
     return raw, file_sha
 
 
-def _require(path: Path, raw: dict, file_sha: str, plan: PlanResult, plan_path: Path,
-             modes: Sequence[str]) -> tuple[ValidationRecord, ValidationDoc]:
+def _require(
+    path: Path, raw: dict, file_sha: str, plan: PlanResult, plan_path: Path, modes: Sequence[str]
+) -> tuple[ValidationRecord, ValidationDoc]:
     """Schema-check one record and re-derive its verdict for ``plan``."""
     doc = parse_record(raw, ValidationDoc, str(path))
-    for field, expected in (("plan_sha256", plan_sha256(plan)),
-                            ("scenario_sha256", scenario_sha256(plan.scenario))):
+    for field, expected in (
+        ("plan_sha256", plan_sha256(plan)),
+        ("scenario_sha256", scenario_sha256(plan.scenario)),
+    ):
         if getattr(doc, field) != expected:
-            raise PlanMismatchError(str(path), field, expected, getattr(doc, field),
-                                    str(plan_path))
+            raise PlanMismatchError(str(path), field, expected, getattr(doc, field), str(plan_path))
     problems = verdict(doc, plan, modes)
     if problems:
         raise VerdictError(str(path), problems)
-    record = ValidationRecord(path, doc.stream_sha256, file_sha,
-                              float(doc.required_separation_m), doc.plan_sha256,
-                              doc.scenario_sha256, doc.min_separation_m, float(doc.rate_hz),
-                              doc.mode)
+    record = ValidationRecord(
+        path,
+        doc.stream_sha256,
+        file_sha,
+        float(doc.required_separation_m),
+        doc.plan_sha256,
+        doc.scenario_sha256,
+        doc.min_separation_m,
+        float(doc.rate_hz),
+        doc.mode,
+    )
     return record, doc
 
 
@@ -341,7 +445,12 @@ def require_mission_validated(
     record, doc = _require(path, raw, file_sha, bound, out / "plan.json", ("mission",))
     found_routes = doc.routes_sha256
     if found_routes != routes_sha256:
-        raise RecordHashMismatchError(str(path), "routes_sha256", routes_sha256,
-                                      str(found_routes), "the missions rebuilt from the manifest")
+        raise RecordHashMismatchError(
+            str(path),
+            "routes_sha256",
+            routes_sha256,
+            str(found_routes),
+            "the missions rebuilt from the manifest",
+        )
     _same_streams(record, streams)
     return record

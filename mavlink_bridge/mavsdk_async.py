@@ -77,8 +77,12 @@ def route_mavsdk_log(logger_name: str = "mavsdk") -> None:
         from mavsdk import LogLevel, log_subscribe
 
         target = logging.getLogger(logger_name)
-        levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
-                  LogLevel.WARN: logging.WARNING, LogLevel.ERROR: logging.ERROR}
+        levels = {
+            LogLevel.DEBUG: logging.DEBUG,
+            LogLevel.INFO: logging.INFO,
+            LogLevel.WARN: logging.WARNING,
+            LogLevel.ERROR: logging.ERROR,
+        }
 
         def forward(level: Any, message: str, file: str | None, line: int) -> bool:
             where = f" ({file}:{line})" if file else ""

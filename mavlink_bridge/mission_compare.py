@@ -20,7 +20,16 @@ from mavlink_bridge.errors import MissionMismatchError
 
 #: Fields compared on the download-back check, in the order they are reported.
 COMPARED_FIELDS = (
-    "seq", "frame", "command", "autocontinue", "param1", "param2", "param3", "param4", "x", "y",
+    "seq",
+    "frame",
+    "command",
+    "autocontinue",
+    "param1",
+    "param2",
+    "param3",
+    "param4",
+    "x",
+    "y",
     "z",
 )
 _FLOAT_FIELDS = frozenset({"param1", "param2", "param3", "param4", "z"})

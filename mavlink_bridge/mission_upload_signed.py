@@ -57,8 +57,15 @@ _MISSION = int(mavlink.MAV_MISSION_TYPE_MISSION)
 class _Session:
     """One vehicle's signed upload and download-back over its own pymavlink connection."""
 
-    def __init__(self, vid: str, endpoint: str, items: Sequence[MissionItem], key: bytes,
-                 deadline: float, discovery_timeout_s: float) -> None:
+    def __init__(
+        self,
+        vid: str,
+        endpoint: str,
+        items: Sequence[MissionItem],
+        key: bytes,
+        deadline: float,
+        discovery_timeout_s: float,
+    ) -> None:
         self.vid, self.endpoint, self.items = vid, endpoint, list(items)
         self.key, self.deadline = key, deadline
         self.discovery_timeout_s = discovery_timeout_s
@@ -92,8 +99,7 @@ class _Session:
             return m
 
     def _stage_timeout(self, stage: str, started: float, last: str = "") -> UploadTimeoutError:
-        return UploadTimeoutError(self.vid, stage, time.monotonic() - started, self.attempts,
-                                  last)
+        return UploadTimeoutError(self.vid, stage, time.monotonic() - started, self.attempts, last)
 
     # -- stages ----------------------------------------------------------------------------------
     def run(self) -> None:
@@ -103,8 +109,9 @@ class _Session:
         self._discover()
         self._upload()
         self.items_sent = len(self.items)
-        log.info("%s: uploaded %d items to system %d (signed)", self.vid, self.items_sent,
-                 self.sysid)
+        log.info(
+            "%s: uploaded %d items to system %d (signed)", self.vid, self.items_sent, self.sysid
+        )
         received = self._download()
         skip_home = self.autopilot == int(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
         mismatch = first_mismatch(self.items, received, skip_home=skip_home)
@@ -123,15 +130,28 @@ class _Session:
                 break
         self.sysid, self.compid = m.get_srcSystem(), m.get_srcComponent()
         self.autopilot = int(m.autopilot)
-        self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                     mavlink.MAV_STATE_ACTIVE)
+        self.conn.mav.heartbeat_send(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+        )
 
     def _send_item(self, seq: int) -> None:
         it = self.items[seq]
         self.conn.mav.mission_item_int_send(
-            self.sysid, self.compid, int(it.seq), int(it.frame), int(it.command),
-            int(it.current), int(it.autocontinue), float(it.param1), float(it.param2),
-            float(it.param3), float(it.param4), int(it.x), int(it.y), float(it.z), _MISSION,
+            self.sysid,
+            self.compid,
+            int(it.seq),
+            int(it.frame),
+            int(it.command),
+            int(it.current),
+            int(it.autocontinue),
+            float(it.param1),
+            float(it.param2),
+            float(it.param3),
+            float(it.param4),
+            int(it.x),
+            int(it.y),
+            float(it.z),
+            _MISSION,
         )
 
     def _upload(self) -> None:
@@ -173,25 +193,40 @@ class _Session:
     def _download(self) -> list[MissionItem]:
         started = time.monotonic()
         count = self._exchange(
-            "download", lambda: self.conn.mav.mission_request_list_send(
-                self.sysid, self.compid, _MISSION),
-            lambda m: m.get_type() == "MISSION_COUNT", started,
+            "download",
+            lambda: self.conn.mav.mission_request_list_send(self.sysid, self.compid, _MISSION),
+            lambda m: m.get_type() == "MISSION_COUNT",
+            started,
         ).count
         received: list[MissionItem] = []
         for seq in range(count):
             m = self._exchange(
-                "download", lambda s=seq: self.conn.mav.mission_request_int_send(
-                    self.sysid, self.compid, s, _MISSION),
-                lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s, started,
+                "download",
+                lambda s=seq: self.conn.mav.mission_request_int_send(
+                    self.sysid, self.compid, s, _MISSION
+                ),
+                lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s,
+                started,
             )
-            received.append(MissionItem(
-                seq=int(m.seq), frame=int(m.frame), command=int(m.command),
-                current=int(m.current), autocontinue=int(m.autocontinue),
-                param1=float(m.param1), param2=float(m.param2), param3=float(m.param3),
-                param4=float(m.param4), x=int(m.x), y=int(m.y), z=float(m.z),
-            ))
-        self.conn.mav.mission_ack_send(self.sysid, self.compid, mavlink.MAV_MISSION_ACCEPTED,
-                                       _MISSION)
+            received.append(
+                MissionItem(
+                    seq=int(m.seq),
+                    frame=int(m.frame),
+                    command=int(m.command),
+                    current=int(m.current),
+                    autocontinue=int(m.autocontinue),
+                    param1=float(m.param1),
+                    param2=float(m.param2),
+                    param3=float(m.param3),
+                    param4=float(m.param4),
+                    x=int(m.x),
+                    y=int(m.y),
+                    z=float(m.z),
+                )
+            )
+        self.conn.mav.mission_ack_send(
+            self.sysid, self.compid, mavlink.MAV_MISSION_ACCEPTED, _MISSION
+        )
         return received
 
     def _exchange(self, stage: str, send: Any, wanted: Any, started: float) -> Any:
@@ -242,9 +277,14 @@ def _run_one(session: _Session, out: dict[str, UploadResult]) -> None:
     if error is not None:
         log.error("%s", error)
     out[session.vid] = UploadResult(
-        vehicle_id=session.vid, ok=error is None, items_sent=session.items_sent,
-        items_verified=session.items_verified, error=None if error is None else str(error),
-        elapsed_s=time.monotonic() - t0, system_id=session.sysid, attempts=session.attempts,
+        vehicle_id=session.vid,
+        ok=error is None,
+        items_sent=session.items_sent,
+        items_verified=session.items_verified,
+        error=None if error is None else str(error),
+        elapsed_s=time.monotonic() - t0,
+        system_id=session.sysid,
+        attempts=session.attempts,
         exception=error,
     )
 
@@ -290,8 +330,9 @@ def upload_missions_signed(
             continue
         items = mission.items if isinstance(mission, Mission) else mission
         session = _Session(vid, endpoints[vid], items, key, deadline, float(discovery_timeout_s))
-        t = threading.Thread(target=_run_one, args=(session, out), name=f"upload:{vid}",
-                             daemon=True)
+        t = threading.Thread(
+            target=_run_one, args=(session, out), name=f"upload:{vid}", daemon=True
+        )
         t.start()
         threads.append((vid, t))
     for vid, t in threads:

@@ -326,11 +326,17 @@ def check_takeoff_altitude(vehicle_id: str, takeoff_alt_m: float) -> None:
     """
     if not math.isfinite(takeoff_alt_m) or takeoff_alt_m < 0.0:
         raise MissionBuildError(
-            vehicle_id, f"its home (local origin) is {-takeoff_alt_m:.2f} m above its plan "
-            "start: a take-off cannot descend; check its origin altitude")
+            vehicle_id,
+            f"its home (local origin) is {-takeoff_alt_m:.2f} m above its plan "
+            "start: a take-off cannot descend; check its origin altitude",
+        )
     if takeoff_alt_m < LOW_TAKEOFF_M:
-        log.warning("%s: takeoff altitude %.2f m above home is below %g m", vehicle_id,
-                    takeoff_alt_m, LOW_TAKEOFF_M)
+        log.warning(
+            "%s: takeoff altitude %.2f m above home is below %g m",
+            vehicle_id,
+            takeoff_alt_m,
+            LOW_TAKEOFF_M,
+        )
 
 
 def build_mission(
@@ -400,10 +406,17 @@ def build_mission(
         rows.append((rel, cmd, params, int(xs[w]), int(ys[w]), float(z), when))  # type: ignore
 
     if autopilot is Autopilot.ARDUPILOT:  # ArduPilot: seq 0 is home, absolute altitude
-        rows.append((
-            int(mavlink.MAV_FRAME_GLOBAL), int(mavlink.MAV_CMD_NAV_WAYPOINT), (0.0, 0.0, 0.0, 0.0),
-            round(v_home.lat_deg * 1e7), round(v_home.lon_deg * 1e7), v_home.alt_m, nan,
-        ))
+        rows.append(
+            (
+                int(mavlink.MAV_FRAME_GLOBAL),
+                int(mavlink.MAV_CMD_NAV_WAYPOINT),
+                (0.0, 0.0, 0.0, 0.0),
+                round(v_home.lat_deg * 1e7),
+                round(v_home.lon_deg * 1e7),
+                v_home.alt_m,
+                nan,
+            )
+        )
     nav(int(mavlink.MAV_CMD_NAV_TAKEOFF), (0.0, 0.0, 0.0, nan), 0, rel_alt[0], float(wt[0]))
     commanded: float | None = None
     for k in range(len(leg_len)):
@@ -413,21 +426,37 @@ def build_mission(
             hold = float(leg_dur[k])  # standing still: wait at the (same) point instead
         elif commanded is None or abs(flown[k] - commanded) > SPEED_CHANGE_TOL_M_S:
             commanded = float(flown[k])
-            rows.append((
-                int(mavlink.MAV_FRAME_MISSION), int(mavlink.MAV_CMD_DO_CHANGE_SPEED),
-                (float(mavlink.SPEED_TYPE_GROUNDSPEED), commanded, -1.0, 0.0), 0, 0, 0.0,
-                float(wt[k]),
-            ))
-        nav(int(mavlink.MAV_CMD_NAV_WAYPOINT), (hold, float(radius[w]), 0.0, nan), w,
-            rel_alt[w], float(wt[w]))
+            rows.append(
+                (
+                    int(mavlink.MAV_FRAME_MISSION),
+                    int(mavlink.MAV_CMD_DO_CHANGE_SPEED),
+                    (float(mavlink.SPEED_TYPE_GROUNDSPEED), commanded, -1.0, 0.0),
+                    0,
+                    0,
+                    0.0,
+                    float(wt[k]),
+                )
+            )
+        nav(
+            int(mavlink.MAV_CMD_NAV_WAYPOINT),
+            (hold, float(radius[w]), 0.0, nan),
+            w,
+            rel_alt[w],
+            float(wt[w]),
+        )
     goal = len(wp) - 1
     if end is EndAction.HOLD:
         # The one item that differs between firmwares besides the home: ArduPilot rejects NaN
         # in LOITER_UNLIM's param4 (AP_Mission::sanity_check_params allows NaN only in param4
         # of NAV_WAYPOINT/LAND/TAKEOFF); PX4 reads NaN as "keep the current yaw mode".
         yaw = 0.0 if autopilot is Autopilot.ARDUPILOT else nan
-        nav(int(mavlink.MAV_CMD_NAV_LOITER_UNLIM), (0.0, 0.0, 0.0, yaw), goal, rel_alt[goal],
-            float(wt[goal]))
+        nav(
+            int(mavlink.MAV_CMD_NAV_LOITER_UNLIM),
+            (0.0, 0.0, 0.0, yaw),
+            goal,
+            rel_alt[goal],
+            float(wt[goal]),
+        )
     else:
         nav(int(mavlink.MAV_CMD_NAV_LAND), (0.0, 0.0, 0.0, nan), goal, 0.0, nan)
 
@@ -470,12 +499,22 @@ def build_plan_missions(
     ``origins`` maps vehicle ids to their origins; vehicles not in it use the plan origin.
     """
     sc = plan.scenario
-    accel = dict(zip(sc.ids, np.asarray(sc.max_force_n, dtype=float)
-                     / np.asarray(sc.mass_kg, dtype=float), strict=True))
+    accel = dict(
+        zip(
+            sc.ids,
+            np.asarray(sc.max_force_n, dtype=float) / np.asarray(sc.mass_kg, dtype=float),
+            strict=True,
+        )
+    )
     return {
         s.vehicle_id: build_mission(
-            s, home, origins.get(s.vehicle_id, VehicleOrigin.plan_origin()), autopilot, end,
-            waypoint_every_s=waypoint_every_s, max_deviation_m=max_deviation_m,
+            s,
+            home,
+            origins.get(s.vehicle_id, VehicleOrigin.plan_origin()),
+            autopilot,
+            end,
+            waypoint_every_s=waypoint_every_s,
+            max_deviation_m=max_deviation_m,
             max_accel_m_s2=accel.get(s.vehicle_id),
         )
         for s in streams

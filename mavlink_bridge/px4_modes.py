@@ -115,20 +115,29 @@ CommandSpec = tuple[str, int, tuple[float, ...]]
 
 def arm_command() -> CommandSpec:
     """MAV_CMD_COMPONENT_ARM_DISARM (400), param1 = 1 (arm)."""
-    return "MAV_CMD_COMPONENT_ARM_DISARM(arm)", int(mavlink.MAV_CMD_COMPONENT_ARM_DISARM), (
-        1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return (
+        "MAV_CMD_COMPONENT_ARM_DISARM(arm)",
+        int(mavlink.MAV_CMD_COMPONENT_ARM_DISARM),
+        (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    )
 
 
 def set_mode_command(mode: FlightMode) -> CommandSpec:
     """MAV_CMD_DO_SET_MODE (176) with ``mode``'s param1–3."""
-    return f"MAV_CMD_DO_SET_MODE({mode.name})", int(mavlink.MAV_CMD_DO_SET_MODE), (
-        *mode.params(), 0.0, 0.0, 0.0, 0.0)
+    return (
+        f"MAV_CMD_DO_SET_MODE({mode.name})",
+        int(mavlink.MAV_CMD_DO_SET_MODE),
+        (*mode.params(), 0.0, 0.0, 0.0, 0.0),
+    )
 
 
 def takeoff_command(alt_m: float) -> CommandSpec:
     """MAV_CMD_NAV_TAKEOFF (22): param4 yaw NaN (keep), param7 altitude above home [m]."""
-    return "MAV_CMD_NAV_TAKEOFF", int(mavlink.MAV_CMD_NAV_TAKEOFF), (
-        0.0, 0.0, 0.0, math.nan, 0.0, 0.0, float(alt_m))
+    return (
+        "MAV_CMD_NAV_TAKEOFF",
+        int(mavlink.MAV_CMD_NAV_TAKEOFF),
+        (0.0, 0.0, 0.0, math.nan, 0.0, 0.0, float(alt_m)),
+    )
 
 
 @dataclass
@@ -153,8 +162,9 @@ class CommandQueue:
     Every outcome is appended to ``record`` (``{command, result, attempts, t_s}``).
     """
 
-    def __init__(self, vehicle_id: str, ack_timeout_s: float, attempts: int,
-                 record: list[dict[str, Any]]) -> None:
+    def __init__(
+        self, vehicle_id: str, ack_timeout_s: float, attempts: int, record: list[dict[str, Any]]
+    ) -> None:
         self.vehicle_id, self.ack_timeout_s, self.attempts = vehicle_id, ack_timeout_s, attempts
         self.record = record
         self.items: list[PendingCommand] = []
@@ -196,13 +206,24 @@ class CommandQueue:
 
     def _finish(self, result: str, t_s: float) -> None:
         head = self.items.pop(0)
-        self.record.append({"command": head.name, "result": result, "attempts": head.attempts,
-                            "t_s": round(t_s, 3)})
+        self.record.append(
+            {
+                "command": head.name,
+                "result": result,
+                "attempts": head.attempts,
+                "t_s": round(t_s, 3),
+            }
+        )
         if result == "ACCEPTED":
             log.info("%s: %s accepted", self.vehicle_id, head.name)
             return
         if self.strict:
             raise CommandFailedError(self.vehicle_id, head.name, result, head.attempts)
-        log.error("%s: %s failed: %s after %d attempt(s)", self.vehicle_id, head.name, result,
-                  head.attempts)
+        log.error(
+            "%s: %s failed: %s after %d attempt(s)",
+            self.vehicle_id,
+            head.name,
+            result,
+            head.attempts,
+        )
         self.items.clear()

@@ -19,12 +19,14 @@ HEADER = "t_s,north_m,east_m,down_m,vn_m_s,ve_m_s,vd_m_s,an_m_s2,ae_m_s2,ad_m_s2
 
 def setpoint_table(stream: SetpointStream, origin: VehicleOrigin | None = None) -> np.ndarray:
     """(M, 10) rows: t, position NED (origin applied), velocity NED, acceleration NED."""
-    return np.column_stack([
-        np.asarray(stream.t_s, dtype=float),
-        to_local_ned(stream.position_m, origin),
-        enu_to_ned(stream.velocity_m_s),
-        enu_to_ned(stream.acceleration_m_s2),
-    ])
+    return np.column_stack(
+        [
+            np.asarray(stream.t_s, dtype=float),
+            to_local_ned(stream.position_m, origin),
+            enu_to_ned(stream.velocity_m_s),
+            enu_to_ned(stream.acceleration_m_s2),
+        ]
+    )
 
 
 def setpoint_csv_text(stream: SetpointStream, origin: VehicleOrigin | None = None) -> str:

@@ -47,8 +47,12 @@ class StagedOutputs:
         (self.root / "old").mkdir()
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         if self.root is not None:
             shutil.rmtree(self.root, ignore_errors=True)
             self.root = None

@@ -101,8 +101,13 @@ class _Abort(Exception):  # noqa: N818 - internal control flow, not an error
 class _Link:
     """One vehicle: its connection, stream (local NED) and live state."""
 
-    def __init__(self, stream: SetpointStream, endpoint: VehicleEndpoint, origin: VehicleOrigin,
-                 opts: StreamOptions) -> None:
+    def __init__(
+        self,
+        stream: SetpointStream,
+        endpoint: VehicleEndpoint,
+        origin: VehicleOrigin,
+        opts: StreamOptions,
+    ) -> None:
         self.vid = stream.vehicle_id
         self.endpoint, self.origin = endpoint, origin
         self.start_enu = np.asarray(stream.position_m[0], dtype=float)
@@ -111,8 +116,9 @@ class _Link:
         self.acc = enu_to_ned(stream.acceleration_m_s2)
         self.goal_enu = np.asarray(stream.position_m[-1], dtype=float)
         self.log = VehicleLog(self.vid, endpoint.url, expected_system_id=endpoint.system_id)
-        self.queue = modes.CommandQueue(self.vid, opts.ack_timeout_s, opts.command_attempts,
-                                        self.log.commands)
+        self.queue = modes.CommandQueue(
+            self.vid, opts.ack_timeout_s, opts.command_attempts, self.log.commands
+        )
         self.conn: Any = None
         self.rx: LinkReceiver | None = None
         self.target: tuple[int, int] | None = None
@@ -144,9 +150,17 @@ class _Link:
 
 
 class _Swarm:
-    def __init__(self, links: list[_Link], autopilot: Autopilot, rate_hz: float,
-                 opts: StreamOptions, monitor: Monitor | None, report: FlightReport,
-                 stop: StopSignals | None = None, home: GeoPoint | None = None) -> None:
+    def __init__(
+        self,
+        links: list[_Link],
+        autopilot: Autopilot,
+        rate_hz: float,
+        opts: StreamOptions,
+        monitor: Monitor | None,
+        report: FlightReport,
+        stop: StopSignals | None = None,
+        home: GeoPoint | None = None,
+    ) -> None:
         self.home = home
         self.links, self.ap, self.rate, self.opts, self.stop = links, autopilot, rate_hz, opts, stop
         self.monitor, self.report = monitor, report
@@ -171,8 +185,9 @@ class _Swarm:
         gcs = self.opts.source_component == mavlink.MAV_COMP_ID_MISSIONPLANNER
         kind = mavlink.MAV_TYPE_GCS if gcs else mavlink.MAV_TYPE_ONBOARD_CONTROLLER
         for ln in self.links:
-            ln.conn.mav.heartbeat_send(kind, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                       mavlink.MAV_STATE_ACTIVE)
+            ln.conn.mav.heartbeat_send(
+                kind, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE
+            )
         self.hb_next += math.floor(mono - self.hb_next) + 1.0  # next whole second of the grid
 
     def _tick(self, mono: float) -> None:
@@ -183,8 +198,16 @@ class _Swarm:
                 pos, vel, acc = self.sender(ln)
                 ms = int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
                 ln.conn.mav.set_position_target_local_ned_send(
-                    ms, *ln.ids, FRAME, TYPE_MASK, *map(float, pos),
-                    *map(float, vel), *map(float, acc), 0.0, 0.0)
+                    ms,
+                    *ln.ids,
+                    FRAME,
+                    TYPE_MASK,
+                    *map(float, pos),
+                    *map(float, vel),
+                    *map(float, acc),
+                    0.0,
+                    0.0,
+                )
                 ln.last_sp = pos
                 sent = time.monotonic()
                 if streaming:
@@ -226,16 +249,27 @@ class _Swarm:
         ln.log.source_address = "" if addr is None else f"{addr[0]}:{addr[1]}"
         ln.log.autopilot = modes.mav_autopilot_name(msg.autopilot)
         if msg.autopilot != self.ap.mav_autopilot:
-            raise StreamError(ln.vid, f"streaming for {self.ap.value} but the vehicle "
-                                      f"reports {ln.log.autopilot}")
-        log.info("%s: autopilot %s system %d component %d from %s", ln.vid, ln.log.autopilot,
-                 *src, ln.log.source_address or ln.endpoint.url)
+            raise StreamError(
+                ln.vid, f"streaming for {self.ap.value} but the vehicle reports {ln.log.autopilot}"
+            )
+        log.info(
+            "%s: autopilot %s system %d component %d from %s",
+            ln.vid,
+            ln.log.autopilot,
+            *src,
+            ln.log.source_address or ln.endpoint.url,
+        )
 
     def _handle(self, ln: _Link, msg: Any, addr: tuple[str, int] | None = None) -> None:
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if kind == "HEARTBEAT" and ln.target is None and not (
-                msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS):
+        if (
+            kind == "HEARTBEAT"
+            and ln.target is None
+            and not (
+                msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS
+            )
+        ):
             self._discover(ln, msg, addr)
         if src != ln.target:
             if src[0] != (ln.target or (ln.endpoint.system_id,))[0]:
@@ -265,8 +299,11 @@ class _Swarm:
         err = float(np.linalg.norm(ln.tel_pos - ln.last_sp))
         ln.log.max_tracking_error_m = max(ln.log.max_tracking_error_m, err)
         if err > self.opts.tracking_limit_m:
-            raise _Abort(AbortReason(ln.vid, "tracking error", t,
-                                     f"{err:.2f} m > {self.opts.tracking_limit_m:.2f} m"))
+            raise _Abort(
+                AbortReason(
+                    ln.vid, "tracking error", t, f"{err:.2f} m > {self.opts.tracking_limit_m:.2f} m"
+                )
+            )
         q = self.index[ln.vid]
         self.enu[q] = from_local_ned(ln.tel_pos, ln.origin)
         if len(self.links) < 2 or np.isnan(self.enu).any():
@@ -274,8 +311,11 @@ class _Swarm:
         # Only pairs with the vehicle that just reported changed: O(N) per message, not O(N²).
         d, a, b = update_separation(self.report, self.ids, self.enu, t, moved=q)
         if d < self.opts.separation_m:
-            raise _Abort(AbortReason(a, "separation", t,
-                                     f"{a}-{b} {d:.2f} m < d = {self.opts.separation_m:g} m"))
+            raise _Abort(
+                AbortReason(
+                    a, "separation", t, f"{a}-{b} {d:.2f} m < d = {self.opts.separation_m:g} m"
+                )
+            )
 
     def _check_alive(self) -> None:
         t, lim = self.now(), self.opts.heartbeat_timeout_s
@@ -284,12 +324,24 @@ class _Swarm:
             # 1 Hz heartbeat alone would trip a 1.5 s limit on two lost datagrams in a row.
             seen = max(ln.log.last_heartbeat_t_s or -math.inf, ln.last_rx_t)
             if ln.log.last_heartbeat_t_s is not None and t - seen > lim:
-                raise _Abort(AbortReason(ln.vid, "heartbeat lost", t,
-                                         f"no heartbeat or telemetry for {t - seen:.2f} s"))
+                raise _Abort(
+                    AbortReason(
+                        ln.vid,
+                        "heartbeat lost",
+                        t,
+                        f"no heartbeat or telemetry for {t - seen:.2f} s",
+                    )
+                )
             start = self.report.stream_start_t_s
             if self.phase == "stream" and start is not None and t - max(ln.tel_t, start) > lim:
-                raise _Abort(AbortReason(ln.vid, "telemetry lost", t,
-                                         f"no LOCAL_POSITION_NED for more than {lim:g} s"))
+                raise _Abort(
+                    AbortReason(
+                        ln.vid,
+                        "telemetry lost",
+                        t,
+                        f"no LOCAL_POSITION_NED for more than {lim:g} s",
+                    )
+                )
 
     # -- loop --------------------------------------------------------------------------------
     def run(self, done: Callable[[], bool], safety: bool = True) -> None:
@@ -307,9 +359,12 @@ class _Swarm:
                 self._notify()
             if done():
                 return
-            nxt = min(self.hb_next, self.mon_next if self.monitor else math.inf,
-                      self.tick_origin + self.n / self.rate if self.sender else math.inf,
-                      time.monotonic() + 0.05)
+            nxt = min(
+                self.hb_next,
+                self.mon_next if self.monitor else math.inf,
+                self.tick_origin + self.n / self.rate if self.sender else math.inf,
+                time.monotonic() + 0.05,
+            )
             wait = max(0.0, nxt - time.monotonic())
             fds = [ln.conn.fd for ln in self.links if ln.conn.fd is not None]
             if wait > 0:  # sleep until the next deadline or a datagram, whichever comes first
@@ -320,16 +375,30 @@ class _Swarm:
         if monitor is None:
             return
         t = self.now()
-        rows = {ln.vid: {"system_id": ln.log.system_id, "setpoints_sent": ln.log.setpoints_sent,
-                         "telemetry_received": ln.log.telemetry_received,
-                         "max_tracking_error_m": ln.log.max_tracking_error_m,
-                         "heartbeat_age_s": t - (ln.log.last_heartbeat_t_s or 0.0),
-                         "position_enu": None if ln.tel_pos is None else
-                         from_local_ned(ln.tel_pos, ln.origin).tolist()} for ln in self.links}
+        rows = {
+            ln.vid: {
+                "system_id": ln.log.system_id,
+                "setpoints_sent": ln.log.setpoints_sent,
+                "telemetry_received": ln.log.telemetry_received,
+                "max_tracking_error_m": ln.log.max_tracking_error_m,
+                "heartbeat_age_s": t - (ln.log.last_heartbeat_t_s or 0.0),
+                "position_enu": None
+                if ln.tel_pos is None
+                else from_local_ned(ln.tel_pos, ln.origin).tolist(),
+            }
+            for ln in self.links
+        }
         try:
-            monitor({"phase": self.phase, "t_s": t, "sample": self.k, "vehicles": rows,
-                          "samples": len(self.links[0].pos),
-                          "min_separation_m": self.report.min_separation_m})
+            monitor(
+                {
+                    "phase": self.phase,
+                    "t_s": t,
+                    "sample": self.k,
+                    "vehicles": rows,
+                    "samples": len(self.links[0].pos),
+                    "min_separation_m": self.report.min_separation_m,
+                }
+            )
         except Exception:  # a broken display must not break the flight
             log.exception("monitor callback failed; disabled")
             self.monitor = None
@@ -372,23 +441,34 @@ def stream_swarm(
         raise StreamError("", "StreamOptions(separation_m=...) are required")
     if out_dir is not None:
         preflight.check_out_dir(out_dir)
-        preflight.check_separation(require_validated(out_dir, list(streams)),
-                                   options.separation_m)
+        preflight.check_separation(require_validated(out_dir, list(streams)), options.separation_m)
     if signing_key is not None and len(signing_key) != 32:
         raise StreamError("", "signing_key must be 32 bytes")
     typed = preflight.check_inputs(streams, endpoints)
     sha = stream_sha256(list(streams))
     rate = float(streams[0].rate_hz)
     if rate_hz is not None and float(rate_hz) != rate:
-        raise StreamError("", f"rate {rate_hz:g} Hz differs from the validated streams' "
-                              f"{rate:g} Hz; sample and validate at that rate")
-    links = [_Link(s, typed[s.vehicle_id], (origins or {}).get(s.vehicle_id) or VehicleOrigin(),
-                   options) for s in streams]
-    report = FlightReport(autopilot.value, sha, rate, len(streams[0].t_s), options.separation_m,
-                          options.tracking_limit_m,
-                          datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                          vehicles={ln.vid: ln.log for ln in links}, end_action=options.end.value,
-                          identity_tolerance_m=options.identity_tol_m)
+        raise StreamError(
+            "",
+            f"rate {rate_hz:g} Hz differs from the validated streams' "
+            f"{rate:g} Hz; sample and validate at that rate",
+        )
+    links = [
+        _Link(s, typed[s.vehicle_id], (origins or {}).get(s.vehicle_id) or VehicleOrigin(), options)
+        for s in streams
+    ]
+    report = FlightReport(
+        autopilot.value,
+        sha,
+        rate,
+        len(streams[0].t_s),
+        options.separation_m,
+        options.tracking_limit_m,
+        datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        vehicles={ln.vid: ln.log for ln in links},
+        end_action=options.end.value,
+        identity_tolerance_m=options.identity_tol_m,
+    )
     with StopSignals() as stop:
         sw, failure = _run(links, report, autopilot, options, monitor, signing_key, stop, home)
         report.signals_received = list(stop.received)
@@ -398,9 +478,16 @@ def stream_swarm(
     return report
 
 
-def _run(links: list[_Link], report: FlightReport, autopilot: Autopilot, o: StreamOptions,
-         monitor: Monitor | None, signing_key: bytes | None, stop: StopSignals,
-         home: GeoPoint | None) -> tuple[_Swarm | None, Exception | None]:
+def _run(
+    links: list[_Link],
+    report: FlightReport,
+    autopilot: Autopilot,
+    o: StreamOptions,
+    monitor: Monitor | None,
+    signing_key: bytes | None,
+    stop: StopSignals,
+    home: GeoPoint | None,
+) -> tuple[_Swarm | None, Exception | None]:
     """Connect and fly; on any stop or error, hold every commanded vehicle. Returns the swarm
     and the error to raise once the report is written (None: completed or aborted)."""
     hold = modes.hold_mode(autopilot, o.ardupilot_brake_on_abort)
@@ -422,8 +509,14 @@ def _run(links: list[_Link], report: FlightReport, autopilot: Autopilot, o: Stre
         report.aborted, report.abort_reason = True, reason
         # A refusal is reported once, by the caller; an in-flight stop is logged here.
         level = logging.INFO if isinstance(exc, BridgeError) else logging.ERROR
-        log.log(level, "abort: %s %s at t=%.2f s (%s)", reason.vehicle, reason.reason,
-                reason.t_s, reason.detail)
+        log.log(
+            level,
+            "abort: %s %s at t=%.2f s (%s)",
+            reason.vehicle,
+            reason.reason,
+            reason.t_s,
+            reason.detail,
+        )
         if sw is not None and sw.commanded:
             sw.sender, sw.phase = None, "abort"
             try:
@@ -473,8 +566,16 @@ def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions)
             queued = sw.commanded = True
         if not queued or not sw._service_commands():
             return False
-        off = [(float(np.linalg.norm(ln.tel_pos - ln.pos[0])) if ln.tel_pos is not None
-                else math.inf, ln.tel_speed, ln) for ln in links]
+        off = [
+            (
+                float(np.linalg.norm(ln.tel_pos - ln.pos[0]))
+                if ln.tel_pos is not None
+                else math.inf,
+                ln.tel_speed,
+                ln,
+            )
+            for ln in links
+        ]
         if all(d <= o.start_tol_m and v < o.start_speed_m_s for d, v, _ in off):
             return True
         if sw.now() > t_hold:
@@ -494,14 +595,23 @@ def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions)
     sw.sender = lambda ln: (ln.pos[m - 1], np.zeros(3), np.zeros(3))
 
 
-def _finish_report(report: FlightReport, links: list[_Link], sw: _Swarm | None,
-                   out_dir: str | Path | None) -> None:
-    errors = {ln.vid: float(np.linalg.norm(from_local_ned(ln.tel_pos, ln.origin) - ln.goal_enu))
-              for ln in links if ln.tel_pos is not None}
+def _finish_report(
+    report: FlightReport, links: list[_Link], sw: _Swarm | None, out_dir: str | Path | None
+) -> None:
+    errors = {
+        ln.vid: float(np.linalg.norm(from_local_ned(ln.tel_pos, ln.origin) - ln.goal_enu))
+        for ln in links
+        if ln.tel_pos is not None
+    }
     for ln in links:
         if ln.rx is not None:
             ln.log.on_filter(ln.rx.filter.counts)
-    finish_report(report, sw.now() if sw else 0.0, sw.jitter if sw else [],
-                  sw.stream_ticks if sw else [], errors)
+    finish_report(
+        report,
+        sw.now() if sw else 0.0,
+        sw.jitter if sw else [],
+        sw.stream_ticks if sw else [],
+        errors,
+    )
     if out_dir is not None:
         log.info("flight report written to %s", write_flight_json(report, out_dir))

@@ -135,10 +135,19 @@ def _mavsdk_items(items: Sequence[MissionItem]) -> list[Any]:
 
     return [
         RawItem(
-            seq=int(it.seq), frame=int(it.frame), command=int(it.command),
-            current=int(it.current), autocontinue=int(it.autocontinue),
-            param1=float(it.param1), param2=float(it.param2), param3=float(it.param3),
-            param4=float(it.param4), x=int(it.x), y=int(it.y), z=float(it.z), mission_type=0,
+            seq=int(it.seq),
+            frame=int(it.frame),
+            command=int(it.command),
+            current=int(it.current),
+            autocontinue=int(it.autocontinue),
+            param1=float(it.param1),
+            param2=float(it.param2),
+            param3=float(it.param3),
+            param4=float(it.param4),
+            x=int(it.x),
+            y=int(it.y),
+            z=float(it.z),
+            mission_type=0,
         )
         for it in items
     ]
@@ -152,9 +161,16 @@ class _Vehicle:
     """One vehicle's upload: a MAVSDK instance, its autopilot system and mission_raw plugin."""
 
     def __init__(
-        self, vid: str, url: str, items: Sequence[MissionItem], autopilot: Autopilot,
-        deadline: float, discovery_timeout_s: float, transfer_timeout_s: float,
-        verify: bool, strict_home: bool,
+        self,
+        vid: str,
+        url: str,
+        items: Sequence[MissionItem],
+        autopilot: Autopilot,
+        deadline: float,
+        discovery_timeout_s: float,
+        transfer_timeout_s: float,
+        verify: bool,
+        strict_home: bool,
     ) -> None:
         self.vid, self.url, self.items = vid, url, list(items)
         self.autopilot = autopilot
@@ -181,9 +197,7 @@ class _Vehicle:
 
         if not self.items:
             raise UploadError(self.vid, "mission has no items")
-        self.mavsdk = Mavsdk(
-            Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        )
+        self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
             self.mavsdk.add_any_connection_with_handle(self.url)
         except MavsdkError as exc:
@@ -232,7 +246,10 @@ class _Vehicle:
         if found not in known:
             log.warning(
                 "%s: system %s reports autopilot %s; sending %s items as given",
-                self.vid, self.system_id, found.name, self.autopilot.value,
+                self.vid,
+                self.system_id,
+                found.name,
+                self.autopilot.value,
             )
 
     def _start(self, stage: str, resolve: Callable[[Any], None]) -> None:
@@ -259,8 +276,11 @@ class _Vehicle:
         while self._in_flight > 0 and time.monotonic() < deadline:
             await asyncio.sleep(0.02)
         if self._in_flight > 0:
-            log.debug("%s: %d transfer callback(s) never came; tearing down anyway", self.vid,
-                      self._in_flight)
+            log.debug(
+                "%s: %d transfer callback(s) never came; tearing down anyway",
+                self.vid,
+                self._in_flight,
+            )
         await asyncio.sleep(CALLBACK_UNWIND_S)
 
     async def _transfer(self, stage: str) -> Any:
@@ -282,11 +302,15 @@ class _Vehicle:
             try:
                 result, data = await asyncio.wait_for(fut, budget)
             except asyncio.TimeoutError:
-                cancel = (self.plugin.cancel_mission_upload if stage == "upload"
-                          else self.plugin.cancel_mission_download)
+                cancel = (
+                    self.plugin.cancel_mission_upload
+                    if stage == "upload"
+                    else self.plugin.cancel_mission_download
+                )
                 await in_daemon_thread(cancel, min(TEARDOWN_TIMEOUT_S, 1.0), f"{self.vid} cancel")
-                log.warning("%s: %s attempt %d gave no result in %.1f s",
-                            self.vid, stage, attempts, budget)
+                log.warning(
+                    "%s: %s attempt %d gave no result in %.1f s", self.vid, stage, attempts, budget
+                )
                 continue
             result = MissionRawResult(result)
             if result is MissionRawResult.SUCCESS:
@@ -426,10 +450,19 @@ async def upload_missions(
             err = exc if isinstance(exc, UploadError) else UploadError(vid, str(exc))
             early[vid] = UploadResult(vid, False, 0, 0, str(err), 0.0, exception=err)
             continue
-        vehicles.append(_Vehicle(
-            vid, urls[vid], _items_of(mission), ap, deadline, discovery_timeout_s,
-            transfer_timeout_s, verify, strict_home,
-        ))
+        vehicles.append(
+            _Vehicle(
+                vid,
+                urls[vid],
+                _items_of(mission),
+                ap,
+                deadline,
+                discovery_timeout_s,
+                transfer_timeout_s,
+                verify,
+                strict_home,
+            )
+        )
     done = await asyncio.gather(*(_upload_one(v, timeout_s) for v in vehicles))
     by_id = {r.vehicle_id: r for r in done} | early
     return {vid: by_id[vid] for vid in missions}

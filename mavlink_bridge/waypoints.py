@@ -30,10 +30,18 @@ from mavlink_bridge.missions import Autopilot, Mission, MissionItem
 def _home_item(mission: Mission) -> MissionItem:
     vh = mission.vehicle_home
     return MissionItem(
-        seq=0, frame=int(mavutil.mavlink.MAV_FRAME_GLOBAL),
-        command=int(mavutil.mavlink.MAV_CMD_NAV_WAYPOINT), current=1, autocontinue=1,
-        param1=0.0, param2=0.0, param3=0.0, param4=0.0,
-        x=round(vh.lat_deg * 1e7), y=round(vh.lon_deg * 1e7), z=vh.alt_m,
+        seq=0,
+        frame=int(mavutil.mavlink.MAV_FRAME_GLOBAL),
+        command=int(mavutil.mavlink.MAV_CMD_NAV_WAYPOINT),
+        current=1,
+        autocontinue=1,
+        param1=0.0,
+        param2=0.0,
+        param3=0.0,
+        param4=0.0,
+        x=round(vh.lat_deg * 1e7),
+        y=round(vh.lon_deg * 1e7),
+        z=vh.alt_m,
     )
 
 
@@ -43,8 +51,9 @@ def file_items(mission: Mission) -> list[MissionItem]:
     if mission.autopilot is not Autopilot.ARDUPILOT:
         items = [_home_item(mission), *items]
     return [
-        MissionItem(i, it.frame, it.command, int(i == 0), it.autocontinue, *it.params,
-                    it.x, it.y, it.z)
+        MissionItem(
+            i, it.frame, it.command, int(i == 0), it.autocontinue, *it.params, it.x, it.y, it.z
+        )
         for i, it in enumerate(items)
     ]
 
@@ -54,9 +63,20 @@ def _message(item: MissionItem) -> object:
     # WPL stores the non-_INT frame of a float MISSION_ITEM.
     frame = {6: 3, 5: 0}.get(item.frame, item.frame)
     args = [
-        0, 0, item.seq, frame, item.command, item.current, item.autocontinue,
-        item.param1, item.param2, item.param3, item.param4,
-        0.0 if is_do else item.lat_deg, 0.0 if is_do else item.lon_deg, float(item.z),
+        0,
+        0,
+        item.seq,
+        frame,
+        item.command,
+        item.current,
+        item.autocontinue,
+        item.param1,
+        item.param2,
+        item.param3,
+        item.param4,
+        0.0 if is_do else item.lat_deg,
+        0.0 if is_do else item.lon_deg,
+        float(item.z),
     ]
     if mavutil.mavlink20():
         args.append(int(mavutil.mavlink.MAV_MISSION_TYPE_MISSION))

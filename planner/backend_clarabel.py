@@ -99,8 +99,9 @@ def solve_method(cuts: CutSet) -> str:
     return "faer" if dense else "qdldl"
 
 
-def _csc(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> tuple[sp.csc_matrix,
-                                                                            np.ndarray]:
+def _csc(
+    rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]
+) -> tuple[sp.csc_matrix, np.ndarray]:
     """CSC pattern of COO entries (repeats allowed), and where each entry lands in ``data``.
 
     Returns
@@ -185,11 +186,13 @@ class ConicLayout:
         # Zero cone: boundary states and f[K-1] = 0.
         first = np.arange(n) * k
         last = first + k - 1
-        fixed = [("start_p", self.off_p, first, scenario.starts_m),
-                 ("start_v", self.off_v, first, scenario.start_velocities_m_s),
-                 ("goal_p", self.off_p, last, scenario.goals_m),
-                 ("goal_v", self.off_v, last, scenario.goal_velocities_m_s),
-                 ("f_last", self.off_f, last, np.zeros((n, 3)))]
+        fixed = [
+            ("start_p", self.off_p, first, scenario.starts_m),
+            ("start_v", self.off_v, first, scenario.start_velocities_m_s),
+            ("goal_p", self.off_p, last, scenario.goals_m),
+            ("goal_v", self.off_v, last, scenario.goal_velocities_m_s),
+            ("f_last", self.off_f, last, np.zeros((n, 3))),
+        ]
         blocks: dict[str, tuple[int, int]] = {}
         for name, off, plan_rows, value in fixed:
             idx = np.arange(3 * n)
@@ -205,14 +208,19 @@ class ConicLayout:
         idx = np.arange(n_dyn)
         vg = np.repeat(np.repeat(vel_gain, k - 1), 3)
         pg = np.repeat(np.repeat(pos_gain, k - 1), 3)
-        for c, v in ((xyz(self.off_v, nxt), 1.0), (xyz(self.off_v, cur), -1.0),
-                     (xyz(self.off_f, cur), -vg)):
+        for c, v in (
+            (xyz(self.off_v, nxt), 1.0),
+            (xyz(self.off_v, cur), -1.0),
+            (xyz(self.off_f, cur), -vg),
+        ):
             add(idx, c, v)
         blocks["dyn_v"] = (top, top + n_dyn)
         top += n_dyn
         b.append(np.zeros(n_dyn))
         terms: list[tuple[np.ndarray, np.ndarray | float]] = [
-            (xyz(self.off_p, nxt), 1.0), (xyz(self.off_p, cur), -1.0), (xyz(self.off_v, cur), -dt)
+            (xyz(self.off_p, nxt), 1.0),
+            (xyz(self.off_p, cur), -1.0),
+            (xyz(self.off_v, cur), -dt),
         ]
         if np.any(pos_gain):
             terms.append((xyz(self.off_f, cur), -pg))
@@ -246,9 +254,11 @@ class ConicLayout:
         n_nonneg = top - n_zero
         # SOC(4) cones [t; x]: s_c = b − A x, so t enters as −t_col or as a constant in b.
         goal_rows = np.repeat(scenario.goals_m, k, axis=0)
-        socs = [(self.off_v, None, np.repeat(scenario.max_speed_m_s, k), None),
-                (self.off_f, self.off_tf, np.zeros(nr), None),
-                (self.off_p, self.off_tg, np.zeros(nr), goal_rows)]
+        socs = [
+            (self.off_v, None, np.repeat(scenario.max_speed_m_s, k), None),
+            (self.off_f, self.off_tf, np.zeros(nr), None),
+            (self.off_p, self.off_tg, np.zeros(nr), goal_rows),
+        ]
         head = 4 * all_rows
         for off, t_off, t_const, centre in socs:
             if t_off is not None:
@@ -280,8 +290,8 @@ class ConicLayout:
         self.cones: list[Any] = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
         self.cones += [clarabel.SecondOrderConeT(4) for _ in range(3 * nr)]
         q_full = np.zeros(self.off_s + m)
-        q_full[self.off_tf:self.off_tg] = scenario.weights.force
-        q_full[self.off_tg:self.off_s] = np.tile(goal_weights(scenario), n)
+        q_full[self.off_tf : self.off_tg] = scenario.weights.force
+        q_full[self.off_tg : self.off_s] = np.tile(goal_weights(scenario), n)
         self.q_base = self.sub.t.T @ q_full
         self._cut_pattern()
 
@@ -309,8 +319,9 @@ class ConicLayout:
 
     def cut_values(self, lin: Linearisation) -> np.ndarray:
         """Values of one cut block's entries, in the order of ``cut_rows``/``cut_cols``."""
-        parts = [(-w[:, None] * getattr(lin, name)[self.cut_src]).ravel()
-                 for name, w in self.cut_terms]
+        parts = [
+            (-w[:, None] * getattr(lin, name)[self.cut_src]).ravel() for name, w in self.cut_terms
+        ]
         parts.append(-np.ones(self.m))
         return self._cut_factor * np.concatenate(parts)[self._cut_entry]
 
@@ -318,10 +329,10 @@ class ConicLayout:
         """``(p, v, f, slack)`` of a solver vector ``y``: each ``(N, K, 3)``, slack ``(M,)``."""
         x = self.sub.t @ y
         shape = (self.scenario.n_vehicles, self.scenario.horizon.steps, 3)
-        p = x[self.off_p:self.off_v].reshape(shape)
-        v = x[self.off_v:self.off_f].reshape(shape)
-        f = x[self.off_f:self.off_tf].reshape(shape)
-        return p, v, f, np.maximum(y[self.sub.off_s_y:], 0.0)
+        p = x[self.off_p : self.off_v].reshape(shape)
+        v = x[self.off_v : self.off_f].reshape(shape)
+        f = x[self.off_f : self.off_tf].reshape(shape)
+        return p, v, f, np.maximum(y[self.sub.off_s_y :], 0.0)
 
     def assemble(self, n_blocks: int) -> tuple[sp.csc_matrix, CutSlots, np.ndarray, list[Any]]:
         """Pattern of ``A`` with ``n_blocks`` cut blocks, and ``b`` and the cones.
@@ -334,8 +345,9 @@ class ConicLayout:
             concatenated in block order) into ``A.data``.
         """
         block = np.arange(n_blocks)
-        rows = np.concatenate([self.rows, (self.n_fixed + self.m * block[:, None]
-                                           + self.cut_rows[None, :]).ravel()])
+        rows = np.concatenate(
+            [self.rows, (self.n_fixed + self.m * block[:, None] + self.cut_rows[None, :]).ravel()]
+        )
         cols = np.concatenate([self.cols, np.tile(self.cut_cols, n_blocks)])
         n_rows = self.n_fixed + n_blocks * self.m
         mat, where = _csc(rows, cols, (n_rows, self.n_x))
@@ -353,7 +365,7 @@ class ConicLayout:
     def q(self, tau: float) -> np.ndarray:
         """(n_x,) objective vector for penalty weight τ."""
         q = self.q_base.copy()
-        q[self.sub.off_s_y:] = tau
+        q[self.sub.off_s_y :] = tau
         return q
 
 
@@ -376,8 +388,9 @@ class _ClarabelSubproblem:
         Optional Clarabel setting overrides (e.g. ``{"direct_solve_method": "faer"}``).
     """
 
-    def __init__(self, scenario: Scenario, cuts: CutSet,
-                 settings: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self, scenario: Scenario, cuts: CutSet, settings: Mapping[str, Any] | None = None
+    ) -> None:
         self.layout = ConicLayout(scenario, cuts)
         self.settings = make_settings(
             {"direct_solve_method": solve_method(cuts), **(settings or {})}
@@ -409,12 +422,11 @@ class _ClarabelSubproblem:
             self.last_wall_s = time.perf_counter() - t0
             return SubproblemSolution(status, name, solve_time)
         p, v, f, slack = self.layout.unpack(np.asarray(sol.x))
-        multipliers = np.maximum(np.asarray(sol.z)[self.layout.n_fixed:], 0.0)
+        multipliers = np.maximum(np.asarray(sol.z)[self.layout.n_fixed :], 0.0)
         self.last_wall_s = time.perf_counter() - t0
         return SubproblemSolution(status, name, solve_time, p, v, f, slack, multipliers)
 
-    def _new_solver(self, a: sp.csc_matrix, q: np.ndarray, b: np.ndarray,
-                    cones: list[Any]) -> Any:
+    def _new_solver(self, a: sp.csc_matrix, q: np.ndarray, b: np.ndarray, cones: list[Any]) -> Any:
         zero = sp.csc_matrix((self.layout.n_x, self.layout.n_x))
         try:
             return clarabel.DefaultSolver(zero, q, a, b, cones, self.settings)
@@ -425,15 +437,17 @@ class _ClarabelSubproblem:
 class LatestClarabelSubproblem(_ClarabelSubproblem):
     """Cut policy ``latest``: one solver; only cut coefficients and τ change per solve."""
 
-    def __init__(self, scenario: Scenario, cuts: CutSet,
-                 settings: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self, scenario: Scenario, cuts: CutSet, settings: Mapping[str, Any] | None = None
+    ) -> None:
         super().__init__(scenario, cuts, settings)
         lay = self.layout
         self.a, self.cut_slots, self.b, self.cones = lay.assemble(1 if lay.m else 0)
         self.solver: Any = None
 
-    def solve(self, lins: Sequence[Linearisation], tau: float,
-              time_limit_s: float | None = None) -> SubproblemSolution:
+    def solve(
+        self, lins: Sequence[Linearisation], tau: float, time_limit_s: float | None = None
+    ) -> SubproblemSolution:
         """Solve with the last linearisation (ignored without cuts) and penalty weight τ,
         within ``time_limit_s`` seconds of solver time (None: no limit)."""
         t0 = time.perf_counter()
@@ -441,10 +455,13 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
         lay = self.layout
         if lay.m:
             self.cut_slots.write(self.a.data, lay.cut_values(lins[-1]))
-            self.b[lay.n_fixed:] = -lins[-1].target_m
+            self.b[lay.n_fixed :] = -lins[-1].target_m
         q = lay.q(tau)
-        if (self.solver is None or not hasattr(self.solver, "update")
-                or not self.solver.is_data_update_allowed()):
+        if (
+            self.solver is None
+            or not hasattr(self.solver, "update")
+            or not self.solver.is_data_update_allowed()
+        ):
             # The first solve sets up (and equilibrates) with real cut data.
             self.solver = self._new_solver(self.a, q, self.b, self.cones)
         else:
@@ -461,8 +478,9 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
 class AccumulateClarabelSubproblem(_ClarabelSubproblem):
     """Cut policy ``accumulate``: one cut block per visited linearisation, shared slacks."""
 
-    def solve(self, lins: Sequence[Linearisation], tau: float,
-              time_limit_s: float | None = None) -> SubproblemSolution:
+    def solve(
+        self, lins: Sequence[Linearisation], tau: float, time_limit_s: float | None = None
+    ) -> SubproblemSolution:
         """Solve with every linearisation in ``lins`` stacked, and penalty weight τ, within
         ``time_limit_s`` seconds (None: no limit)."""
         t0 = time.perf_counter()
@@ -472,6 +490,6 @@ class AccumulateClarabelSubproblem(_ClarabelSubproblem):
         a, slots, b, cones = lay.assemble(n_blocks)
         if n_blocks:
             slots.write(a.data, np.concatenate([lay.cut_values(lin) for lin in lins]))
-            b[lay.n_fixed:] = -np.concatenate([lin.target_m for lin in lins])
+            b[lay.n_fixed :] = -np.concatenate([lin.target_m for lin in lins])
         solver = self._new_solver(a, lay.q(tau), b, cones)
         return self._finish(solver, t0)

@@ -59,8 +59,9 @@ class _CvxpySubproblem:
             raise ValueError("a subproblem without cut rows has no slack variable")
         return self.slack
 
-    def solve(self, lins: Sequence[Linearisation], tau: float,
-              time_limit_s: float | None = None) -> SubproblemSolution:
+    def solve(
+        self, lins: Sequence[Linearisation], tau: float, time_limit_s: float | None = None
+    ) -> SubproblemSolution:
         raise NotImplementedError
 
     def _run(self, problem: cp.Problem, time_limit_s: float | None = None) -> SubproblemSolution:
@@ -79,8 +80,11 @@ class _CvxpySubproblem:
         stats = problem.solver_stats
         solve_time = float(stats.solve_time) if stats and stats.solve_time else 0.0
         status = STATUS_MAP.get(problem.status, SubproblemStatus.FAILED)
-        if (problem.status == cp.USER_LIMIT and time_limit_s is not None
-                and time.perf_counter() - t0 >= time_limit_s):
+        if (
+            problem.status == cp.USER_LIMIT
+            and time_limit_s is not None
+            and time.perf_counter() - t0 >= time_limit_s
+        ):
             status = SubproblemStatus.TIME_LIMIT
         if status not in (SubproblemStatus.SOLVED, SubproblemStatus.INACCURATE):
             return SubproblemSolution(status, problem.status, solve_time)
@@ -90,8 +94,7 @@ class _CvxpySubproblem:
         if len(self.cuts):  # the cut rows are the last constraint of either policy
             slack = np.maximum(np.asarray(self._slack().value), 0.0)
             multipliers = np.maximum(np.asarray(problem.constraints[-1].dual_value), 0.0)
-        return SubproblemSolution(status, problem.status, solve_time, p, v, f, slack,
-                                  multipliers)
+        return SubproblemSolution(status, problem.status, solve_time, p, v, f, slack, multipliers)
 
 
 class LatestCvxpySubproblem(_CvxpySubproblem):
@@ -112,8 +115,9 @@ class LatestCvxpySubproblem(_CvxpySubproblem):
             objective = objective + self.tau * cp.sum(self.slack)
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
 
-    def solve(self, lins: Sequence[Linearisation], tau: float,
-              time_limit_s: float | None = None) -> SubproblemSolution:
+    def solve(
+        self, lins: Sequence[Linearisation], tau: float, time_limit_s: float | None = None
+    ) -> SubproblemSolution:
         self.tau.value = tau
         if len(self.cuts):
             self.a_p.value = lins[-1].a_p
@@ -126,14 +130,17 @@ class LatestCvxpySubproblem(_CvxpySubproblem):
 class AccumulateCvxpySubproblem(_CvxpySubproblem):
     """Cut policy ``accumulate``: every visited linearisation, one slack per pair-step."""
 
-    def solve(self, lins: Sequence[Linearisation], tau: float,
-              time_limit_s: float | None = None) -> SubproblemSolution:
+    def solve(
+        self, lins: Sequence[Linearisation], tau: float, time_limit_s: float | None = None
+    ) -> SubproblemSolution:
         constraints = list(self.model.constraints)
         objective = self.model.f0
         if len(self.cuts):
             index = np.tile(np.arange(len(self.cuts)), len(lins))
-            a_p, a_v, a_f, target = (np.concatenate([getattr(lin, a) for lin in lins]) for a in
-                                     ("a_p", "a_v", "a_f", "target_m"))
+            a_p, a_v, a_f, target = (
+                np.concatenate([getattr(lin, a) for lin in lins])
+                for a in ("a_p", "a_v", "a_f", "target_m")
+            )
             constraints.append(self._cut(a_p, a_v, a_f, target, index=index))
             objective = objective + tau * cp.sum(self.slack)
         problem = cp.Problem(cp.Minimize(objective), constraints)

@@ -142,7 +142,10 @@ class CutSet:
         d = self.scenario.separation_m + self.scenario.planner.margin_m
         target = np.where(sigma > 0.0, d + INTERSAMPLE_MARGIN_M, d)
         return Linearisation(
-            a_p=n_hat, a_v=s * n_hat, a_f=self.force_coef * s**2 * n_hat, sigma_s=sigma,
+            a_p=n_hat,
+            a_v=s * n_hat,
+            a_f=self.force_coef * s**2 * n_hat,
+            sigma_s=sigma,
             target_m=target,
         )
 

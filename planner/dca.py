@@ -74,6 +74,7 @@ EXTRAPOLATION = 1.0
 #: random box 50 UAVs 858 / 763 / 749 / –; the same iterates, and no τ_max re-solve in any.
 TAIL_TAU_FACTOR = 10.0
 
+
 def initial_guess(scenario: Scenario) -> np.ndarray:
     """Straight lines start→goal, bent by a small deterministic bump that breaks symmetry.
 
@@ -138,8 +139,13 @@ def solver_tau(scenario: Scenario, tau: float, multipliers: np.ndarray | None) -
     same linearisation twice).
     """
     opts = scenario.planner
-    if (opts.schedule is not Schedule.ADAPTIVE or opts.cuts is not CutPolicy.LATEST
-            or tau < opts.tau_max or multipliers is None or not len(multipliers)):
+    if (
+        opts.schedule is not Schedule.ADAPTIVE
+        or opts.cuts is not CutPolicy.LATEST
+        or tau < opts.tau_max
+        or multipliers is None
+        or not len(multipliers)
+    ):
         return tau
     return min(tau, max(opts.tau0, TAIL_TAU_FACTOR * float(multipliers.max())))
 
@@ -208,7 +214,10 @@ class _ScreenedPairs:
         self.scenario = scenario
         self.intersample = intersample
         self.screen = PairScreen(
-            scenario, intersample, margin_m=scenario.separation_m, all_pairs=not lazy,
+            scenario,
+            intersample,
+            margin_m=scenario.separation_m,
+            all_pairs=not lazy,
             cut_margin_m=CUT_MARGIN_FRACTION * scenario.separation_m,
             keep_margin_m=_keep_fraction(intersample) * scenario.separation_m,
         )
@@ -251,8 +260,9 @@ class _ScreenedPairs:
             self.resolves += 1
             chosen = _canonical(merge(chosen, extra))
         else:
-            raise SolverError(solver_name(self.scenario),
-                              "lazy pairs: violated rows kept appearing")
+            raise SolverError(
+                solver_name(self.scenario), "lazy pairs: violated rows kept appearing"
+            )
         self.max_active = max(self.max_active, len(chosen.rows))
         self.max_pair_steps = max(self.max_pair_steps, self.screen.hold(chosen.rows))
         return sol, len(chosen.rows)
@@ -325,14 +335,16 @@ def solve_dca(
     try:
         intersample = opts.intersample is Intersample.ON
         lazy = opts.pairs is PairSelection.LAZY and opts.cuts is CutPolicy.LATEST
-        run.info.update({
-            "cuts_policy": opts.cuts.value,
-            "intersample": opts.intersample.value,
-            "pairs": "lazy" if lazy else "all",
-            "pair_steps": len(CutSet.full_rows(scenario, intersample)),
-            "schedule": opts.schedule.value,
-            "initial": opts.initial.value,
-        })
+        run.info.update(
+            {
+                "cuts_policy": opts.cuts.value,
+                "intersample": opts.intersample.value,
+                "pairs": "lazy" if lazy else "all",
+                "pair_steps": len(CutSet.full_rows(scenario, intersample)),
+                "schedule": opts.schedule.value,
+                "initial": opts.initial.value,
+            }
+        )
         if opts.cuts is CutPolicy.ACCUMULATE:
             manager = _AllPairs(scenario, intersample)
         else:
@@ -379,8 +391,7 @@ def _iterate(
         hat = (p, v, f)
         if extrapolate and prev_sol is not None:
             hat = _extrapolated(hat, prev_sol)
-        sol, n_cuts = _solve_subproblem(scenario, manager, run, hat, tau, multipliers,
-                                        deadline, m)
+        sol, n_cuts = _solve_subproblem(scenario, manager, run, hat, tau, multipliers, deadline, m)
         if sol.status is SubproblemStatus.TIME_LIMIT:
             timed_out(run, f"subproblem {m + 1}")
             break

@@ -83,9 +83,7 @@ def plan_of(
         info["max_slack_m"] = run.max_slack
         if status is PlanStatus.CONVERGED or status is PlanStatus.MAX_ITERATIONS:
             status = PlanStatus.INFEASIBLE
-            info["reason"] = (
-                f"final slack {run.max_slack:.3g} m > {SLACK_TOL_M:g} m: paths collide"
-            )
+            info["reason"] = f"final slack {run.max_slack:.3g} m > {SLACK_TOL_M:g} m: paths collide"
     trajectories: tuple[VehicleTrajectory, ...] = ()
     if run.solution is not None:
         p, v, f = run.solution

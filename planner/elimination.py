@@ -78,28 +78,33 @@ def substitution(scenario: Scenario, n_cuts: int) -> Substitution:
         n_vy = 3 * n
         rows = [block3(cur), block3(cur), block3(last)]
         cols = [block3(cur + 1), block3(cur), r3 + np.arange(3 * n)]
-        vals = [np.full(3 * len(cur), 1.0 / dt), np.full(3 * len(cur), -1.0 / dt),
-                np.ones(3 * n)]
+        vals = [np.full(3 * len(cur), 1.0 / dt), np.full(3 * len(cur), -1.0 / dt), np.ones(3 * n)]
         n_y_pv = r3 + n_vy
     else:
         rows, cols, vals = [np.arange(r3)], [r3 + np.arange(r3)], [np.ones(r3)]
         n_y_pv = 2 * r3
-    t_v = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                        shape=(r3, n_y_pv))
+    t_v = sp.csr_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(r3, n_y_pv)
+    )
     # Force from velocities: f_k = (v_{k+1} − v_k)/g_i for k < K−1, f_{K−1} = 0.
     gain = np.repeat(vel_gain[vehicle[cur]], 3)
     d_v = sp.csr_matrix(
-        (np.concatenate([1.0 / gain, -1.0 / gain]),
-         (np.concatenate([block3(cur), block3(cur)]),
-          np.concatenate([block3(cur + 1), block3(cur)]))),
+        (
+            np.concatenate([1.0 / gain, -1.0 / gain]),
+            (
+                np.concatenate([block3(cur), block3(cur)]),
+                np.concatenate([block3(cur + 1), block3(cur)]),
+            ),
+        ),
         shape=(r3, r3),
     )
     t_f = (d_v @ t_v).tocsr()
     t_p = sp.csr_matrix((np.ones(r3), (np.arange(r3), np.arange(r3))), shape=(r3, n_y_pv))
     n_rest = 2 * nr + n_cuts
     n_y = n_y_pv + n_rest
-    rest = sp.csr_matrix((np.ones(n_rest), (np.arange(n_rest), n_y_pv + np.arange(n_rest))),
-                         shape=(n_rest, n_y))
+    rest = sp.csr_matrix(
+        (np.ones(n_rest), (np.arange(n_rest), n_y_pv + np.arange(n_rest))), shape=(n_rest, n_y)
+    )
 
     def widen(m: sp.csr_matrix) -> sp.csr_matrix:
         return sp.hstack([m, sp.csr_matrix((m.shape[0], n_rest))], format="csr")
@@ -111,8 +116,9 @@ def substitution(scenario: Scenario, n_cuts: int) -> Substitution:
     return Substitution(t=t, off_s_y=n_y_pv + 2 * nr, dropped_rows=frozenset(dropped))
 
 
-def expand(rows: np.ndarray, cols: np.ndarray, t: sp.csr_matrix
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def expand(
+    rows: np.ndarray, cols: np.ndarray, t: sp.csr_matrix
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """COO entries ``(row, col)`` of a matrix over ``x`` mapped to entries over ``y`` by ``T``.
 
     Returns:

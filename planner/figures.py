@@ -156,14 +156,25 @@ def plot_convergence(
 
     ax_s.semilogy(it, _log_values([h.max_slack for h in history]), "o-", ms=3)
     ax_s.set_ylabel("max slack s [m]")
-    ax_s.text(0.99, 0.95, "values ≤ 1e-9 drawn at 1e-9", transform=ax_s.transAxes,
-              ha="right", va="top", fontsize=7, color="grey")
+    ax_s.text(
+        0.99,
+        0.95,
+        "values ≤ 1e-9 drawn at 1e-9",
+        transform=ax_s.transAxes,
+        ha="right",
+        va="top",
+        fontsize=7,
+        color="grey",
+    )
     ax_s.set_title("Penalty DCA convergence", fontsize=10)
 
     with_delta = [(h.iteration, h.delta) for h in history if h.delta is not None]
     if with_delta:
         ax_d.semilogy(
-            [w[0] for w in with_delta], _log_values([w[1] for w in with_delta]), "o-", ms=3,
+            [w[0] for w in with_delta],
+            _log_values([w[1] for w in with_delta]),
+            "o-",
+            ms=3,
             color="tab:orange",
         )
     if epsilon is not None:
@@ -251,8 +262,13 @@ def plot_trajectories(
         ax.plot(p[i, :, 0], p[i, :, 1], color=colours[i], lw=1.2, label=ids[i])
     ax.scatter(starts[:, 0], starts[:, 1], marker="o", color=colours, s=18, zorder=3)
     ax.scatter(goals[:, 0], goals[:, 1], marker="*", color=colours, s=50, zorder=3)
-    ax.plot([lo[0], hi[0], hi[0], lo[0], lo[0]], [lo[1], lo[1], hi[1], hi[1], lo[1]],
-            color="grey", ls=":", lw=1.0)
+    ax.plot(
+        [lo[0], hi[0], hi[0], lo[0], lo[0]],
+        [lo[1], lo[1], hi[1], hi[1], lo[1]],
+        color="grey",
+        ls=":",
+        lw=1.0,
+    )
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -299,8 +315,12 @@ def plot_plan(result: PlanResult, out_dir: str | Path) -> list[Path]:
     if sc.n_vehicles >= 2:
         written.append(
             plot_pairwise_distance(
-                times, p, sc.separation_m, out / "distance.png",
-                title=f"Pairwise distance — {label}", ids=sc.ids,
+                times,
+                p,
+                sc.separation_m,
+                out / "distance.png",
+                title=f"Pairwise distance — {label}",
+                ids=sc.ids,
             )
         )
     if result.history:
@@ -309,8 +329,13 @@ def plot_plan(result: PlanResult, out_dir: str | Path) -> list[Path]:
         )
     written.extend(
         plot_trajectories(
-            p, sc.ids, sc.bounds_m, out / "trajectories_3d.png", out / "trajectories_top.png",
-            starts_m=sc.starts_m, goals_m=sc.goals_m,
+            p,
+            sc.ids,
+            sc.bounds_m,
+            out / "trajectories_3d.png",
+            out / "trajectories_top.png",
+            starts_m=sc.starts_m,
+            goals_m=sc.goals_m,
         )
     )
     return written

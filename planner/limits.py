@@ -226,8 +226,12 @@ def estimate_work(
         WorkLimitError: a non-finite or non-positive rate, or work above a limit; the message
             gives the estimate and the limit, and ``.estimate`` holds it.
     """
-    for option, value, low in (("rate_hz", rate_hz, 0.0), ("physics_hz", physics_hz, 0.0),
-                               ("replays", replays, 0.0), ("settle_s", settle_s, None)):
+    for option, value, low in (
+        ("rate_hz", rate_hz, 0.0),
+        ("physics_hz", physics_hz, 0.0),
+        ("replays", replays, 0.0),
+        ("settle_s", settle_s, None),
+    ):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         if not (ok and math.isfinite(value) and (value >= 0 if low is None else value > low)):
             bound = "≥ 0" if low is None else "> 0"

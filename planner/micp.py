@@ -98,14 +98,19 @@ def facet_normals(levels: int) -> np.ndarray:
 
 
 def _validate(time_limit_s: float, levels: int, mip_gap: float) -> None:
-    if (isinstance(levels, bool) or not isinstance(levels, numbers.Integral) or levels < 2
-            or levels > limits.MAX_MICP_LEVELS):
+    if (
+        isinstance(levels, bool)
+        or not isinstance(levels, numbers.Integral)
+        or levels < 2
+        or levels > limits.MAX_MICP_LEVELS
+    ):
         raise OptionError(
             "levels", f"must be an integer from 2 to {limits.MAX_MICP_LEVELS}, got {levels!r}"
         )
     if isinstance(time_limit_s, numbers.Real) and time_limit_s > limits.MAX_TIME_LIMIT_S:
-        raise OptionError("time_limit_s", f"{time_limit_s:g} s is above the limit "
-                          f"{limits.MAX_TIME_LIMIT_S:g} s")
+        raise OptionError(
+            "time_limit_s", f"{time_limit_s:g} s is above the limit {limits.MAX_TIME_LIMIT_S:g} s"
+        )
     for name, value, positive in (
         ("time_limit_s", time_limit_s, True),
         ("mip_gap", mip_gap, False),
@@ -164,10 +169,20 @@ def _solve_in_process(data: dict) -> dict:
     try:
         return _build_and_solve(scip, data)
     except _BuildTimedOut:
-        return {"scip_status": "timelimit", "nodes": 0, "binaries": 0, "dual_bound": None,
-                "first_solution_s": None, "solving_time_s": 0.0, "primal_bound": None,
-                "mip_gap": None, "p": None, "v": None, "f": None,
-                "reason": "the time limit passed while the model was being built"}
+        return {
+            "scip_status": "timelimit",
+            "nodes": 0,
+            "binaries": 0,
+            "dual_bound": None,
+            "first_solution_s": None,
+            "solving_time_s": 0.0,
+            "primal_bound": None,
+            "mip_gap": None,
+            "p": None,
+            "v": None,
+            "f": None,
+            "reason": "the time limit passed while the model was being built",
+        }
 
 
 def _build_and_solve(scip: Any, data: dict) -> dict:  # noqa: PLR0915 (one model, built in order)

@@ -306,14 +306,18 @@ def _trajectories_from(
     out = []
     for i, (vdoc, vid) in enumerate(zip(vehicles, scenario.ids, strict=False)):
         if vdoc.id != vid:
-            raise PlanFileError(source, f"vehicles[{i}].id: {vdoc.id!r} is not "
-                                f"scenario.vehicles[{i}].id {vid!r}")
+            raise PlanFileError(
+                source, f"vehicles[{i}].id: {vdoc.id!r} is not scenario.vehicles[{i}].id {vid!r}"
+            )
         arrays = {}
         for name in ("position_m", "velocity_m_s", "force_n"):
             rows = getattr(vdoc, name)
             if len(rows) != k:
-                raise PlanFileError(source, f"vehicles[{i}].{name}: {len(rows)} rows, "
-                                    f"expected {k} (scenario.horizon.steps)")
+                raise PlanFileError(
+                    source,
+                    f"vehicles[{i}].{name}: {len(rows)} rows, "
+                    f"expected {k} (scenario.horizon.steps)",
+                )
             arrays[name] = np.array(rows, dtype=float).reshape(k, 3)
         out.append(VehicleTrajectory(id=vid, **arrays))
     return tuple(out)

@@ -54,8 +54,9 @@ Vec3 = Annotated[tuple[Real, Real, Real], BeforeValidator(_three_numbers)]
 Position3 = Annotated[tuple[Coordinate, Coordinate, Coordinate], BeforeValidator(_three_numbers)]
 Name = Annotated[
     str,
-    Field(strict=True, min_length=1, max_length=limits.MAX_NAME_LENGTH,
-          pattern=r"^[A-Za-z0-9_.-]+$"),
+    Field(
+        strict=True, min_length=1, max_length=limits.MAX_NAME_LENGTH, pattern=r"^[A-Za-z0-9_.-]+$"
+    ),
     AfterValidator(_not_a_path),
 ]
 # Mass is also ≥ MIN_MASS_KG, see _check_physics.
@@ -76,9 +77,7 @@ HomeAltitude = Annotated[
     Field(strict=True, allow_inf_nan=False, ge=limits.MIN_HOME_ALT_M, le=limits.MAX_HOME_ALT_M),
 ]
 Growth = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1.0, le=limits.MAX_MU)]
-Tolerance = Annotated[
-    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_EPSILON)
-]
+Tolerance = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_EPSILON)]
 Clearance = Annotated[
     float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=limits.MAX_SEPARATION_M)
 ]
@@ -505,4 +504,3 @@ def load_scenario(path: str | Path) -> Scenario:
         return scenario_from_dict(doc)
     except ScenarioError as err:
         raise err.with_source(str(path)) from None
-

@@ -47,8 +47,10 @@ class UnflyablePlanError(_FieldError):
     def __init__(self, path: str, status: str) -> None:
         self.path = path
         self.status = status
-        super().__init__("status", f"the plan is {status} and not flyable; only a "
-                                   "collision-free solved plan is validated")
+        super().__init__(
+            "status",
+            f"the plan is {status} and not flyable; only a collision-free solved plan is validated",
+        )
         SimError.__init__(self, f"{path}: status: {self.reason}")
 
 
@@ -100,5 +102,8 @@ class ValidationEngineError(RuntimeError):
         self.path = path
         self.operation = operation
         self.reason = reason
-        super().__init__(" ".join(f"{path}: physics engine failed during validation "
-                                  f"({operation}: {reason})".split()))
+        super().__init__(
+            " ".join(
+                f"{path}: physics engine failed during validation ({operation}: {reason})".split()
+            )
+        )

@@ -74,8 +74,9 @@ class Faults:
     def validate(self, count: int) -> None:
         for sysid, vf in self.per_vehicle.items():
             if not (isinstance(sysid, int) and 1 <= sysid <= count):
-                raise FaultConfigError(f"per_vehicle[{sysid!r}]",
-                                       f"system id must be an int in [1, {count}]")
+                raise FaultConfigError(
+                    f"per_vehicle[{sysid!r}]", f"system id must be an int in [1, {count}]"
+                )
             if not isinstance(vf, VehicleFaults):
                 raise FaultConfigError(f"per_vehicle[{sysid}]", "must be a VehicleFaults")
             vf.validate(f"per_vehicle[{sysid}]")

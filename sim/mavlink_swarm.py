@@ -76,14 +76,18 @@ def load_signing_key(key: bytes | str | os.PathLike) -> bytes:
 def _as_points(value, count: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (count, 3) or not np.all(np.isfinite(arr)):
-        raise SwarmConfigError(name, f"need {count} finite ENU points (shape ({count}, 3)), "
-                                     f"got shape {arr.shape}")
+        raise SwarmConfigError(
+            name, f"need {count} finite ENU points (shape ({count}, 3)), got shape {arr.shape}"
+        )
     return arr
 
 
 def _per_vehicle(value, count: int, name: str) -> np.ndarray:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (count,)).copy() \
-        if np.ndim(value) == 0 else np.asarray(value, dtype=float)
+    arr = (
+        np.broadcast_to(np.asarray(value, dtype=float), (count,)).copy()
+        if np.ndim(value) == 0
+        else np.asarray(value, dtype=float)
+    )
     if arr.shape != (count,) or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise SwarmConfigError(name, f"need a positive number or {count} positive numbers")
     return arr
@@ -111,18 +115,33 @@ class SimSwarm:
         rates_hz: telemetry rates by MAVLink message id overriding ``DEFAULT_RATES_HZ``.
     """
 
-    def __init__(self, count: int, base_port: int = 14540, speed_factor: float = 1.0,
-                 starts_enu=None, origins_enu=None, home=DEFAULT_HOME,
-                 mass_kg=1.0, max_force_n=2.0, max_speed_m_s=5.0,
-                 faults: Faults | None = None, signing_key=None, physics_hz: float = 240.0,
-                 gains: ControllerGains | None = None,
-                 rates_hz: dict[int, float] | None = None) -> None:
+    def __init__(
+        self,
+        count: int,
+        base_port: int = 14540,
+        speed_factor: float = 1.0,
+        starts_enu=None,
+        origins_enu=None,
+        home=DEFAULT_HOME,
+        mass_kg=1.0,
+        max_force_n=2.0,
+        max_speed_m_s=5.0,
+        faults: Faults | None = None,
+        signing_key=None,
+        physics_hz: float = 240.0,
+        gains: ControllerGains | None = None,
+        rates_hz: dict[int, float] | None = None,
+    ) -> None:
         if not (isinstance(count, int) and 1 <= count <= 250):
             raise SwarmConfigError("count", f"{count!r} must be an int in [1, 250]")
-        if not (isinstance(base_port, int) and 1024 <= base_port
-                and base_port + source_offset(count) + count <= 65535):
-            raise SwarmConfigError("base_port", f"{base_port!r} leaves no room for {count} "
-                                                "vehicles")
+        if not (
+            isinstance(base_port, int)
+            and 1024 <= base_port
+            and base_port + source_offset(count) + count <= 65535
+        ):
+            raise SwarmConfigError(
+                "base_port", f"{base_port!r} leaves no room for {count} vehicles"
+            )
         if not (np.isfinite(speed_factor) and 0.01 <= speed_factor <= 100):
             raise SwarmConfigError("speed_factor", f"{speed_factor!r} must be in [0.01, 100]")
         if not (np.isfinite(physics_hz) and 10 <= physics_hz <= 10_000):
@@ -132,8 +151,11 @@ class SimSwarm:
         if starts_enu is None:
             starts_enu = [[DEFAULT_SPACING_M * i, 0.0, 0.0] for i in range(count)]
         self.starts = _as_points(starts_enu, count, "starts_enu")
-        self.origins = self.starts.copy() if origins_enu is None else \
-            _as_points(origins_enu, count, "origins_enu")
+        self.origins = (
+            self.starts.copy()
+            if origins_enu is None
+            else _as_points(origins_enu, count, "origins_enu")
+        )
         homes = self._homes(home)
         masses = _per_vehicle(mass_kg, count, "mass_kg")
         forces = _per_vehicle(max_force_n, count, "max_force_n")
@@ -144,16 +166,25 @@ class SimSwarm:
         gains = gains or ControllerGains()
         rates = dict(DEFAULT_RATES_HZ)
         rates.update(rates_hz or {})
-        self._fault_state = [VehicleFaultState(self.faults.for_vehicle(i + 1),
-                                               self.faults.seed, i + 1) for i in range(count)]
+        self._fault_state = [
+            VehicleFaultState(self.faults.for_vehicle(i + 1), self.faults.seed, i + 1)
+            for i in range(count)
+        ]
         self._remote = [("127.0.0.1", base_port + i) for i in range(count)]
         self._socks: list[socket.socket] = []
         self._send_errors = [0] * count
         self.vehicles = []
         for i in range(count):
-            cfg = VehicleConfig(i + 1, self.starts[i].copy(), self.origins[i].copy(), homes[i],
-                                float(masses[i]), float(forces[i]), float(speeds[i]),
-                                dict(rates))
+            cfg = VehicleConfig(
+                i + 1,
+                self.starts[i].copy(),
+                self.origins[i].copy(),
+                homes[i],
+                float(masses[i]),
+                float(forces[i]),
+                float(speeds[i]),
+                dict(rates),
+            )
             self.vehicles.append(Vehicle(cfg, self._sender(i), gains, key))
         self._masses = masses
         self._lock = threading.Lock()
@@ -192,12 +223,22 @@ class SimSwarm:
             self._close_sockets()
             port = self.base_port + source_offset(self.count) + len(self._socks) - 1
             raise SwarmConfigError("base_port", f"cannot bind 127.0.0.1:{port}: {err}") from err
-        self._world = World(self._masses, SPHERE_RADIUS_M, self.starts,
-                            np.zeros((self.count, 3)), self.physics_hz, gravity=False)
+        self._world = World(
+            self._masses,
+            SPHERE_RADIUS_M,
+            self.starts,
+            np.zeros((self.count, 3)),
+            self.physics_hz,
+            gravity=False,
+        )
         self._thread = threading.Thread(target=self._run, name="sim-swarm", daemon=True)
         self._thread.start()
-        log.info("simulated swarm of %d vehicles started (ports %d.., sending to %d..)",
-                 self.count, self.base_port + source_offset(self.count), self.base_port)
+        log.info(
+            "simulated swarm of %d vehicles started (ports %d.., sending to %d..)",
+            self.count,
+            self.base_port + source_offset(self.count),
+            self.base_port,
+        )
         return self
 
     def stop(self) -> None:
@@ -241,6 +282,7 @@ class SimSwarm:
                 fs.delayed_out.push(self._sim_t + fs.faults.delay_out_s, data, None)
             else:
                 self._sendto(i, data)
+
         return send
 
     def _sendto(self, i: int, data: bytes) -> None:
@@ -254,8 +296,9 @@ class SimSwarm:
                 log.warning("vehicle %d: send to %s failed: %s", i + 1, self._remote[i], err)
 
     def _service_io(self, now_s: float) -> None:
-        for i, (s, v, fs) in enumerate(zip(self._socks, self.vehicles, self._fault_state,
-                                           strict=True)):
+        for i, (s, v, fs) in enumerate(
+            zip(self._socks, self.vehicles, self._fault_state, strict=True)
+        ):
             dead = fs.killed(now_s)
             for _ in range(MAX_DATAGRAMS_PER_STEP):
                 try:
@@ -314,15 +357,13 @@ class SimSwarm:
             fs = self._fault_state[i]
             if fs.killed(now):
                 if np.any(vel[i]):
-                    pb.resetBaseVelocity(world.bodies[i], [0, 0, 0], [0, 0, 0],
-                                         physicsClientId=cid)
+                    pb.resetBaseVelocity(world.bodies[i], [0, 0, 0], [0, 0, 0], physicsClientId=cid)
                 continue
             was_armed = v.armed
             v.tick(now, pos[i], vel[i])
             if not v.armed:
                 if was_armed or np.any(vel[i]):
-                    pb.resetBaseVelocity(world.bodies[i], [0, 0, 0], [0, 0, 0],
-                                         physicsClientId=cid)
+                    pb.resetBaseVelocity(world.bodies[i], [0, 0, 0], [0, 0, 0], physicsClientId=cid)
                 continue
             forces[i] = v.force(now)
         world.step(forces, pos)
@@ -345,17 +386,26 @@ class SimSwarm:
             for i, v in enumerate(self.vehicles):
                 fs = self._fault_state[i]
                 d = v.stats()
-                d.update(datagrams_dropped_in=fs.dropped_in, datagrams_dropped_out=fs.dropped_out,
-                         killed=fs.killed(self._sim_t), send_errors=self._send_errors[i],
-                         remote=f"{self._remote[i][0]}:{self._remote[i][1]}",
-                         position_enu=[float(x) for x in self._pos[i]])
+                d.update(
+                    datagrams_dropped_in=fs.dropped_in,
+                    datagrams_dropped_out=fs.dropped_out,
+                    killed=fs.killed(self._sim_t),
+                    send_errors=self._send_errors[i],
+                    remote=f"{self._remote[i][0]}:{self._remote[i][1]}",
+                    position_enu=[float(x) for x in self._pos[i]],
+                )
                 out.append(d)
             return out
 
 
-def run_swarm_until_interrupted(count: int, base_port: int = 14540, speed_factor: float = 1.0,
-                                duration_s: float | None = None, status_every_s: float = 10.0,
-                                **kwargs) -> list[dict]:
+def run_swarm_until_interrupted(
+    count: int,
+    base_port: int = 14540,
+    speed_factor: float = 1.0,
+    duration_s: float | None = None,
+    status_every_s: float = 10.0,
+    **kwargs,
+) -> list[dict]:
     """Run a :class:`SimSwarm` until SIGINT/SIGTERM or ``duration_s`` (wall) and return its
     final :meth:`SimSwarm.stats`. Signal handlers are installed only from the main thread and
     restored afterwards. ``kwargs`` go to :class:`SimSwarm`."""
@@ -378,8 +428,13 @@ def run_swarm_until_interrupted(count: int, base_port: int = 14540, speed_factor
             if now >= next_status:
                 next_status = now + status_every_s
                 for s in swarm.stats():
-                    log.info("vehicle %d: %s armed=%s setpoints=%d", s["sysid"], s["mode"],
-                             s["armed"], s["setpoints_received"])
+                    log.info(
+                        "vehicle %d: %s armed=%s setpoints=%d",
+                        s["sysid"],
+                        s["mode"],
+                        s["armed"],
+                        s["setpoints_received"],
+                    )
             wait = 0.5 if t_end is None else max(0.0, min(0.5, t_end - now))
             done.wait(wait)
         return swarm.stats()
@@ -389,5 +444,11 @@ def run_swarm_until_interrupted(count: int, base_port: int = 14540, speed_factor
             signal.signal(sig, handler)
 
 
-__all__: Sequence[str] = ("SimSwarm", "SwarmConfigError", "SwarmLoopError", "load_signing_key",
-                          "run_swarm_until_interrupted", "DEFAULT_HOME")
+__all__: Sequence[str] = (
+    "SimSwarm",
+    "SwarmConfigError",
+    "SwarmLoopError",
+    "load_signing_key",
+    "run_swarm_until_interrupted",
+    "DEFAULT_HOME",
+)

@@ -80,13 +80,19 @@ LANDED_HEIGHT_M = 0.1
 WAYPOINT_ACCEPT_M = 0.5
 
 M = mavlink2
-PROTECTED_MSG_IDS = frozenset({M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT,
-                               M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
-                               # mission writes: an unsigned peer must not replace the mission
-                               M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_ITEM,
-                               M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
-                               M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
-                               M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST})
+PROTECTED_MSG_IDS = frozenset(
+    {
+        M.MAVLINK_MSG_ID_COMMAND_LONG,
+        M.MAVLINK_MSG_ID_COMMAND_INT,
+        M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+        # mission writes: an unsigned peer must not replace the mission
+        M.MAVLINK_MSG_ID_MISSION_COUNT,
+        M.MAVLINK_MSG_ID_MISSION_ITEM,
+        M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+        M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
+        M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST,
+    }
+)
 
 
 @dataclass
@@ -127,8 +133,13 @@ class _Sink:
 class Vehicle:
     """One vehicle's MAVLink endpoint, flight modes and position loop."""
 
-    def __init__(self, cfg: VehicleConfig, send: Callable[[bytes], None],
-                 gains: ControllerGains, signing_key: bytes | None = None) -> None:
+    def __init__(
+        self,
+        cfg: VehicleConfig,
+        send: Callable[[bytes], None],
+        gains: ControllerGains,
+        signing_key: bytes | None = None,
+    ) -> None:
         self.cfg = cfg
         self.sysid = cfg.sysid
         self.gains = gains
@@ -156,8 +167,13 @@ class Vehicle:
         self._mission_hold_until: float | None = None
         self._next_due: dict[int, float] = {}
         self._pending: list[int] = []
-        self.counters = {"setpoints_received": 0, "setpoints_ignored": 0, "commands": 0,
-                         "messages_in": 0, "messages_out": 0}
+        self.counters = {
+            "setpoints_received": 0,
+            "setpoints_ignored": 0,
+            "commands": 0,
+            "messages_in": 0,
+            "messages_out": 0,
+        }
 
     # ------------------------------------------------------------------ input
     def _allow_unsigned(self, _mav: object, msg_id: int) -> bool:
@@ -184,8 +200,9 @@ class Vehicle:
         return self.mission_server.missions
 
     def _for_me(self, m: object) -> bool:
-        return getattr(m, "target_system", 0) in (0, self.sysid) and \
-            getattr(m, "target_component", 0) in (0, 1)
+        return getattr(m, "target_system", 0) in (0, self.sysid) and getattr(
+            m, "target_component", 0
+        ) in (0, 1)
 
     def _on_set_position_target_local_ned(self, m, now_s: float) -> None:
         if not self._for_me(m) or m.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
@@ -208,26 +225,35 @@ class Vehicle:
             np.array([m.y, m.x, -m.z]) + o,
             np.array([m.vy, m.vx, -m.vz]),
             np.array([m.afy, m.afx, -m.afz]),
-            use_pos, use_vel, use_acc)
-        self.setpoint.pos = np.where(use_pos & np.isfinite(self.setpoint.pos),
-                                     self.setpoint.pos, 0.0)
-        self.setpoint.vel = np.where(use_vel & np.isfinite(self.setpoint.vel),
-                                     self.setpoint.vel, 0.0)
-        self.setpoint.acc = np.where(use_acc & np.isfinite(self.setpoint.acc),
-                                     self.setpoint.acc, 0.0)
+            use_pos,
+            use_vel,
+            use_acc,
+        )
+        self.setpoint.pos = np.where(
+            use_pos & np.isfinite(self.setpoint.pos), self.setpoint.pos, 0.0
+        )
+        self.setpoint.vel = np.where(
+            use_vel & np.isfinite(self.setpoint.vel), self.setpoint.vel, 0.0
+        )
+        self.setpoint.acc = np.where(
+            use_acc & np.isfinite(self.setpoint.acc), self.setpoint.acc, 0.0
+        )
         if now_s - self._sp_last_s > OFFBOARD_MAX_GAP_S:
             self._sp_stream_start_s = now_s
         self._sp_last_s = now_s
         self.counters["setpoints_received"] += 1
 
     def offboard_stream_ok(self, now_s: float) -> bool:
-        return (now_s - self._sp_last_s <= OFFBOARD_MAX_GAP_S
-                and now_s - self._sp_stream_start_s > OFFBOARD_PREFLIGHT_S)
+        return (
+            now_s - self._sp_last_s <= OFFBOARD_MAX_GAP_S
+            and now_s - self._sp_stream_start_s > OFFBOARD_PREFLIGHT_S
+        )
 
     def _on_command_int(self, m, now_s: float) -> None:
         if self._for_me(m):
-            self.mav.command_ack_send(m.command, M.MAV_RESULT_UNSUPPORTED, 0, 0,
-                                      m.get_srcSystem(), m.get_srcComponent())
+            self.mav.command_ack_send(
+                m.command, M.MAV_RESULT_UNSUPPORTED, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+            )
 
     def _on_command_long(self, m, now_s: float) -> None:
         if not self._for_me(m):
@@ -238,15 +264,13 @@ class Vehicle:
             M.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
             M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
             M.MAV_CMD_NAV_LAND: lambda m, t: self._set_mode(MAIN_AUTO, SUB_AUTO_LAND, t),
-            M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-                lambda m, t: self._set_mode(MAIN_AUTO, SUB_AUTO_RTL, t),
+            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda m, t: self._set_mode(MAIN_AUTO, SUB_AUTO_RTL, t),
             M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
             M.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_message_interval,
         }
         handler = handlers.get(m.command)
         result = handler(m, now_s) if handler else M.MAV_RESULT_UNSUPPORTED
-        self.mav.command_ack_send(m.command, result, 0, 0, m.get_srcSystem(),
-                                  m.get_srcComponent())
+        self.mav.command_ack_send(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
         for msg_id in self._pending:
             self._send_message(msg_id, now_s)
         self._pending.clear()
@@ -305,8 +329,12 @@ class Vehicle:
         else:
             return M.MAV_RESULT_UNSUPPORTED
         if (main, sub) != (self.main, self.sub):
-            log.info("vehicle %d mode %s -> %s", self.sysid, mode_name(self.main, self.sub),
-                     mode_name(main, sub))
+            log.info(
+                "vehicle %d mode %s -> %s",
+                self.sysid,
+                mode_name(self.main, self.sub),
+                mode_name(main, sub),
+            )
         self.main, self.sub = main, (0 if main == MAIN_OFFBOARD else sub)
         return M.MAV_RESULT_ACCEPTED
 
@@ -347,8 +375,11 @@ class Vehicle:
         if frame not in GLOBAL_FRAMES:
             return None
         lat0, lon0, alt0 = self.cfg.home
-        lat, lon = (x, y) if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT) \
+        lat, lon = (
+            (x, y)
+            if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
             else (x * 1e-7, y * 1e-7)
+        )
         alt = alt0 + z if frame in RELATIVE_FRAMES else z
         if lat == 0 and lon == 0:
             e, n = self.pos[0] - self.cfg.origin_enu[0], self.pos[1] - self.cfg.origin_enu[1]
@@ -385,8 +416,7 @@ class Vehicle:
                 self._disarm()
                 self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
             return
-        accept = item[6] if item[2] == M.MAV_CMD_NAV_WAYPOINT and item[6] > 0 else \
-            WAYPOINT_ACCEPT_M
+        accept = item[6] if item[2] == M.MAV_CMD_NAV_WAYPOINT and item[6] > 0 else WAYPOINT_ACCEPT_M
         if np.linalg.norm(self.target - self.pos) > accept:
             return
         hold = item[5] if item[2] == M.MAV_CMD_NAV_WAYPOINT else 0.0
@@ -467,6 +497,11 @@ class Vehicle:
         return saturate(self.cfg.mass_kg * acc, np.array(self.cfg.max_force_n))
 
     def stats(self) -> dict:
-        return {"sysid": self.sysid, "mode": mode_name(self.main, self.sub),
-                "armed": self.armed, "rejected_unsigned": self.rejected_unsigned,
-                "mission_items": len(self.missions[0]), **self.counters}
+        return {
+            "sysid": self.sysid,
+            "mode": mode_name(self.main, self.sub),
+            "armed": self.armed,
+            "rejected_unsigned": self.rejected_unsigned,
+            "mission_items": len(self.missions[0]),
+            **self.counters,
+        }

@@ -105,8 +105,11 @@ class MissionGains:
     """kx of position hold [1/s] (kv/4: critically damped)."""
 
     def __post_init__(self) -> None:
-        for name, top in (("velocity_gain_1_s", math.inf), ("brake_fraction", 1.0),
-                          ("position_gain_1_s", math.inf)):
+        for name, top in (
+            ("velocity_gain_1_s", math.inf),
+            ("brake_fraction", 1.0),
+            ("position_gain_1_s", math.inf),
+        ):
             value = float(getattr(self, name))
             if not (math.isfinite(value) and 0.0 < value <= top):
                 raise ReplayInputError(f"gains.{name}", f"{value!r} must be in (0, {top:g}]")
@@ -189,10 +192,13 @@ def pass_speeds(route: WaypointRoute, brake_m_s2: float) -> np.ndarray:
             continue
         leg = float(np.linalg.norm(p[w + 1] - p[w]))
         v = min(s[w], s[w + 1], math.sqrt(out[w + 1] ** 2 + 2.0 * brake_m_s2 * leg))
-        back = next((j for j in range(w - 1, -1, -1)
-                     if np.linalg.norm(p[w] - p[j]) > DEGENERATE_LEG_M), None)
-        ahead = next((j for j in range(w + 1, w_n)
-                      if np.linalg.norm(p[j] - p[w]) > DEGENERATE_LEG_M), None)
+        back = next(
+            (j for j in range(w - 1, -1, -1) if np.linalg.norm(p[w] - p[j]) > DEGENERATE_LEG_M),
+            None,
+        )
+        ahead = next(
+            (j for j in range(w + 1, w_n) if np.linalg.norm(p[j] - p[w]) > DEGENERATE_LEG_M), None
+        )
         if back is not None and ahead is not None:
             u_in, u_out = p[w] - p[back], p[ahead] - p[w]
             cos = float(u_in @ u_out / (np.linalg.norm(u_in) * np.linalg.norm(u_out)))
@@ -219,8 +225,10 @@ class _Autopilot:
         r = self.route
         while self.phase != _DONE:
             w = self.target
-            if self.phase == _FLY and np.linalg.norm(r.positions_m[w] - p) <= \
-                    r.acceptance_radius_m[w]:
+            if (
+                self.phase == _FLY
+                and np.linalg.norm(r.positions_m[w] - p) <= r.acceptance_radius_m[w]
+            ):
                 self.reached_s[w] = t
                 if w == r.n_waypoints - 1:
                     self.phase = _DONE
@@ -277,8 +285,9 @@ def validate_missions(
     start = time.perf_counter()
     physics_hz = float(physics_hz)
     if not (math.isfinite(physics_hz) and MIN_PHYSICS_HZ <= physics_hz <= MAX_PHYSICS_HZ):
-        raise ReplayInputError("physics_hz", f"{physics_hz:g} outside "
-                               f"{MIN_PHYSICS_HZ:g}–{MAX_PHYSICS_HZ:g} Hz")
+        raise ReplayInputError(
+            "physics_hz", f"{physics_hz:g} outside {MIN_PHYSICS_HZ:g}–{MAX_PHYSICS_HZ:g} Hz"
+        )
     if not (math.isfinite(settle_s) and settle_s >= 0.0):
         raise ReplayInputError("settle_s", f"{settle_s!r} must be finite and ≥ 0")
     check_streams(plan, streams)
@@ -332,29 +341,53 @@ def validate_missions(
     command, demand = command[:, :s], demand[:, :s]
     force_ratio = np.linalg.norm(command, axis=-1) / fmax[:, None]
     run = SimRun(
-        mode=ReplayMode.MISSION, physics_hz=physics_hz, rate_hz=float(streams[0].rate_hz),
-        gravity=False, ids=list(sc.ids), disturbances=dist, gains=hold_pd, t_s=t_s,
-        positions_m=positions[:, : s + 1], velocities_m_s=velocities[:, : s + 1],
-        reference_m=reference, command_n=command, demand_ratio=demand,
-        feedforward_ratio=force_ratio, max_force_n=fmax, max_speed_m_s=sc.max_speed_m_s,
-        separation_m=d, bounds_m=(np.asarray(sc.bounds_m.min, dtype=float),
-                                  np.asarray(sc.bounds_m.max, dtype=float)),
-        queries=queries, plan_point_steps=None,
+        mode=ReplayMode.MISSION,
+        physics_hz=physics_hz,
+        rate_hz=float(streams[0].rate_hz),
+        gravity=False,
+        ids=list(sc.ids),
+        disturbances=dist,
+        gains=hold_pd,
+        t_s=t_s,
+        positions_m=positions[:, : s + 1],
+        velocities_m_s=velocities[:, : s + 1],
+        reference_m=reference,
+        command_n=command,
+        demand_ratio=demand,
+        feedforward_ratio=force_ratio,
+        max_force_n=fmax,
+        max_speed_m_s=sc.max_speed_m_s,
+        separation_m=d,
+        bounds_m=(
+            np.asarray(sc.bounds_m.min, dtype=float),
+            np.asarray(sc.bounds_m.max, dtype=float),
+        ),
+        queries=queries,
+        plan_point_steps=None,
     )
-    report = _mission_report(evaluate(plan, streams, run), routes,
-                             [a.reached_s for a in pilots], duration)
-    log.info("validated mission mode, %d vehicles, %d physics steps in %.2f s: %s", n, s,
-             time.perf_counter() - start, "FAILED " * (not report.passed)
-             + (",".join(report.failed_checks) or "passed"))
+    report = _mission_report(
+        evaluate(plan, streams, run), routes, [a.reached_s for a in pilots], duration
+    )
+    log.info(
+        "validated mission mode, %d vehicles, %d physics steps in %.2f s: %s",
+        n,
+        s,
+        time.perf_counter() - start,
+        "FAILED " * (not report.passed) + (",".join(report.failed_checks) or "passed"),
+    )
     return report
 
 
-def _mission_report(base: ValidationReport, routes: Sequence[WaypointRoute],
-                    reached_s: list[list[float | None]], duration_s: float
-                    ) -> MissionValidationReport:
+def _mission_report(
+    base: ValidationReport,
+    routes: Sequence[WaypointRoute],
+    reached_s: list[list[float | None]],
+    duration_s: float,
+) -> MissionValidationReport:
     """Adapt evaluate()'s checks to mission mode and add the route facts."""
-    unreached = [r.vehicle_id for r, times in zip(routes, reached_s, strict=True)
-                 if times[-1] is None]
+    unreached = [
+        r.vehicle_id for r, times in zip(routes, reached_s, strict=True) if times[-1] is None
+    ]
     delays = [None if x[-1] is None else x[-1] - duration_s for x in reached_s]
     known = [x for x in delays if x is not None]
     checks = []
@@ -366,16 +399,24 @@ def _mission_report(base: ValidationReport, routes: Sequence[WaypointRoute],
             c["passed"] = bool(c["passed"] and not unreached)
             c["unreached"] = unreached
         elif c["name"] == "tracking_error":
-            c.update(passed=True, informational=True, basis="schedule lag",
-                     max_arrival_delay_s=_num(max(known)) if known else None)
+            c.update(
+                passed=True,
+                informational=True,
+                basis="schedule lag",
+                max_arrival_delay_s=_num(max(known)) if known else None,
+            )
         checks.append(c)
     per_vehicle = [
-        {**pv, "waypoints": len(times), "waypoints_reached": sum(x is not None for x in times),
-         "reached_final_waypoint": times[-1] is not None,
-         "waypoint_reached_s": [_num(x) for x in times], "arrival_delay_s": _num(delay)}
+        {
+            **pv,
+            "waypoints": len(times),
+            "waypoints_reached": sum(x is not None for x in times),
+            "reached_final_waypoint": times[-1] is not None,
+            "waypoint_reached_s": [_num(x) for x in times],
+            "arrival_delay_s": _num(delay),
+        }
         for pv, times, delay in zip(base.per_vehicle, reached_s, delays, strict=True)
     ]
     doc = {f.name: getattr(base, f.name) for f in fields(ValidationReport)}
-    doc.update(checks=checks, per_vehicle=per_vehicle,
-               passed=all(c["passed"] for c in checks))
+    doc.update(checks=checks, per_vehicle=per_vehicle, passed=all(c["passed"] for c in checks))
     return MissionValidationReport(**doc, routes_sha256=routes_sha256(routes))

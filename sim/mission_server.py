@@ -27,11 +27,16 @@ M = mavlink2
 MISSION_ITEM_TIMEOUT_S = 0.25
 MISSION_MAX_RETRIES = 5
 #: Frames whose x, y are latitude, longitude (the ``_INT`` ones in 1e-7 degrees).
-GLOBAL_FRAMES = frozenset({M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT,
-                           M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+GLOBAL_FRAMES = frozenset(
+    {
+        M.MAV_FRAME_GLOBAL,
+        M.MAV_FRAME_GLOBAL_INT,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    }
+)
 #: Frames whose z is relative to home.
-RELATIVE_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                             M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+RELATIVE_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 
 
 @dataclass
@@ -53,8 +58,7 @@ class MissionServer:
         for_me: whether a message is addressed to this vehicle (target system/component).
     """
 
-    def __init__(self, mav: mavlink2.MAVLink, sysid: int,
-                 for_me: Callable[[object], bool]) -> None:
+    def __init__(self, mav: mavlink2.MAVLink, sysid: int, for_me: Callable[[object], bool]) -> None:
         self.mav = mav
         self.sysid = sysid
         self._for_me = for_me
@@ -95,14 +99,32 @@ class MissionServer:
         x, y = m.x, m.y
         if scale != 1.0 and m.frame in GLOBAL_FRAMES:
             x, y = int(round(x * scale)), int(round(y * scale))
-        up.items.append((m.seq, m.frame, m.command, m.current, m.autocontinue, m.param1,
-                         m.param2, m.param3, m.param4, int(x), int(y), float(m.z)))
+        up.items.append(
+            (
+                m.seq,
+                m.frame,
+                m.command,
+                m.current,
+                m.autocontinue,
+                m.param1,
+                m.param2,
+                m.param3,
+                m.param4,
+                int(x),
+                int(y),
+                float(m.z),
+            )
+        )
         if len(up.items) == up.count:
             self.missions[up.mission_type] = up.items
             self._upload = None
             self.mav.mission_ack_send(*up.peer, M.MAV_MISSION_ACCEPTED, up.mission_type)
-            log.info("vehicle %d: mission type %d with %d items uploaded", self.sysid,
-                     up.mission_type, up.count)
+            log.info(
+                "vehicle %d: mission type %d with %d items uploaded",
+                self.sysid,
+                up.mission_type,
+                up.count,
+            )
         else:
             up.retries = 0
             up.last_request_s = now_s
@@ -127,19 +149,21 @@ class MissionServer:
             self.mav.mission_ack_send(*peer, M.MAV_MISSION_INVALID_SEQUENCE, mt)
             return
         seq, frame, cmd, current, autocontinue, p1, p2, p3, p4, x, y, z = items[m.seq]
-        self.mav.mission_item_int_send(*peer, seq, frame, cmd, current, autocontinue,
-                                       p1, p2, p3, p4, x, y, z, mt)
+        self.mav.mission_item_int_send(
+            *peer, seq, frame, cmd, current, autocontinue, p1, p2, p3, p4, x, y, z, mt
+        )
 
     _on_mission_request = _on_mission_request_int  # deprecated: answer with MISSION_ITEM_INT
 
     def _on_mission_clear_all(self, m, now_s: float) -> None:
         if self._for_me(m):
             mt = getattr(m, "mission_type", 0)
-            for k in (self.missions if mt == M.MAV_MISSION_TYPE_ALL else [mt]):
+            for k in self.missions if mt == M.MAV_MISSION_TYPE_ALL else [mt]:
                 if k in self.missions:
                     self.missions[k] = []
-            self.mav.mission_ack_send(m.get_srcSystem(), m.get_srcComponent(),
-                                      M.MAV_MISSION_ACCEPTED, mt)
+            self.mav.mission_ack_send(
+                m.get_srcSystem(), m.get_srcComponent(), M.MAV_MISSION_ACCEPTED, mt
+            )
 
     def service(self, now_s: float) -> None:
         """Re-request an unanswered upload item, or cancel the upload after the last retry."""
@@ -147,10 +171,10 @@ class MissionServer:
         if up is None or now_s - up.last_request_s < MISSION_ITEM_TIMEOUT_S:
             return
         if up.retries >= MISSION_MAX_RETRIES:
-            log.warning("vehicle %d: mission upload timed out at item %d", self.sysid,
-                        len(up.items))
-            self.mav.mission_ack_send(*up.peer, M.MAV_MISSION_OPERATION_CANCELLED,
-                                      up.mission_type)
+            log.warning(
+                "vehicle %d: mission upload timed out at item %d", self.sysid, len(up.items)
+            )
+            self.mav.mission_ack_send(*up.peer, M.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)
             self._upload = None
             return
         up.retries += 1

@@ -8,11 +8,31 @@ ground-station side; ``sim`` and ``mavlink_bridge`` do not import each other.)
 from __future__ import annotations
 
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
-    1, 2, 3, 4, 5, 6, 7)
+    1,
+    2,
+    3,
+    4,
+    5,
+    6,
+    7,
+)
 SUB_AUTO_READY, SUB_AUTO_TAKEOFF, SUB_AUTO_LOITER, SUB_AUTO_MISSION, SUB_AUTO_RTL, SUB_AUTO_LAND = (
-    1, 2, 3, 4, 5, 6)
-MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-              7: "STABILIZED"}
+    1,
+    2,
+    3,
+    4,
+    5,
+    6,
+)
+MAIN_NAMES = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+}
 AUTO_SUB_NAMES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
 
 

@@ -164,8 +164,9 @@ def check_streams(plan: PlanResult, streams: Sequence[SetpointStream]) -> None:
     t0 = np.asarray(streams[0].t_s, dtype=float)
     for i, (s, vid) in enumerate(zip(streams, sc.ids, strict=True)):
         if s.vehicle_id != vid:
-            raise ReplayInputError(f"streams[{i}].vehicle_id",
-                                   f"{s.vehicle_id!r}, expected {vid!r}")
+            raise ReplayInputError(
+                f"streams[{i}].vehicle_id", f"{s.vehicle_id!r}, expected {vid!r}"
+            )
         if s.rate_hz != streams[0].rate_hz:
             raise ReplayInputError(f"streams[{i}].rate_hz", "differs from streams[0]")
         t = np.asarray(s.t_s, dtype=float)
@@ -174,8 +175,9 @@ def check_streams(plan: PlanResult, streams: Sequence[SetpointStream]) -> None:
         for name in ("position_m", "velocity_m_s", "acceleration_m_s2"):
             arr = np.asarray(getattr(s, name), dtype=float)
             if arr.shape != (len(t), 3) or not np.all(np.isfinite(arr)):
-                raise ReplayInputError(f"streams[{i}].{name}",
-                                       f"expected {len(t)}×3 finite numbers")
+                raise ReplayInputError(
+                    f"streams[{i}].{name}", f"expected {len(t)}×3 finite numbers"
+                )
     if t0.ndim != 1 or len(t0) < 2 or t0[0] != 0.0 or np.any(np.diff(t0) <= 0.0):
         raise ReplayInputError("streams[0].t_s", "must increase from 0")
     if abs(t0[-1] - sc.horizon.duration_s) > 1e-9 * max(1.0, sc.horizon.duration_s):
@@ -218,8 +220,11 @@ def measure_separation(
         near.add(q_min)
     for q in sorted(near):
         a, b = int(ii[q]), int(jj[q])
-        queries.append(ClosestPointQuery(step, a, b, float(sep[q]),
-                                         world.centre_distance(a, b, sep[q], d / 2.0)))
+        queries.append(
+            ClosestPointQuery(
+                step, a, b, float(sep[q]), world.centre_distance(a, b, sep[q], d / 2.0)
+            )
+        )
     return best
 
 
@@ -246,15 +251,20 @@ def replay(
     try:
         mode = ReplayMode(mode)
     except ValueError:
-        raise ReplayInputError("mode", f"{mode!r} is not one of "
-                               f"{', '.join(m.value for m in ReplayMode)}") from None
+        raise ReplayInputError(
+            "mode", f"{mode!r} is not one of {', '.join(m.value for m in ReplayMode)}"
+        ) from None
     if mode is ReplayMode.MISSION:
-        raise ReplayInputError("mode", "mission mode flies waypoint routes, not streams: use "
-                               "sim.mission_replay.validate_missions")
+        raise ReplayInputError(
+            "mode",
+            "mission mode flies waypoint routes, not streams: use "
+            "sim.mission_replay.validate_missions",
+        )
     physics_hz = float(physics_hz)
     if not (math.isfinite(physics_hz) and MIN_PHYSICS_HZ <= physics_hz <= MAX_PHYSICS_HZ):
-        raise ReplayInputError("physics_hz", f"{physics_hz:g} outside "
-                               f"{MIN_PHYSICS_HZ:g}–{MAX_PHYSICS_HZ:g} Hz")
+        raise ReplayInputError(
+            "physics_hz", f"{physics_hz:g} outside {MIN_PHYSICS_HZ:g}–{MAX_PHYSICS_HZ:g} Hz"
+        )
     if not (math.isfinite(settle_s) and settle_s >= 0.0):
         raise ReplayInputError("settle_s", f"{settle_s!r} must be finite and ≥ 0")
     dist = disturbances or Disturbances()
@@ -321,8 +331,9 @@ def replay(
             if s == n_steps:
                 break
             if mode is ReplayMode.TRACK:
-                want = demanded_force(m, pos, vel, p_ref[:, s], v_ref[:, s], a_ref[:, s],
-                                      gains, hover)
+                want = demanded_force(
+                    m, pos, vel, p_ref[:, s], v_ref[:, s], a_ref[:, s], gains, hover
+                )
                 demand_ratio[:, s] = np.linalg.norm(want, axis=1) / fmax
                 command[:, s] = saturate(want, fmax)
             f_now = command[:, s] + wind + g_force
@@ -335,12 +346,27 @@ def replay(
 
     reference, _, _ = SwarmTrajectory.from_plan(plan).state_at(t)
     return SimRun(
-        mode=mode, physics_hz=physics_hz, rate_hz=float(streams[0].rate_hz), gravity=gravity,
-        ids=list(sc.ids), disturbances=dist, gains=gains, t_s=t, positions_m=positions,
-        velocities_m_s=velocities, reference_m=reference, command_n=command,
-        demand_ratio=demand_ratio, feedforward_ratio=ff_ratio, max_force_n=fmax,
-        max_speed_m_s=sc.max_speed_m_s, separation_m=d,
-        bounds_m=(np.asarray(sc.bounds_m.min, dtype=float),
-                  np.asarray(sc.bounds_m.max, dtype=float)),
-        queries=queries, plan_point_steps=plan_steps,
+        mode=mode,
+        physics_hz=physics_hz,
+        rate_hz=float(streams[0].rate_hz),
+        gravity=gravity,
+        ids=list(sc.ids),
+        disturbances=dist,
+        gains=gains,
+        t_s=t,
+        positions_m=positions,
+        velocities_m_s=velocities,
+        reference_m=reference,
+        command_n=command,
+        demand_ratio=demand_ratio,
+        feedforward_ratio=ff_ratio,
+        max_force_n=fmax,
+        max_speed_m_s=sc.max_speed_m_s,
+        separation_m=d,
+        bounds_m=(
+            np.asarray(sc.bounds_m.min, dtype=float),
+            np.asarray(sc.bounds_m.max, dtype=float),
+        ),
+        queries=queries,
+        plan_point_steps=plan_steps,
     )

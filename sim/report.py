@@ -43,8 +43,9 @@ def subsample(n_samples: int, keep: int | None = None) -> np.ndarray:
     return idx
 
 
-def _ratio_figure(t: np.ndarray, ratio: np.ndarray, ids: list[str], ylabel: str, title: str,
-                  path: Path) -> Path:
+def _ratio_figure(
+    t: np.ndarray, ratio: np.ndarray, ids: list[str], ylabel: str, title: str, path: Path
+) -> Path:
     from planner.figures import new_figure, save_png
 
     fig = new_figure(7.0, 4.2)
@@ -86,16 +87,44 @@ def write_figures(source: ValidationReport | SimRun, out_dir: str | Path) -> lis
     written: list[Path] = []
     mode = run.mode.value
     if n >= 2:
-        written.append(plot_pairwise_distance(
-            t, pos[:, idx], run.separation_m, out / "sim_pairwise_distance.png",
-            title=f"Pairwise distance, pybullet {mode} replay", ids=run.ids))
-    written.append(_ratio_figure(t, series["speed_ratio"][:, idx], run.ids, "speed / limit",
-                                 f"Speed ratio, {mode} replay", out / "sim_speed_ratio.png"))
-    written.append(_ratio_figure(t, series["force_ratio"][:, idx], run.ids, "force / limit",
-                                 f"Produced force ratio, {mode} replay",
-                                 out / "sim_force_ratio.png"))
-    written.extend(plot_trajectories(pos[:, idx], run.ids, run.bounds_m,
-                                     out / "sim_trajectories_3d.png",
-                                     out / "sim_trajectories_top.png"))
+        written.append(
+            plot_pairwise_distance(
+                t,
+                pos[:, idx],
+                run.separation_m,
+                out / "sim_pairwise_distance.png",
+                title=f"Pairwise distance, pybullet {mode} replay",
+                ids=run.ids,
+            )
+        )
+    written.append(
+        _ratio_figure(
+            t,
+            series["speed_ratio"][:, idx],
+            run.ids,
+            "speed / limit",
+            f"Speed ratio, {mode} replay",
+            out / "sim_speed_ratio.png",
+        )
+    )
+    written.append(
+        _ratio_figure(
+            t,
+            series["force_ratio"][:, idx],
+            run.ids,
+            "force / limit",
+            f"Produced force ratio, {mode} replay",
+            out / "sim_force_ratio.png",
+        )
+    )
+    written.extend(
+        plot_trajectories(
+            pos[:, idx],
+            run.ids,
+            run.bounds_m,
+            out / "sim_trajectories_3d.png",
+            out / "sim_trajectories_top.png",
+        )
+    )
     log.info("wrote %d simulation figures to %s", len(written), out)
     return written

@@ -37,11 +37,16 @@ def send_telemetry(v: Vehicle, msg_id: int, now_s: float) -> None:
     e, n, u = (v.pos - o).tolist()
     ve, vn, vu = v.vel.tolist()
     if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED
-                                                      if v.armed else 0)
-        mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
-                           px4_custom_mode(v.main, v.sub),
-                           M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY)
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+            M.MAV_MODE_FLAG_SAFETY_ARMED if v.armed else 0
+        )
+        mav.heartbeat_send(
+            M.MAV_TYPE_QUADROTOR,
+            M.MAV_AUTOPILOT_PX4,
+            base,
+            px4_custom_mode(v.main, v.sub),
+            M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY,
+        )
     elif msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
         mav.local_position_ned_send(t_ms, n, e, -u, vn, ve, -vu)
     elif msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
@@ -50,15 +55,33 @@ def send_telemetry(v: Vehicle, msg_id: int, now_s: float) -> None:
         def cm_s(speed: float) -> int:
             return int(max(-32767, min(32767, round(speed * 100))))
 
-        mav.global_position_int_send(t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                     int(round(alt * 1000)), int(round(u * 1000)),
-                                     cm_s(vn), cm_s(ve), cm_s(-vu), 0)
+        mav.global_position_int_send(
+            t_ms,
+            int(round(lat * 1e7)),
+            int(round(lon * 1e7)),
+            int(round(alt * 1000)),
+            int(round(u * 1000)),
+            cm_s(vn),
+            cm_s(ve),
+            cm_s(-vu),
+            0,
+        )
     elif msg_id == M.MAVLINK_MSG_ID_ATTITUDE:
         mav.attitude_send(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     elif msg_id == M.MAVLINK_MSG_ID_HOME_POSITION:
-        mav.home_position_send(int(round(lat0 * 1e7)), int(round(lon0 * 1e7)),
-                               int(round(alt0 * 1000)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                               0.0, 0.0, 0.0, int(now_s * 1e6))
+        mav.home_position_send(
+            int(round(lat0 * 1e7)),
+            int(round(lon0 * 1e7)),
+            int(round(alt0 * 1000)),
+            0.0,
+            0.0,
+            0.0,
+            [1.0, 0.0, 0.0, 0.0],
+            0.0,
+            0.0,
+            0.0,
+            int(now_s * 1e6),
+        )
     elif msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
         mav.sys_status_send(0, 0, 0, 0, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
     elif msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
@@ -70,9 +93,12 @@ def send_telemetry(v: Vehicle, msg_id: int, now_s: float) -> None:
             landed = M.MAV_LANDED_STATE_IN_AIR
         mav.extended_sys_state_send(M.MAV_VTOL_STATE_UNDEFINED, landed)
     elif msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-        caps = (M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+        caps = (
+            M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        )
         # flight_sw_version: major<<24 | minor<<16 | patch<<8 | type (255 = release)
-        mav.autopilot_version_send(caps, (1 << 24) | (14 << 16) | 255, 0, 0, 0, [0] * 8,
-                                   [0] * 8, [0] * 8, 0, 0, v.sysid)
-
+        mav.autopilot_version_send(
+            caps, (1 << 24) | (14 << 16) | 255, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, v.sysid
+        )

@@ -85,8 +85,14 @@ def _check(name: str, passed: bool, value: Any, limit: Any, upper: bool, **extra
     margin = None
     if v is not None and lim is not None:
         margin = lim - v if upper else v - lim
-    return {"name": name, "passed": bool(passed), "value": v, "limit": lim, "margin": margin,
-            **extra}
+    return {
+        "name": name,
+        "passed": bool(passed),
+        "value": v,
+        "limit": lim,
+        "margin": margin,
+        **extra,
+    }
 
 
 @dataclass
@@ -160,7 +166,8 @@ class ValidationReport:
             "per_vehicle": [dict(v) for v in self.per_vehicle],
             "disturbances": self.disturbances.to_dict(),
             "monte_carlo": self.monte_carlo,
-            "status": ValidationStatus.PASSED.value if self.passed
+            "status": ValidationStatus.PASSED.value
+            if self.passed
             else ValidationStatus.FAILED.value,
             "plan_sha256": self.plan_sha256,
             "scenario_sha256": self.scenario_sha256,
@@ -180,8 +187,11 @@ def time_series(run: SimRun) -> dict[str, np.ndarray]:
     """The simulated time series of ``run`` on the physics samples (see
     :meth:`ValidationReport.time_series`)."""
     force = run.force_ratio
-    force = np.concatenate([force, force[:, -1:]], axis=1) if force.shape[1] else \
-        np.zeros(run.t_s.shape)[None].repeat(len(run.ids), 0)
+    force = (
+        np.concatenate([force, force[:, -1:]], axis=1)
+        if force.shape[1]
+        else np.zeros(run.t_s.shape)[None].repeat(len(run.ids), 0)
+    )
     return {
         "t_s": run.t_s,
         "positions_m": run.positions_m,
@@ -232,17 +242,35 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
     forces_mode = run.mode is ReplayMode.FORCES
     checks = [
         _check("separation", min_sep >= d - SEPARATION_TOL_M, min_sep, d, upper=False),
-        _check("max_force", ff.max() <= 1.0 + FORCE_RTOL, ff.max(), 1.0, upper=True,
-               basis="plan force" if forces_mode else "setpoint feed-forward"),
+        _check(
+            "max_force",
+            ff.max() <= 1.0 + FORCE_RTOL,
+            ff.max(),
+            1.0,
+            upper=True,
+            basis="plan force" if forces_mode else "setpoint feed-forward",
+        ),
         _check("max_speed", speed.max() <= 1.0 + SPEED_RTOL, speed.max(), 1.0, upper=True),
-        _check("geofence", int(outside.sum()) == 0, int(outside.sum()), 0, upper=True,
-               max_excursion_m=_num(excursion.max())),
+        _check(
+            "geofence",
+            int(outside.sum()) == 0,
+            int(outside.sum()),
+            0,
+            upper=True,
+            max_excursion_m=_num(excursion.max()),
+        ),
         _check("goal_error", goal_err.max() <= goal_limit, goal_err.max(), goal_limit, upper=True),
-        _check("tracking_error", forces_mode or track.max() <= limits.tracking_error_m,
-               track.max(), limits.tracking_error_m,
-               upper=True, informational=forces_mode),
-        _check("pybullet_crosscheck", agree, disagreements, 0, upper=True,
-               queries=len(run.queries)),
+        _check(
+            "tracking_error",
+            forces_mode or track.max() <= limits.tracking_error_m,
+            track.max(),
+            limits.tracking_error_m,
+            upper=True,
+            informational=forces_mode,
+        ),
+        _check(
+            "pybullet_crosscheck", agree, disagreements, 0, upper=True, queries=len(run.queries)
+        ),
     ]
     per_vehicle = [
         {
@@ -303,12 +331,25 @@ def validate(
         ReplayInputError, PhysicsBackendError: see :func:`sim.replay.replay`.
     """
     start = time.perf_counter()
-    run = replay(plan, streams, mode=mode, physics_hz=physics_hz, disturbances=disturbances,
-                 gravity=gravity, gains=gains, settle_s=settle_s)
+    run = replay(
+        plan,
+        streams,
+        mode=mode,
+        physics_hz=physics_hz,
+        disturbances=disturbances,
+        gravity=gravity,
+        gains=gains,
+        settle_s=settle_s,
+    )
     report = evaluate(plan, streams, run)
-    log.info("validated %s mode, %d vehicles, %d physics steps in %.2f s: %s", run.mode.value,
-             len(run.ids), len(run.t_s) - 1, time.perf_counter() - start,
-             "passed" if report.passed else "FAILED " + ",".join(report.failed_checks))
+    log.info(
+        "validated %s mode, %d vehicles, %d physics steps in %.2f s: %s",
+        run.mode.value,
+        len(run.ids),
+        len(run.t_s) - 1,
+        time.perf_counter() - start,
+        "passed" if report.passed else "FAILED " + ",".join(report.failed_checks),
+    )
     return report
 
 
@@ -370,7 +411,9 @@ def monte_carlo(
         "worst_run": worst_run,
         "per_run": per_run,
     }
-    worst.checks = [*worst.checks, _check("monte_carlo", failed == 0, failed, 0, upper=True,
-                                          runs=runs)]
+    worst.checks = [
+        *worst.checks,
+        _check("monte_carlo", failed == 0, failed, 0, upper=True, runs=runs),
+    ]
     worst.passed = failed == 0
     return worst

@@ -16,8 +16,15 @@ from sim.errors import PhysicsBackendError
 class World:
     """The pybullet client and its spheres."""
 
-    def __init__(self, masses: np.ndarray, radius: float, p0: np.ndarray, v0: np.ndarray,
-                 physics_hz: float, gravity: bool) -> None:
+    def __init__(
+        self,
+        masses: np.ndarray,
+        radius: float,
+        p0: np.ndarray,
+        v0: np.ndarray,
+        physics_hz: float,
+        gravity: bool,
+    ) -> None:
         import pybullet
 
         self.pb = pybullet
@@ -35,12 +42,20 @@ class World:
             shape = pybullet.createCollisionShape(pybullet.GEOM_SPHERE, radius=radius, **kw)
             self.bodies = []
             for i in range(len(masses)):
-                b = pybullet.createMultiBody(baseMass=float(masses[i]),
-                                             baseCollisionShapeIndex=shape,
-                                             basePosition=p0[i].tolist(), **kw)
+                b = pybullet.createMultiBody(
+                    baseMass=float(masses[i]),
+                    baseCollisionShapeIndex=shape,
+                    basePosition=p0[i].tolist(),
+                    **kw,
+                )
                 pybullet.changeDynamics(
-                    b, -1, linearDamping=0.0, angularDamping=0.0,
-                    activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING, **kw)
+                    b,
+                    -1,
+                    linearDamping=0.0,
+                    angularDamping=0.0,
+                    activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING,
+                    **kw,
+                )
                 pybullet.setCollisionFilterGroupMask(b, -1, 0, 0, **kw)
                 pybullet.resetBaseVelocity(b, v0[i].tolist(), [0.0, 0.0, 0.0], **kw)
                 self.bodies.append(b)
@@ -50,8 +65,9 @@ class World:
 
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         pb, cid = self.pb, self.cid
-        pos = np.array([pb.getBasePositionAndOrientation(b, physicsClientId=cid)[0]
-                        for b in self.bodies])
+        pos = np.array(
+            [pb.getBasePositionAndOrientation(b, physicsClientId=cid)[0] for b in self.bodies]
+        )
         vel = np.array([pb.getBaseVelocity(b, physicsClientId=cid)[0] for b in self.bodies])
         return pos, vel
 
@@ -63,8 +79,9 @@ class World:
 
     def centre_distance(self, i: int, j: int, around_m: float, radius: float) -> float | None:
         cutoff = max(around_m - 2 * radius, 0.0) + 1.0
-        pts = self.pb.getClosestPoints(self.bodies[i], self.bodies[j], cutoff,
-                                       physicsClientId=self.cid)
+        pts = self.pb.getClosestPoints(
+            self.bodies[i], self.bodies[j], cutoff, physicsClientId=self.cid
+        )
         if not pts:
             return None
         return float(min(pt[8] for pt in pts)) + 2 * radius

@@ -29,11 +29,20 @@ from mavlink_bridge.px4_modes import px4_custom_mode
 class FakeVehicle(threading.Thread):
     """A PX4-like MAVLink peer on ``udpout:127.0.0.1:port`` (see the module docstring)."""
 
-    def __init__(self, port: int, sysid: int, *, deny_arm: bool = False,
-                 stop_heartbeat_after_offboard_s: float | None = None,
-                 offset_after_offboard_s: float | None = None, signing_key: bytes | None = None,
-                 ardupilot: bool = False, position_ned=(0.0, 0.0, 0.0),
-                 hold_ack_delay_s: float = 0.0, telemetry: bool = True):
+    def __init__(
+        self,
+        port: int,
+        sysid: int,
+        *,
+        deny_arm: bool = False,
+        stop_heartbeat_after_offboard_s: float | None = None,
+        offset_after_offboard_s: float | None = None,
+        signing_key: bytes | None = None,
+        ardupilot: bool = False,
+        position_ned=(0.0, 0.0, 0.0),
+        hold_ack_delay_s: float = 0.0,
+        telemetry: bool = True,
+    ):
         super().__init__(daemon=True)
         self.ardupilot = ardupilot  # ArduCopter-like: custom_mode is the mode number (GUIDED 4)
         self.port, self.sysid, self.deny_arm = port, sysid, deny_arm
@@ -55,8 +64,9 @@ class FakeVehicle(threading.Thread):
         self.hb_stopped_t: float | None = None
 
     def run(self) -> None:
-        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{self.port}",
-                                          source_system=self.sysid, source_component=1)
+        conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{self.port}", source_system=self.sysid, source_component=1
+        )
         conn.mav = mavlink.MAVLink(conn, srcSystem=self.sysid, srcComponent=1)
         conn.WIRE_PROTOCOL_VERSION = "2.0"
         if self.signing_key:
@@ -70,18 +80,28 @@ class FakeVehicle(threading.Thread):
                     next_hb += 0.25
                     if self._heartbeat_on(now):
                         base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-                            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-                        autopilot = (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA if self.ardupilot
-                                     else mavlink.MAV_AUTOPILOT_PX4)
+                            mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+                        )
+                        autopilot = (
+                            mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+                            if self.ardupilot
+                            else mavlink.MAV_AUTOPILOT_PX4
+                        )
                         custom = self.mode[0] if self.ardupilot else px4_custom_mode(*self.mode)
-                        conn.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, autopilot, base,
-                                                custom, mavlink.MAV_STATE_ACTIVE)
+                        conn.mav.heartbeat_send(
+                            mavlink.MAV_TYPE_QUADROTOR,
+                            autopilot,
+                            base,
+                            custom,
+                            mavlink.MAV_STATE_ACTIVE,
+                        )
                 if now >= next_tel:
                     next_tel += 1 / 30
                     pos = self.pos + (self._offset(now))
                     if self._heartbeat_on(now) and self.telemetry:  # stopped heartbeats: silent
-                        conn.mav.local_position_ned_send(int(now * 1000) & 0xFFFFFFFF, *pos,
-                                                         *self.vel)
+                        conn.mav.local_position_ned_send(
+                            int(now * 1000) & 0xFFFFFFFF, *pos, *self.vel
+                        )
                 for item in [d for d in self._deferred if d[0] <= now]:
                     self._deferred.remove(item)
                     conn.mav.command_ack_send(item[1], item[2])
@@ -138,8 +158,13 @@ class FakeVehicle(threading.Thread):
             self.conn.mav.command_ack_send(msg.command, result)
 
     def mode_commands(self, main: int, sub: int = 0) -> list[float]:
-        return [t for t, m in self.commands if m.command == mavlink.MAV_CMD_DO_SET_MODE
-                and int(m.param2) == main and int(m.param3) == sub]
+        return [
+            t
+            for t, m in self.commands
+            if m.command == mavlink.MAV_CMD_DO_SET_MODE
+            and int(m.param2) == main
+            and int(m.param3) == sub
+        ]
 
 
 @contextmanager

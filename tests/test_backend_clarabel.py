@@ -49,8 +49,9 @@ def _merit(sc: Scenario, sol: SubproblemSolution, tau: float) -> float:
     return objective_terms(sc, sol.p, sol.f).total + tau * float(sol.slack.sum())
 
 
-def _assert_same(sc: Scenario, ref: SubproblemSolution, got: SubproblemSolution,
-                 tau: float) -> None:
+def _assert_same(
+    sc: Scenario, ref: SubproblemSolution, got: SubproblemSolution, tau: float
+) -> None:
     assert ref.status is SubproblemStatus.SOLVED
     assert got.status is SubproblemStatus.SOLVED, got.solver_status
     assert got.p is not None and ref.p is not None and got.slack is not None
@@ -63,8 +64,11 @@ def _assert_same(sc: Scenario, ref: SubproblemSolution, got: SubproblemSolution,
     assert got.solve_time_s > 0
 
 
-@pytest.fixture(scope="module", params=[(name, inter) for name in CASES for inter in (False, True)],
-                ids=lambda c: f"{c[0]}-intersample_{'on' if c[1] else 'off'}")
+@pytest.fixture(
+    scope="module",
+    params=[(name, inter) for name in CASES for inter in (False, True)],
+    ids=lambda c: f"{c[0]}-intersample_{'on' if c[1] else 'off'}",
+)
 def case(request: pytest.FixtureRequest) -> tuple[Scenario, CutSet, Linearisation]:
     """A scenario, its cut set and the first linearisation (as the DCA loop builds them)."""
     name, intersample = request.param
@@ -86,8 +90,9 @@ def test_latest_matches_cvxpy(case: tuple[Scenario, CutSet, Linearisation]) -> N
     _assert_same(sc, ref.solve([lin2], 1.5), got.solve([lin2], 1.5), 1.5)
 
 
-def _assert_kkt_multipliers(cuts: CutSet, lin: Linearisation, sol: SubproblemSolution,
-                            tau: float) -> None:
+def _assert_kkt_multipliers(
+    cuts: CutSet, lin: Linearisation, sol: SubproblemSolution, tau: float
+) -> None:
     """The reported cut multipliers satisfy the subproblem's KKT conditions for the cut rows:
     0 ≤ λ ≤ τ, (τ − λ)·s = 0 (so λ = τ where the slack is clearly positive) and λ · (cut
     residual) = 0, to the solver's accuracy."""
@@ -124,8 +129,9 @@ def test_faer_factorisation_matches_cvxpy(case: tuple[Scenario, CutSet, Linearis
     sc, cuts, lin1 = case
     got = LatestClarabelSubproblem(sc, cuts, settings={"direct_solve_method": "faer"})
     assert got.settings.direct_solve_method == "faer"
-    _assert_same(sc, LatestCvxpySubproblem(sc, cuts).solve([lin1], 1.0), got.solve([lin1], 1.0),
-                 1.0)
+    _assert_same(
+        sc, LatestCvxpySubproblem(sc, cuts).solve([lin1], 1.0), got.solve([lin1], 1.0), 1.0
+    )
 
 
 def test_solve_method_is_qdldl_unless_thousands_of_intersample_rows() -> None:
@@ -133,8 +139,12 @@ def test_solve_method_is_qdldl_unless_thousands_of_intersample_rows() -> None:
     cuts = CutSet(sc, intersample=True)
     assert solve_method(cuts) == "qdldl"
     assert LatestClarabelSubproblem(sc, cuts).settings.direct_solve_method == "qdldl"
-    assert LatestClarabelSubproblem(sc, cuts, settings={"direct_solve_method": "faer"}) \
-        .settings.direct_solve_method == "faer"
+    assert (
+        LatestClarabelSubproblem(
+            sc, cuts, settings={"direct_solve_method": "faer"}
+        ).settings.direct_solve_method
+        == "faer"
+    )
     big = scenario_from_dict(make("circle_swap", 100, model="default"))
     assert big.n_vehicles * big.horizon.steps >= FAER_MIN_PLAN_ROWS
     rows = CutSet.full_rows(big, True)
@@ -171,8 +181,9 @@ def test_status_map_is_explicit() -> None:
 def test_infeasible_box_is_reported() -> None:
     # Squeeze the geofence below the start altitude: Ω is empty, cuts or not.
     sc = load_scenario(CASES["demo_3"])
-    tight = sc.model_copy(update={"bounds_m": sc.bounds_m.model_copy(
-        update={"max": (40.0, 40.0, 5.0)})})
+    tight = sc.model_copy(
+        update={"bounds_m": sc.bounds_m.model_copy(update={"max": (40.0, 40.0, 5.0)})}
+    )
     cuts = CutSet(tight, intersample=False)
     p = initial_guess(tight)
     lin = cuts.linearise(p, *straight_line_state(p, tight.horizon.dt_s))
@@ -190,7 +201,8 @@ def test_plan_matches_cvxpy(name: str) -> None:
     assert got.status is PlanStatus.CONVERGED
     last_ref, last_got = ref.history[-1], got.history[-1]
     assert last_got.objective + last_got.penalty == pytest.approx(
-        last_ref.objective + last_ref.penalty, rel=OBJ_RTOL)
+        last_ref.objective + last_ref.penalty, rel=OBJ_RTOL
+    )
     p = np.stack([t.position_m for t in got.trajectories])
     v = np.stack([t.velocity_m_s for t in got.trajectories])
     f = np.stack([t.force_n for t in got.trajectories])

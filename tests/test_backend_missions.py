@@ -30,8 +30,9 @@ def _with_planner(sc: Scenario, **update: object) -> Scenario:
 
 @pytest.mark.parametrize("name", ["paper_10", "paper_15"])
 def test_first_iterations_match_cvxpy(name: str) -> None:
-    sc = _with_planner(load_scenario(ROOT / "missions" / f"{name}.yaml"),
-                       max_iterations=ITERATIONS[name])
+    sc = _with_planner(
+        load_scenario(ROOT / "missions" / f"{name}.yaml"), max_iterations=ITERATIONS[name]
+    )
     ref = plan(_with_planner(sc, backend=Backend.CVXPY))
     got = plan(_with_planner(sc, backend=Backend.CLARABEL))
     assert len(ref.history) == len(got.history) == ITERATIONS[name]

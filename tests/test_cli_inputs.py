@@ -28,16 +28,25 @@ SITL = [f"--vehicle=uav{i + 1}=udpin://127.0.0.1:{14540 + i}" for i in range(3)]
 def run(*args: str | Path, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "COLUMNS": "60"}
     env.pop("FORCE_COLOR", None)
-    return subprocess.run([sys.executable, "-m", "dcaswarm", *map(str, args)], cwd=cwd,
-                          env=env, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "dcaswarm", *map(str, args)],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def snapshot(folder: Path) -> dict[str, str]:
     """Every file under ``folder`` with its sha256 (empty when the folder does not exist)."""
     if not folder.exists():
         return {}
-    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def refused(proc: subprocess.CompletedProcess[str], *needles: str) -> str:
@@ -62,15 +71,18 @@ def planned(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 # -- usage errors are one line (item 18) ---------------------------------------------------
-@pytest.mark.parametrize(("args", "needle"), [
-    (["validate", "x", "--rate", "abc"], "--rate"),
-    (["validate", "x", "--no-such-flag"], "--no-such-flag"),
-    (["plan"], "scenario"),
-    (["plan", "x.yaml", "--micp-levels", "99"], "--micp-levels"),
-    (["sim-vehicles", "--count", "0"], "--count"),
-    (["stream", "x"], "--vehicle"),
-    (["upload", "x"], "--vehicle"),
-])
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["validate", "x", "--rate", "abc"], "--rate"),
+        (["validate", "x", "--no-such-flag"], "--no-such-flag"),
+        (["plan"], "scenario"),
+        (["plan", "x.yaml", "--micp-levels", "99"], "--micp-levels"),
+        (["sim-vehicles", "--count", "0"], "--count"),
+        (["stream", "x"], "--vehicle"),
+        (["upload", "x"], "--vehicle"),
+    ],
+)
 def test_usage_errors_are_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
     line = refused(run(*args, cwd=tmp_path), needle)
     assert line.startswith("error: dcaswarm ")
@@ -84,8 +96,7 @@ def test_bare_command_prints_help(tmp_path: Path) -> None:
 
 
 # -- output locations (item 17) ------------------------------------------------------------
-@pytest.mark.parametrize("target", ["/dev/null", "a-file", "/proc/dcaswarm-test/out",
-                                    "x" * 300])
+@pytest.mark.parametrize("target", ["/dev/null", "a-file", "/proc/dcaswarm-test/out", "x" * 300])
 def test_unusable_out_refused_before_planning(tmp_path: Path, target: str) -> None:
     (tmp_path / "a-file").write_text("keep me")
     before = snapshot(tmp_path)
@@ -106,36 +117,64 @@ def test_output_file_that_is_a_folder_refused(tmp_path: Path, planned: Path) -> 
 # -- numbers (items 14, 22) ----------------------------------------------------------------
 @pytest.mark.parametrize("value", ["0", "-1", "nan", "inf"])
 def test_upload_timeout_refused(tmp_path: Path, planned: Path, value: str) -> None:
-    refused(run("upload", planned, "--vehicle", "uav1=udpin://127.0.0.1:14540", "--timeout",
-                value, cwd=tmp_path), "--timeout")
+    refused(
+        run(
+            "upload",
+            planned,
+            "--vehicle",
+            "uav1=udpin://127.0.0.1:14540",
+            "--timeout",
+            value,
+            cwd=tmp_path,
+        ),
+        "--timeout",
+    )
     assert not (planned / "upload.json").exists()
 
 
 def test_upload_key_file_checked_before_the_export(tmp_path: Path, planned: Path) -> None:
     """``planned`` has no export: a bad key must be what is reported, before that is found."""
     key = _write(tmp_path, "bad.key", "zz")
-    refused(run("upload", planned, "--vehicle", "uav1=udpin://127.0.0.1:14540",
-                "--signing-key-file", key, cwd=tmp_path), "--signing-key-file", "bad.key")
+    refused(
+        run(
+            "upload",
+            planned,
+            "--vehicle",
+            "uav1=udpin://127.0.0.1:14540",
+            "--signing-key-file",
+            key,
+            cwd=tmp_path,
+        ),
+        "--signing-key-file",
+        "bad.key",
+    )
 
 
-@pytest.mark.parametrize(("args", "needle"), [
-    (["--duration", "nan"], "--duration"),
-    (["--duration", "-5"], "--duration"),
-    (["--speed-factor", "inf"], "--speed-factor"),
-    (["--base-port", "65530"], "--base-port"),
-])
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--duration", "nan"], "--duration"),
+        (["--duration", "-5"], "--duration"),
+        (["--speed-factor", "inf"], "--speed-factor"),
+        (["--base-port", "65530"], "--base-port"),
+    ],
+)
 def test_sim_vehicles_numbers_refused(tmp_path: Path, args: list[str], needle: str) -> None:
     refused(run("sim-vehicles", "--count", "3", *args, cwd=tmp_path, timeout=30), needle)
 
 
-@pytest.mark.parametrize(("args", "needle"), [
-    (["--latency", "1e9"], "--latency"),
-    (["--monte-carlo", "100000000"], "--monte-carlo"),
-    (["--monte-carlo", "10000"], "physics"),
-    (["--physics-hz", "10000", "--monte-carlo", "500"], "physics"),
-])
-def test_validate_numbers_refused(tmp_path: Path, planned: Path, args: list[str],
-                                  needle: str) -> None:
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--latency", "1e9"], "--latency"),
+        (["--monte-carlo", "100000000"], "--monte-carlo"),
+        (["--monte-carlo", "10000"], "physics"),
+        (["--physics-hz", "10000", "--monte-carlo", "500"], "physics"),
+    ],
+)
+def test_validate_numbers_refused(
+    tmp_path: Path, planned: Path, args: list[str], needle: str
+) -> None:
     before = snapshot(planned)
     refused(run("validate", planned, *args, cwd=tmp_path), needle)
     assert snapshot(planned) == before
@@ -153,8 +192,9 @@ def _no_home(tmp_path: Path) -> Path:
 def test_missing_home_refused_before_planning(tmp_path: Path, command: str) -> None:
     scenario = _no_home(tmp_path)
     extra = ["--sim"] if command == "fly" else []
-    refused(run(command, scenario, "-o", tmp_path / "out", *extra, cwd=tmp_path),
-            str(scenario), "home")
+    refused(
+        run(command, scenario, "-o", tmp_path / "out", *extra, cwd=tmp_path), str(scenario), "home"
+    )
     assert not (tmp_path / "out").exists()
 
 
@@ -164,20 +204,22 @@ def _write(tmp_path: Path, name: str, text: str) -> Path:
     return path
 
 
-@pytest.mark.parametrize(("extra", "needle"), [
-    (["--sim", "--sim-base-port", "65530"], "--sim-base-port"),
-    (["--sim", "--signing-key-file", "{bad_key}"], "--signing-key-file"),
-    (["--sim", "--origins", "{nan_origins}"], "--origins"),
-    ([*SITL, "--origins", "{nan_origins}"], "enu_offset_m[2]"),
-    ([*SITL, "--origins", "{high_origins}"], "above its plan start"),
-    ([*SITL, "--origins", "{far_origins}"], "enu_offset_m[0]"),
-    ([*SITL[:2]], "missing: uav3"),
-    ([*SITL, "--vehicle", "uav9=udpin://127.0.0.1:14549"], "not in the plan: uav9"),
-    ([f"--vehicle=uav{i + 1}=udpin://127.0.0.1:{16000 + i}" for i in range(3)], "@SYSID"),
-    ([*SITL, "--identity-tolerance", "nan"], "--identity-tolerance"),
-])
-def test_fly_inputs_refused_before_planning(tmp_path: Path, extra: list[str],
-                                            needle: str) -> None:
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--sim", "--sim-base-port", "65530"], "--sim-base-port"),
+        (["--sim", "--signing-key-file", "{bad_key}"], "--signing-key-file"),
+        (["--sim", "--origins", "{nan_origins}"], "--origins"),
+        ([*SITL, "--origins", "{nan_origins}"], "enu_offset_m[2]"),
+        ([*SITL, "--origins", "{high_origins}"], "above its plan start"),
+        ([*SITL, "--origins", "{far_origins}"], "enu_offset_m[0]"),
+        ([*SITL[:2]], "missing: uav3"),
+        ([*SITL, "--vehicle", "uav9=udpin://127.0.0.1:14549"], "not in the plan: uav9"),
+        ([f"--vehicle=uav{i + 1}=udpin://127.0.0.1:{16000 + i}" for i in range(3)], "@SYSID"),
+        ([*SITL, "--identity-tolerance", "nan"], "--identity-tolerance"),
+    ],
+)
+def test_fly_inputs_refused_before_planning(tmp_path: Path, extra: list[str], needle: str) -> None:
     files = {
         "bad_key": _write(tmp_path, "bad.key", "zz"),
         "nan_origins": _write(tmp_path, "nan.yaml", "uav1: {enu_offset_m: [0, 0, .nan]}\n"),
@@ -196,20 +238,35 @@ def test_fly_sim_port_in_use_refused_before_planning(tmp_path: Path) -> None:
         base = port - 1  # the streamer's port of vehicle 2
         if base + 80 > 65535:
             pytest.skip("ephemeral port too high for a 3-vehicle layout")
-        line = refused(run("fly", DEMO, "-o", tmp_path / "out", "--sim", "--sim-base-port",
-                           str(base), cwd=tmp_path), "--sim-base-port")
+        line = refused(
+            run(
+                "fly",
+                DEMO,
+                "-o",
+                tmp_path / "out",
+                "--sim",
+                "--sim-base-port",
+                str(base),
+                cwd=tmp_path,
+            ),
+            "--sim-base-port",
+        )
     assert str(port) in line
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize(("extra", "needle"), [
-    ([*SITL, "--vehicle", "west1=udpin://127.0.0.1:14549"], "not in the plan: west1"),
-    ([SITL[0]], "missing: uav2, uav3"),
-    ([*SITL, "--origins", "{high_origins}"], "above its plan start"),
-    ([*SITL, "--rate", "nan"], "--rate"),
-])
-def test_stream_inputs_refused_before_connecting(tmp_path: Path, planned: Path,
-                                                 extra: list[str], needle: str) -> None:
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        ([*SITL, "--vehicle", "west1=udpin://127.0.0.1:14549"], "not in the plan: west1"),
+        ([SITL[0]], "missing: uav2, uav3"),
+        ([*SITL, "--origins", "{high_origins}"], "above its plan start"),
+        ([*SITL, "--rate", "nan"], "--rate"),
+    ],
+)
+def test_stream_inputs_refused_before_connecting(
+    tmp_path: Path, planned: Path, extra: list[str], needle: str
+) -> None:
     high = _write(tmp_path, "high.yaml", "uav2: {enu_offset_m: [0, 0, 100]}\n")
     args = [a.format(high_origins=high) for a in extra]
     before = snapshot(planned)
@@ -220,12 +277,19 @@ def test_stream_inputs_refused_before_connecting(tmp_path: Path, planned: Path,
 def test_validation_work_refused_before_planning(tmp_path: Path) -> None:
     """Five vehicles hovering for an hour at 240 Hz: 4.3 M vehicle physics steps, more than one
     validation may take; `run` says so before it plans."""
-    vehicles = "".join(f"  - {{id: v{i}, start_m: [{10 * i}, 0, 10], goal_m: [{10 * i}, 0, 10]}}\n"
-                       for i in range(5))
-    scenario = _write(tmp_path, "long.yaml", (
-        "name: long\nseparation_m: 5.0\nhorizon: {steps: 1000, dt_s: 3.6}\n"
-        "bounds_m: {min: [-10, -10, 0], max: [60, 10, 20]}\n"
-        "home: {lat_deg: 47.4, lon_deg: 8.5, alt_m: 488.0}\nvehicles:\n" + vehicles))
+    vehicles = "".join(
+        f"  - {{id: v{i}, start_m: [{10 * i}, 0, 10], goal_m: [{10 * i}, 0, 10]}}\n"
+        for i in range(5)
+    )
+    scenario = _write(
+        tmp_path,
+        "long.yaml",
+        (
+            "name: long\nseparation_m: 5.0\nhorizon: {steps: 1000, dt_s: 3.6}\n"
+            "bounds_m: {min: [-10, -10, 0], max: [60, 10, 20]}\n"
+            "home: {lat_deg: 47.4, lon_deg: 8.5, alt_m: 488.0}\nvehicles:\n" + vehicles
+        ),
+    )
     refused(run("run", scenario, "-o", tmp_path / "out", cwd=tmp_path), "physics", "limit")
     assert not (tmp_path / "out").exists()
 
@@ -234,6 +298,9 @@ def test_duplicate_key_refused(tmp_path: Path) -> None:
     text = DEMO.read_text().replace("separation_m: 5.0", "separation_m: 5.0\nseparation_m: 0.001")
     assert "0.001" in text
     scenario = _write(tmp_path, "dup.yaml", text)
-    refused(run("plan", scenario, "-o", tmp_path / "out", cwd=tmp_path), "dup.yaml",
-            "duplicate key 'separation_m'")
+    refused(
+        run("plan", scenario, "-o", tmp_path / "out", cwd=tmp_path),
+        "dup.yaml",
+        "duplicate key 'separation_m'",
+    )
     assert not (tmp_path / "out").exists()

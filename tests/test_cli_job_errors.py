@@ -29,12 +29,14 @@ def _exit_code(argv: list[str]) -> int:
 
 
 def _error_lines(text: str) -> list[str]:
-    return [ln for ln in text.splitlines() if ln.strip()
-            and not ln.startswith("pybullet build time")]
+    return [
+        ln for ln in text.splitlines() if ln.strip() and not ln.startswith("pybullet build time")
+    ]
 
 
-def test_engine_failure_exits_1_with_the_reason_recorded(tmp_path: Path, monkeypatch, capsys
-                                                         ) -> None:
+def test_engine_failure_exits_1_with_the_reason_recorded(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
     plan = lane_plan(2)
     plan.save(tmp_path)
 
@@ -51,7 +53,8 @@ def test_engine_failure_exits_1_with_the_reason_recorded(tmp_path: Path, monkeyp
 
 
 def test_full_disk_during_export_exits_1_and_keeps_nothing_half_written(
-        tmp_path: Path, monkeypatch, capsys) -> None:
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
     write_validated(tmp_path, lane_plan(2))
     before = sorted(p.name for p in tmp_path.iterdir())
     real = os.replace

@@ -84,8 +84,9 @@ def test_export_ardupilot_and_gate_refusals(demo_run: Path, tmp_path: Path) -> N
     doc = json.loads((out / "missions" / "uav1.plan").read_text())
     assert doc["mission"]["firmwareType"] == 3
     # The README's example line.
-    proc = dcaswarm("export", str(out), "--autopilot", "ardupilot", "--max-deviation", "0.25",
-                    "--end", "land")
+    proc = dcaswarm(
+        "export", str(out), "--autopilot", "ardupilot", "--max-deviation", "0.25", "--end", "land"
+    )
     assert proc.returncode == 0, proc.stderr
     doc = json.loads((out / "missions" / "uav1.plan").read_text())
     assert doc["mission"]["firmwareType"] == 3 and doc["mission"]["items"][-1]["command"] == 21
@@ -142,9 +143,11 @@ def test_run_replans_a_d_tight_plan_until_the_missions_validate(tmp_path: Path) 
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["autopilot"] == "ardupilot" and manifest["mission_validation"]["passed"]
     ids = ("uav1", "uav2", "uav3")
-    assert set(manifest["files"]) == ({f"missions/{v}.plan" for v in ids}
-                                      | {f"missions/{v}.waypoints" for v in ids}
-                                      | {f"setpoints/{v}.csv" for v in ids})
+    assert set(manifest["files"]) == (
+        {f"missions/{v}.plan" for v in ids}
+        | {f"missions/{v}.waypoints" for v in ids}
+        | {f"setpoints/{v}.csv" for v in ids}
+    )
     doc = json.loads((out / "missions" / "uav1.plan").read_text())
     check_plan_structure(doc)
     assert doc["mission"]["firmwareType"] == 3
@@ -159,7 +162,10 @@ def test_run_mission_margin_off_fixed_and_bad(tmp_path: Path) -> None:
     assert "separation" in err and "planner.margin_m ≥" in err and "replanning" not in proc.stdout
     assert not (out / "missions").exists()  # the CSVs stand on the stream validation alone
     assert sorted(p.name for p in (out / "setpoints").iterdir()) == [
-        "uav1.csv", "uav2.csv", "uav3.csv"]
+        "uav1.csv",
+        "uav2.csv",
+        "uav3.csv",
+    ]
     fixed = tmp_path / "fixed"
     proc = dcaswarm("run", str(scenario), "-o", str(fixed), "--mission-margin", "1.5")
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -169,12 +175,14 @@ def test_run_mission_margin_off_fixed_and_bad(tmp_path: Path) -> None:
         proc = dcaswarm("run", str(scenario), "-o", str(tmp_path / "bad"), "--mission-margin", bad)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr
         assert proc.stderr.strip().splitlines() == [
-            f"error: --mission-margin: {bad!r}: expected auto, off or metres ≥ 0"]
+            f"error: --mission-margin: {bad!r}: expected auto, off or metres ≥ 0"
+        ]
         assert not (tmp_path / "bad").exists()
 
 
-def _replan_for_missions(mission_plans, name: str, tmp_path: Path,
-                         options: MissionOptions) -> tuple[Path, ExportResult]:
+def _replan_for_missions(
+    mission_plans, name: str, tmp_path: Path, options: MissionOptions
+) -> tuple[Path, ExportResult]:
     """What ``dcaswarm run`` does with a shipped d-tight mission: the first missions fail on
     separation only, the replan with the missing margin exports every format."""
     result, _ = mission_plans[name]
@@ -213,8 +221,9 @@ def test_paper_10_coarse_spacing_fails_default_passes(mission_plans, tmp_path: P
 
 
 def test_paper_15_delivers_ardupilot_missions(mission_plans, tmp_path: Path) -> None:
-    out, exported = _replan_for_missions(mission_plans, "paper_15", tmp_path,
-                                         MissionOptions(autopilot=Autopilot.ARDUPILOT))
+    out, exported = _replan_for_missions(
+        mission_plans, "paper_15", tmp_path, MissionOptions(autopilot=Autopilot.ARDUPILOT)
+    )
     for vid, mission in exported.missions.items():
         doc = json.loads((out / "missions" / f"{vid}.plan").read_text())
         check_plan_structure(doc)
@@ -247,7 +256,8 @@ def test_upload_to_mavsdk_autopilots(demo_run: Path) -> None:
 
 def test_upload_to_missing_vehicle_fails_naming_it(demo_run: Path) -> None:
     (port,) = free_ports(1)
-    proc = dcaswarm("upload", str(demo_run), f"--vehicle=uav2=udpin://127.0.0.1:{port}",
-                    "--timeout", "2")
+    proc = dcaswarm(
+        "upload", str(demo_run), f"--vehicle=uav2=udpin://127.0.0.1:{port}", "--timeout", "2"
+    )
     assert proc.returncode == 1
     assert "uav2" in proc.stdout

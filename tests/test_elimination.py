@@ -31,7 +31,7 @@ def _scenario(discretization: str, mass_kg: float = 1.0) -> Scenario:
 def _unpack(sc: Scenario, x: np.ndarray):
     r3 = 3 * sc.n_vehicles * sc.horizon.steps
     shape = (sc.n_vehicles, sc.horizon.steps, 3)
-    return x[:r3].reshape(shape), x[r3:2 * r3].reshape(shape), x[2 * r3:3 * r3].reshape(shape)
+    return x[:r3].reshape(shape), x[r3 : 2 * r3].reshape(shape), x[2 * r3 : 3 * r3].reshape(shape)
 
 
 @pytest.mark.parametrize("discretization", ["zoh", "euler"])
@@ -50,13 +50,15 @@ def test_substituted_states_meet_the_dropped_rows(discretization: str) -> None:
     if discretization == "euler":
         assert sub.dropped_rows == {"dyn_v", "dyn_p", "f_last"}
         assert np.abs(rp).max() < TOL
-        assert sub.n_y == 3 * sc.n_vehicles * (sc.horizon.steps + 1) + 2 * sc.n_vehicles * \
-            sc.horizon.steps + 4
+        assert (
+            sub.n_y
+            == 3 * sc.n_vehicles * (sc.horizon.steps + 1) + 2 * sc.n_vehicles * sc.horizon.steps + 4
+        )
     else:
         assert sub.dropped_rows == {"dyn_v", "f_last"}
         assert np.abs(rp).max() > 1.0  # zoh keeps its position rows as constraints
     # the slacks are copied unchanged
-    assert np.array_equal((sub.t @ y)[-4:], y[sub.off_s_y:])
+    assert np.array_equal((sub.t @ y)[-4:], y[sub.off_s_y :])
 
 
 def test_expand_maps_a_matrix_through_t() -> None:

@@ -27,9 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 BASE_PORT = 18540
 #: Each concurrent flight's first port: its clients use ``port + i``, its simulated vehicles
 #: ``port + 40 + i`` (``sim.mavlink_swarm.source_offset``), so blocks 50 apart never overlap.
-PORTS = {name: BASE_PORT + 50 * k
-         for k, name in enumerate(("paper5", "cli", "killed", "lossy", "missing", "signing",
-                                   "swapped"))}
+PORTS = {
+    name: BASE_PORT + 50 * k
+    for k, name in enumerate(("paper5", "cli", "killed", "lossy", "missing", "signing", "swapped"))
+}
 #: When the fault test's vehicle 2 dies [s of simulated time] (see :func:`flights`).
 KILL_AT_S = 19.0
 
@@ -69,8 +70,20 @@ def fly(out: Path, port: int, **kw):
     result = PlanResult.load(out)
     streams = validated_streams(result, out)
     layout = sim_layout(result.scenario, port)
-    return fly_plan(result, streams, layout.endpoints, out, origins=layout.origins,
-                    simulate=True, base_port=port, **kw), result, streams
+    return (
+        fly_plan(
+            result,
+            streams,
+            layout.endpoints,
+            out,
+            origins=layout.origins,
+            simulate=True,
+            base_port=port,
+            **kw,
+        ),
+        result,
+        streams,
+    )
 
 
 def _missing_vehicle(out: Path, port: int) -> BaseException | None:
@@ -95,8 +108,11 @@ def _swapped(out: Path, port: int) -> dict[str, Any]:
     streams = validated_streams(result, out)
     layout = sim_layout(result.scenario, port)
     eps = layout.endpoints
-    ports_swapped = {**eps, "uav1": f"udpin://127.0.0.1:{port + 1}@1",
-                     "uav2": f"udpin://127.0.0.1:{port}@2"}
+    ports_swapped = {
+        **eps,
+        "uav1": f"udpin://127.0.0.1:{port + 1}@1",
+        "uav2": f"udpin://127.0.0.1:{port}@2",
+    }
     labels_swapped = {**eps, "uav1": eps["uav2"], "uav2": eps["uav1"]}
     got: dict[str, Any] = {}
     with SimSwarm(result.scenario.n_vehicles, base_port=port, **layout.swarm_kwargs()) as swarm:
@@ -118,26 +134,33 @@ def _unsigned_then_signed(out: Path, port: int) -> dict[str, Any]:
     layout = sim_layout(result.scenario, port)
     from sim.mavlink_swarm import SimSwarm
 
-    with SimSwarm(result.scenario.n_vehicles, base_port=port, signing_key=key,
-                  **layout.swarm_kwargs()) as swarm:
+    with SimSwarm(
+        result.scenario.n_vehicles, base_port=port, signing_key=key, **layout.swarm_kwargs()
+    ) as swarm:
         try:  # unsigned: arm / mode commands are never answered
             fly_plan(result, streams, layout.endpoints, out, origins=layout.origins)
             unsigned_error = None
         except BridgeError as err:
             unsigned_error = err
         stats_after_unsigned = swarm.stats()
-        report = fly_plan(result, streams, layout.endpoints, out, origins=layout.origins,
-                          signing_key=key)
-    return {"unsigned_error": unsigned_error, "stats_after_unsigned": stats_after_unsigned,
-            "report": report}
+        report = fly_plan(
+            result, streams, layout.endpoints, out, origins=layout.origins, signing_key=key
+        )
+    return {
+        "unsigned_error": unsigned_error,
+        "stats_after_unsigned": stats_after_unsigned,
+        "report": report,
+    }
 
 
 @pytest.fixture(scope="module")
 def outs(paper5: Path, demo: Path, tmp_path_factory) -> dict[str, Path]:
     """Each flight's output folder: paper5's own, the CLI's new one, or a copy of demo's."""
     tmp = tmp_path_factory.mktemp("flights")
-    copies = {name: Path(shutil.copytree(demo, tmp / name))
-              for name in ("killed", "lossy", "missing", "signing", "swapped")}
+    copies = {
+        name: Path(shutil.copytree(demo, tmp / name))
+        for name in ("killed", "lossy", "missing", "signing", "swapped")
+    }
     return {"paper5": paper5, "cli": tmp / "cli" / "demo", **copies}
 
 
@@ -160,17 +183,29 @@ def flights(outs: dict[str, Path]) -> Concurrent:
     # Three at a time, longest first (~40, 34, 32 s, then 31, 21, 10 s): all six at once
     # (five pybullet swarms at 240 Hz and the CLI's planning in one go) starved the paper_5
     # flight into tracking-error aborts on a loaded 2-core machine.
-    return Concurrent({
-        "paper5": lambda: fly(outs["paper5"], PORTS["paper5"]),
-        "signing": lambda: _unsigned_then_signed(outs["signing"], PORTS["signing"]),
-        "cli": lambda: dcaswarm(
-            "fly", "missions/demo_3.yaml", "-o", str(outs["cli"]), "--sim",
-            "--sim-base-port", str(PORTS["cli"]), cwd=ROOT),
-        "lossy": lambda: fly(outs["lossy"], PORTS["lossy"], sim_options={"faults": lossy_faults}),
-        "killed": lambda: fly(outs["killed"], PORTS["killed"], sim_options={"faults": killed}),
-        "missing": lambda: _missing_vehicle(outs["missing"], PORTS["missing"]),
-        "swapped": lambda: _swapped(outs["swapped"], PORTS["swapped"]),
-    }, at_most=3)
+    return Concurrent(
+        {
+            "paper5": lambda: fly(outs["paper5"], PORTS["paper5"]),
+            "signing": lambda: _unsigned_then_signed(outs["signing"], PORTS["signing"]),
+            "cli": lambda: dcaswarm(
+                "fly",
+                "missions/demo_3.yaml",
+                "-o",
+                str(outs["cli"]),
+                "--sim",
+                "--sim-base-port",
+                str(PORTS["cli"]),
+                cwd=ROOT,
+            ),
+            "lossy": lambda: fly(
+                outs["lossy"], PORTS["lossy"], sim_options={"faults": lossy_faults}
+            ),
+            "killed": lambda: fly(outs["killed"], PORTS["killed"], sim_options={"faults": killed}),
+            "missing": lambda: _missing_vehicle(outs["missing"], PORTS["missing"]),
+            "swapped": lambda: _swapped(outs["swapped"], PORTS["swapped"]),
+        },
+        at_most=3,
+    )
 
 
 def test_paper5_flies_end_to_end(flights, outs) -> None:

@@ -38,8 +38,12 @@ _BASE: dict[str, Any] = {
     "planner": {"tau0": 1.0, "tau_max": 1.0e4, "max_iterations": 50},
     "vehicles": [
         {"id": "a", "start_m": [-10.0, 0.0, 5.0], "goal_m": [10.0, 0.0, 5.0]},
-        {"id": "b", "start_m": [10.0, 8.0, 5.0], "goal_m": [-10.0, 8.0, 5.0],
-         "origin_enu_m": [0.0, 0.0, 0.0]},
+        {
+            "id": "b",
+            "start_m": [10.0, 8.0, 5.0],
+            "goal_m": [-10.0, 8.0, 5.0],
+            "origin_enu_m": [0.0, 0.0, 0.0],
+        },
     ],
 }
 
@@ -47,8 +51,11 @@ Path_ = tuple[str | int, ...]
 
 
 def _paths(node: Any, prefix: Path_ = ()) -> list[Path_]:
-    items: Any = node.items() if isinstance(node, dict) else (
-        enumerate(node) if isinstance(node, list) else ())
+    items: Any = (
+        node.items()
+        if isinstance(node, dict)
+        else (enumerate(node) if isinstance(node, list) else ())
+    )
     out: list[Path_] = []
     for key, child in items:
         out.append((*prefix, key))
@@ -62,18 +69,42 @@ def _node(doc: Any, path: Path_) -> Any:
     return doc
 
 
-_NAMES = ["..", ".", "...", "../x", "../../etc/passwd", "/tmp/x", "a/b", "a\\b", "~", "",
-          " ", "con", "x" * 65, "x" * 300, "é", "a\nb", "-rf"]
+_NAMES = [
+    "..",
+    ".",
+    "...",
+    "../x",
+    "../../etc/passwd",
+    "/tmp/x",
+    "a/b",
+    "a\\b",
+    "~",
+    "",
+    " ",
+    "con",
+    "x" * 65,
+    "x" * 300,
+    "é",
+    "a\nb",
+    "-rf",
+]
 _DIGITS = st.integers(min_value=300, max_value=6000).map(lambda n: "9" * n)
 _TOKENS = {
     "json": ["NaN", "Infinity", "-Infinity", "1e999", "-1e999", "1e308", "5e-324", "-0"],
     "yaml": [".nan", ".inf", "-.inf", "1e999", "-1e999", "1e308", "5e-324", "-0", "0x10"],
 }
 _values = st.recursive(
-    st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan=False),
-              st.text(max_size=8), st.sampled_from(_NAMES)),
-    lambda inner: st.one_of(st.lists(inner, max_size=3),
-                            st.dictionaries(st.text(max_size=6), inner, max_size=3)),
+    st.one_of(
+        st.none(),
+        st.booleans(),
+        st.integers(),
+        st.floats(allow_nan=False),
+        st.text(max_size=8),
+        st.sampled_from(_NAMES),
+    ),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=3), st.dictionaries(st.text(max_size=6), inner, max_size=3)
+    ),
     max_leaves=8,
 )
 
@@ -156,8 +187,11 @@ def _check_scenario(sc: Scenario) -> None:
     json.dumps(sc.normalised(), allow_nan=False)
 
 
-@settings(max_examples=250, deadline=None,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=250,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 @given(fuzzed_files())
 def test_fuzzed_scenario_files_give_scenario_or_one_line_error(
     case: tuple[str, str, bool],
@@ -190,12 +224,18 @@ def _text_cases() -> list[tuple[str, str, str]]:
     far = copy.deepcopy(_BASE)
     far["vehicles"][0]["start_m"] = [1e308, 0.0, 5.0]
     return [
-        ("dup.json", base.replace('"separation_m": 5.0',
-                                  '"separation_m": 5.0, "separation_m": 0.001'), "duplicate key"),
+        (
+            "dup.json",
+            base.replace('"separation_m": 5.0', '"separation_m": 5.0, "separation_m": 0.001'),
+            "duplicate key",
+        ),
         ("dots.yaml", dotdot, "name:"),
         ("digits.yaml", base.replace('"steps": 10', '"steps": ' + "9" * 5000), "unreadable number"),
-        ("deep.json", base.replace('"home": {', '"deep": ' + "[" * 3000 + "]" * 3000
-                                   + ', "home": {'), "nested more than"),
+        (
+            "deep.json",
+            base.replace('"home": {', '"deep": ' + "[" * 3000 + "]" * 3000 + ', "home": {'),
+            "nested more than",
+        ),
         ("far.yaml", yaml.safe_dump(far), "vehicles[0].start_m[0]"),
     ]
 
@@ -207,7 +247,10 @@ def test_cli_sample_exits_2_with_one_line(tmp_path: Path) -> None:
         out = tmp_path / f"out-{name}"
         proc = subprocess.run(
             [sys.executable, "-m", "dcaswarm", "plan", str(path), "-o", str(out)],
-            cwd=tmp_path, capture_output=True, text=True, timeout=120,
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
         assert proc.returncode == 2, (name, proc.stdout + proc.stderr)
         lines = proc.stderr.splitlines()

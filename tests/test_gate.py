@@ -71,8 +71,7 @@ def coarse(demo, tmp_path_factory) -> Path:
 
 def snapshot(out: Path) -> dict[str, bytes]:
     """Every file under ``out`` (relative path → bytes)."""
-    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
-            if p.is_file()}
+    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
 
 
 def edit_json(path: Path, change: Callable[[Any], Any]) -> None:
@@ -85,12 +84,27 @@ def refused(out: Path, command: str, *names: str, code: int = 2) -> str:
     """Run ``command`` on ``out``; assert it refuses with ``code``, one line naming every one of
     ``names``, no traceback, and nothing written. Returns stderr."""
     before = snapshot(out)
-    args = {"export": ["export", str(out), "--waypoint-every", "6"],
-            "upload": ["upload", str(out), "--vehicle", "uav1=udpin://127.0.0.1:15999",
-                       "--timeout", "2"],
-            "stream": ["stream", str(out), "--vehicle", "uav1=udpin://127.0.0.1:15998@1",
-                       "--vehicle", "uav2=udpin://127.0.0.1:15997@2",
-                       "--vehicle", "uav3=udpin://127.0.0.1:15996@3"]}[command]
+    args = {
+        "export": ["export", str(out), "--waypoint-every", "6"],
+        "upload": [
+            "upload",
+            str(out),
+            "--vehicle",
+            "uav1=udpin://127.0.0.1:15999",
+            "--timeout",
+            "2",
+        ],
+        "stream": [
+            "stream",
+            str(out),
+            "--vehicle",
+            "uav1=udpin://127.0.0.1:15998@1",
+            "--vehicle",
+            "uav2=udpin://127.0.0.1:15997@2",
+            "--vehicle",
+            "uav3=udpin://127.0.0.1:15996@3",
+        ],
+    }[command]
     proc = dcaswarm(*args, cwd=ROOT)
     err = proc.stderr.strip()
     assert proc.returncode == code, f"{command}: exit {proc.returncode}\n{proc.stdout}{err}"
@@ -181,6 +195,7 @@ def _set(path: list, value: Any) -> Callable[[dict], None]:
         for key in path[:-1]:
             node = node[key]
         node[path[-1]] = value
+
     return change
 
 
@@ -191,8 +206,10 @@ VALIDATION_EDITS = {
     "required_separation": (_set(["required_separation_m"], 3.5), "required_separation_m"),
     "check_limit": (_set(["checks", 0, "limit"], 3.5), "checks[0].limit"),
     "check_value": (_set(["checks", 2, "value"], 1.5), "checks[2].value"),
-    "limits_record": (_set(["limits", "max_speed_m_s"], [40.0, 40.0, 40.0]),
-                      "limits.max_speed_m_s"),
+    "limits_record": (
+        _set(["limits", "max_speed_m_s"], [40.0, 40.0, 40.0]),
+        "limits.max_speed_m_s",
+    ),
     "informational": (_set(["checks", 5, "informational"], True), "checks[5].informational"),
     "plan_status": (_set(["plan_status"], "optimal"), "plan_status"),
     "stream_hash": (_set(["stream_sha256"], "a" * 64), "stream_sha256"),
@@ -237,8 +254,10 @@ def test_mission_validation_for_other_routes_is_refused_by_upload(folder):
 MANIFEST_EDITS = {
     "betaflight": (_set(["autopilot"], "betaflight"), "autopilot"),
     "end_7": (_set(["mission_options", "end"], 7), "mission_options.end"),
-    "deviation_abc": (_set(["mission_options", "max_deviation_m"], "abc"),
-                      "mission_options.max_deviation_m"),
+    "deviation_abc": (
+        _set(["mission_options", "max_deviation_m"], "abc"),
+        "mission_options.max_deviation_m",
+    ),
     "mission_validation_list": (_set(["mission_validation"], [1, 2]), "mission_validation"),
     "format": (_set(["format"], "other/1"), "format"),
 }
@@ -304,29 +323,32 @@ def test_verdict_accepts_an_honest_record(lanes):
     assert _problems(plan, doc) == []
 
 
-@pytest.mark.parametrize("change, field", [
-    (_set(["checks", 0, "value"], 0.9), "checks[0].value"),
-    (_set(["checks", 0, "passed"], False), "checks[0].passed"),
-    (_set(["checks", 4, "limit"], 10.0), "checks[4].limit"),
-    (_set(["checks", 3, "value"], 2), "checks[3].value"),
-    (_set(["checks", 6, "value"], 1), "checks[6].value"),
-    (_set(["checks", 5, "value"], 0.3), "checks[5].value"),
-    (_set(["min_separation_m"], 0.99), "min_separation_m"),
-    (_set(["required_separation_m"], 0.5), "required_separation_m"),
-    (_set(["limits", "separation_m"], 0.5), "limits.separation_m"),
-    (_set(["limits", "bounds_m", "max"], [99.0, 50.0, 50.0]), "limits.bounds_m"),
-    (_set(["plan_sha256"], "0" * 64), "plan_sha256"),
-    (_set(["scenario_sha256"], "0" * 64), "scenario_sha256"),
-    (_set(["passed"], False), "passed"),
-    (_set(["status"], "engine_error"), "status"),
-    (_set(["mode"], "mission"), "mode"),
-    (_set(["per_vehicle"], [{"id": "uav1"}]), "per_vehicle"),
-    (_set(["max_speed_ratio"], 1.5), "max_speed_ratio"),
-    (_set(["geofence_violations"], 3), "geofence_violations"),
-    (lambda d: d["checks"].append(dict(d["checks"][0])), "checks"),
-    (lambda d: d["checks"].append({**d["checks"][0], "name": "vibes"}), "checks[7].name"),
-    (lambda d: d["checks"].pop(6), "checks"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (_set(["checks", 0, "value"], 0.9), "checks[0].value"),
+        (_set(["checks", 0, "passed"], False), "checks[0].passed"),
+        (_set(["checks", 4, "limit"], 10.0), "checks[4].limit"),
+        (_set(["checks", 3, "value"], 2), "checks[3].value"),
+        (_set(["checks", 6, "value"], 1), "checks[6].value"),
+        (_set(["checks", 5, "value"], 0.3), "checks[5].value"),
+        (_set(["min_separation_m"], 0.99), "min_separation_m"),
+        (_set(["required_separation_m"], 0.5), "required_separation_m"),
+        (_set(["limits", "separation_m"], 0.5), "limits.separation_m"),
+        (_set(["limits", "bounds_m", "max"], [99.0, 50.0, 50.0]), "limits.bounds_m"),
+        (_set(["plan_sha256"], "0" * 64), "plan_sha256"),
+        (_set(["scenario_sha256"], "0" * 64), "scenario_sha256"),
+        (_set(["passed"], False), "passed"),
+        (_set(["status"], "engine_error"), "status"),
+        (_set(["mode"], "mission"), "mode"),
+        (_set(["per_vehicle"], [{"id": "uav1"}]), "per_vehicle"),
+        (_set(["max_speed_ratio"], 1.5), "max_speed_ratio"),
+        (_set(["geofence_violations"], 3), "geofence_violations"),
+        (lambda d: d["checks"].append(dict(d["checks"][0])), "checks"),
+        (lambda d: d["checks"].append({**d["checks"][0], "name": "vibes"}), "checks[7].name"),
+        (lambda d: d["checks"].pop(6), "checks"),
+    ],
+)
 def test_verdict_finds_each_inconsistency(lanes, change, field):
     plan, doc, _ = lanes
     doc = copy.deepcopy(doc)
@@ -388,7 +410,8 @@ def test_require_validated_errors_keep_their_cause(lanes, tmp_path):
     with pytest.raises(PlanMismatchError) as plan_info:
         gate.require_validated(tmp_path, streams)
     assert plan_info.value.field == "plan_sha256" and plan_info.value.plan_path.endswith(
-        "plan.json")
+        "plan.json"
+    )
     edit_json(tmp_path / "plan.json", _infeasible)
     with pytest.raises(PlanNotFlyableError) as status_info:
         gate.require_validated(tmp_path, streams)

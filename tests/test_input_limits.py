@@ -71,8 +71,11 @@ def _swarm(n: int, steps: int = 10, dt_s: float = 1.0) -> dict[str, Any]:
     side = int(np.ceil(np.sqrt(n)))
     doc["bounds_m"] = {"min": [0.0, 0.0, 0.0], "max": [10.0 * side, 10.0 * side, 20.0]}
     doc["vehicles"] = [
-        {"id": f"v{i}", "start_m": [10.0 * (i % side), 10.0 * (i // side), 5.0],
-         "goal_m": [10.0 * (i % side), 10.0 * (i // side), 15.0]}
+        {
+            "id": f"v{i}",
+            "start_m": [10.0 * (i % side), 10.0 * (i // side), 5.0],
+            "goal_m": [10.0 * (i % side), 10.0 * (i // side), 15.0],
+        }
         for i in range(n)
     ]
     return doc
@@ -113,8 +116,13 @@ def test_cli_dot_dot_name_writes_nothing(tmp_path: Path) -> None:
     work.mkdir()
     path = work / "dots.yaml"
     path.write_text(yaml.safe_dump(_set(good(), ("name",), "..")), encoding="utf-8")
-    proc = subprocess.run([sys.executable, "-m", "dcaswarm", "plan", str(path)], cwd=work,
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "dcaswarm", "plan", str(path)],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and f"{path}: name:" in lines[0], proc.stderr
@@ -152,8 +160,12 @@ def test_limits_admit_the_benchmarks_and_missions() -> None:
     """Every shipped mission and benchmark scenario (up to 100 UAVs, K = 40) is within the
     limits, and its streams at 400 Hz and replay at 240 Hz are too."""
     scenarios = [load_scenario(p) for p in sorted((ROOT / "missions").glob("*.yaml"))]
-    scenarios += [scenario_from_dict(make(family, n, model=model))
-                  for family in FAMILIES for model in MODELS for n in (5, 15, 25, 50, 100)]
+    scenarios += [
+        scenario_from_dict(make(family, n, model=model))
+        for family in FAMILIES
+        for model in MODELS
+        for n in (5, 15, 25, 50, 100)
+    ]
     for sc in scenarios:
         est = estimate_work(sc, 400.0, 240.0)
         assert est.stream_samples <= limits.MAX_STREAM_SAMPLES
@@ -167,7 +179,10 @@ def test_cli_huge_swarm_is_refused_fast(tmp_path: Path) -> None:
     t0 = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, "-m", "dcaswarm", "plan", str(path), "-o", str(out), "--time-limit", "5"],
-        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert time.perf_counter() - t0 < 60.0
     assert proc.returncode == 2, proc.stdout + proc.stderr
@@ -186,8 +201,12 @@ def test_cli_huge_swarm_is_refused_fast(tmp_path: Path) -> None:
         (("vehicles", 1, "goal_m"), [0.0, -2e5, 5.0], "vehicles[1].goal_m[1]", "-100000"),
         (("bounds_m", "max"), [20.0, 20.0, 1e308], "bounds_m.max[2]", "less than or equal"),
         (("bounds_m", "min"), [-1e6, -20.0, 0.0], "bounds_m.min[0]", "greater than or equal"),
-        (("vehicles", 0, "origin_enu_m"), [0.0, 0.0, 1e308], "vehicles[0].origin_enu_m[2]",
-         "less than or equal"),
+        (
+            ("vehicles", 0, "origin_enu_m"),
+            [0.0, 0.0, 1e308],
+            "vehicles[0].origin_enu_m[2]",
+            "less than or equal",
+        ),
         (("home", "alt_m"), 1e308, "home.alt_m", "less than or equal to 10000"),
         (("home", "alt_m"), -1000.0, "home.alt_m", "greater than or equal to -500"),
         (("vehicle_defaults",), {"mass_kg": 1e-6}, "vehicle_defaults.mass_kg", "below the small"),
@@ -206,8 +225,7 @@ def test_cli_huge_swarm_is_refused_fast(tmp_path: Path) -> None:
         (("planner",), {"max_iterations": 10**9}, "planner.max_iterations", "less than"),
     ],
 )
-def test_magnitude_limits(path: tuple[str | int, ...], value: Any, field: str,
-                          reason: str) -> None:
+def test_magnitude_limits(path: tuple[str | int, ...], value: Any, field: str, reason: str) -> None:
     err = _refused(_set(good(), path, value))
     assert err.field == field
     assert reason in err.reason
@@ -217,8 +235,10 @@ def test_magnitudes_at_the_limits_plan_finite_numbers() -> None:
     """At the largest accepted coordinates the plan and its JSON stay finite."""
     big = limits.MAX_COORDINATE_M
     doc = good()
-    doc["bounds_m"] = {"min": [big - 40.0, -big, limits.MIN_HOME_ALT_M],
-                       "max": [big, -big + 40.0, limits.MIN_HOME_ALT_M + 20.0]}
+    doc["bounds_m"] = {
+        "min": [big - 40.0, -big, limits.MIN_HOME_ALT_M],
+        "max": [big, -big + 40.0, limits.MIN_HOME_ALT_M + 20.0],
+    }
     doc["home"]["alt_m"] = limits.MAX_HOME_ALT_M
     low = limits.MIN_HOME_ALT_M + 5.0
     west, east, y = big - 30.0, big - 10.0, -big + 20.0
@@ -356,8 +376,13 @@ def test_estimate_refuses_too_many_samples_and_physics_steps() -> None:
     with pytest.raises(WorkLimitError) as info:
         estimate_work(sc, 20.0, 240.0, replays=2)
     assert info.value.option == "physics_hz" and "vehicle-steps" in info.value.reason
-    for kwargs in ({"rate_hz": float("nan")}, {"physics_hz": 0.0}, {"replays": 0},
-                   {"settle_s": -1.0}, {"settle_s": float("inf")}):
+    for kwargs in (
+        {"rate_hz": float("nan")},
+        {"physics_hz": 0.0},
+        {"replays": 0},
+        {"settle_s": -1.0},
+        {"settle_s": float("inf")},
+    ):
         args = {"rate_hz": 20.0, "physics_hz": 240.0, **kwargs}
         with pytest.raises(WorkLimitError):
             estimate_work(sc, **args)
@@ -366,8 +391,9 @@ def test_estimate_refuses_too_many_samples_and_physics_steps() -> None:
 def test_sampling_refuses_before_allocating() -> None:
     n, k = 3, 2
     zeros = np.zeros((n, k, 3))
-    traj = SwarmTrajectory(["a", "b", "c"], 3600.0, Discretization.ZOH, zeros, zeros, zeros,
-                           np.ones(n))
+    traj = SwarmTrajectory(
+        ["a", "b", "c"], 3600.0, Discretization.ZOH, zeros, zeros, zeros, np.ones(n)
+    )
     with pytest.raises(WorkLimitError) as info:
         traj.sample(400.0)
     assert "above the limit" in info.value.reason
@@ -393,7 +419,8 @@ def test_time_limit_in_the_warm_start_gives_an_empty_time_limit_plan() -> None:
     assert result.solver_info["time_limit_phase"] == "warm start"
     assert result.trajectories == () and not result.flyable
     assert PlanResult.from_dict(json.loads(json.dumps(result.to_dict()))).status is (
-        PlanStatus.TIME_LIMIT)
+        PlanStatus.TIME_LIMIT
+    )
 
 
 @pytest.mark.parametrize("backend", ["clarabel", "cvxpy"])
@@ -480,17 +507,32 @@ _PLAN_CASES: list[tuple[str, Any, str]] = [
     ("history-extra", lambda d: d["history"][0].update(colour=1), "history[0].colour: unknown"),
     ("history-list", lambda d: d.update(history={"a": 1}), "history: input should"),
     ("solver-info", lambda d: d.update(solver_info=[1, 2]), "solver_info: input should"),
-    ("solver-info-inf", lambda d: d["solver_info"].update(x=["@@1e999@@"]),
-     "solver_info: holds a non-finite number"),
-    ("solver-info-int", lambda d: d["solver_info"].update(x={"y": 2**64}),
-     "solver_info: holds an integer beyond"),
+    (
+        "solver-info-inf",
+        lambda d: d["solver_info"].update(x=["@@1e999@@"]),
+        "solver_info: holds a non-finite number",
+    ),
+    (
+        "solver-info-int",
+        lambda d: d["solver_info"].update(x={"y": 2**64}),
+        "solver_info: holds an integer beyond",
+    ),
     ("vehicles-dict", lambda d: d.update(vehicles={"a": 1}), "vehicles: input should"),
-    ("position-short", lambda d: d["vehicles"][0]["position_m"].__setitem__(3, [1.0, 2.0]),
-     "vehicles[0].position_m[3]"),
-    ("position-huge", lambda d: d["vehicles"][1]["position_m"][2].__setitem__(0, 1e308),
-     "vehicles[1].position_m[2][0]: input should be less than or equal"),
-    ("force-str", lambda d: d["vehicles"][2]["force_n"][0].__setitem__(1, "0"),
-     "vehicles[2].force_n[0][1]"),
+    (
+        "position-short",
+        lambda d: d["vehicles"][0]["position_m"].__setitem__(3, [1.0, 2.0]),
+        "vehicles[0].position_m[3]",
+    ),
+    (
+        "position-huge",
+        lambda d: d["vehicles"][1]["position_m"][2].__setitem__(0, 1e308),
+        "vehicles[1].position_m[2][0]: input should be less than or equal",
+    ),
+    (
+        "force-str",
+        lambda d: d["vehicles"][2]["force_n"][0].__setitem__(1, "0"),
+        "vehicles[2].force_n[0][1]",
+    ),
     ("rows", lambda d: d["vehicles"][0]["velocity_m_s"].pop(), "vehicles[0].velocity_m_s: 19 rows"),
     ("id", lambda d: d["vehicles"][1].update(id="x"), "vehicles[1].id: 'x' is not"),
     ("count", lambda d: d["vehicles"].pop(), "vehicles: 2 trajectories for 3 vehicles"),
@@ -505,8 +547,9 @@ _PLAN_CASES: list[tuple[str, Any, str]] = [
 @pytest.mark.parametrize(
     ("mutate", "needle"), [pytest.param(m, n, id=i) for i, m, n in _PLAN_CASES]
 )
-def test_bad_plan_fields_are_refused(tmp_path: Path, plan_doc: dict[str, Any], mutate: Any,
-                                     needle: str) -> None:
+def test_bad_plan_fields_are_refused(
+    tmp_path: Path, plan_doc: dict[str, Any], mutate: Any, needle: str
+) -> None:
     doc = copy.deepcopy(plan_doc)
     mutate(doc)
     text = json.dumps(doc).replace('"@@', "").replace('@@"', "")
@@ -525,10 +568,16 @@ def test_bad_plan_fields_are_refused(tmp_path: Path, plan_doc: dict[str, Any], m
     [
         ('"iterations": ', '"iterations": 1, "iterations": ', "duplicate key 'iterations'"),
         ('"iterations": ', '"iterations": ' + "9" * 5000 + ', "x": ', "unreadable number"),
-        ('"solver_info": ', '"solver_info": ' + "[" * 100 + "]" * 100 + ', "y": ',
-         "nested more than 32 levels"),
-        ('"solver_info": ', '"solver_info": ' + "[" * 100_000 + "]" * 100_000 + ', "y": ',
-         "not valid YAML/JSON"),
+        (
+            '"solver_info": ',
+            '"solver_info": ' + "[" * 100 + "]" * 100 + ', "y": ',
+            "nested more than 32 levels",
+        ),
+        (
+            '"solver_info": ',
+            '"solver_info": ' + "[" * 100_000 + "]" * 100_000 + ', "y": ',
+            "not valid YAML/JSON",
+        ),
     ],
 )
 def test_plan_file_text_is_read_with_the_document_rules(
@@ -543,8 +592,9 @@ def test_plan_file_text_is_read_with_the_document_rules(
     assert str(info.value).splitlines() == [str(info.value)]
 
 
-def test_plan_round_trip_and_unknown_top_level_fields(tmp_path: Path,
-                                                      plan_doc: dict[str, Any]) -> None:
+def test_plan_round_trip_and_unknown_top_level_fields(
+    tmp_path: Path, plan_doc: dict[str, Any]
+) -> None:
     doc = copy.deepcopy(plan_doc)
     doc["added_later"] = {"anything": [1, 2]}  # the format only ever adds fields
     loaded = PlanResult.from_dict(doc)
@@ -558,4 +608,5 @@ def test_plan_schema_literals_match_the_enums() -> None:
     assert set(fields["method"].annotation.__args__) == {m.value for m in Method}
     assert set(fields["status"].annotation.__args__) == {s.value for s in PlanStatus}
     assert set(fields["discretization"].annotation.__args__[0].__args__) == {
-        d.value for d in Discretization}
+        d.value for d in Discretization
+    }

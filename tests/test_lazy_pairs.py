@@ -48,16 +48,20 @@ def test_lazy_and_all_pairs_reach_the_same_plan(family: str, model: str, n: int)
     """Constraint generation is exact: same iterations, same objective as every pair cut."""
     sc = scenario_from_dict(make(family, n, model=model))
     lazy = plan(sc)
-    full = plan(sc.model_copy(update={
-        "planner": sc.planner.model_copy(update={"pairs": PairSelection.ALL})}))
+    full = plan(
+        sc.model_copy(
+            update={"planner": sc.planner.model_copy(update={"pairs": PairSelection.ALL})}
+        )
+    )
     assert lazy.iterations == full.iterations
     assert lazy.objective.total == pytest.approx(full.objective.total, rel=1e-6)
     # Positions agree to solver accuracy along directions where the optimum is flat.
     assert np.abs(lazy.positions_m - full.positions_m).max() < 1e-2
 
 
-@pytest.mark.parametrize(("family", "model", "n"),
-                         [("circle_swap", "default", 10), ("random_box", "paper", 10)])
+@pytest.mark.parametrize(
+    ("family", "model", "n"), [("circle_swap", "default", 10), ("random_box", "paper", 10)]
+)
 def test_cut_margin_changes_the_subproblems_not_the_plan(
     monkeypatch: pytest.MonkeyPatch, family: str, model: str, n: int
 ) -> None:
@@ -80,8 +84,9 @@ def test_cut_margin_changes_the_subproblems_not_the_plan(
     assert np.abs(lean.positions_m - wide.positions_m).max() < tol_m
 
 
-@pytest.mark.parametrize(("family", "model", "n"),
-                         [("circle_swap", "paper", 15), ("random_box", "paper", 15)])
+@pytest.mark.parametrize(
+    ("family", "model", "n"), [("circle_swap", "paper", 15), ("random_box", "paper", 15)]
+)
 def test_keep_margin_reuses_solvers_and_keeps_the_iterates(
     monkeypatch: pytest.MonkeyPatch, family: str, model: str, n: int
 ) -> None:
@@ -105,7 +110,8 @@ def test_keep_margin_reuses_solvers_and_keeps_the_iterates(
     assert n_held < len(builds)
     assert held.iterations == plain.iterations
     assert [r.objective for r in held.history] == pytest.approx(
-        [r.objective for r in plain.history], rel=1e-6)  # solver tolerance (seen: 1.8e-7)
+        [r.objective for r in plain.history], rel=1e-6
+    )  # solver tolerance (seen: 1.8e-7)
     assert np.abs(held.positions_m - plain.positions_m).max() < 1e-3  # seen: 0.14 mm
 
 

@@ -32,8 +32,9 @@ SPT_MASK = 3072  # yaw + yaw rate ignored: position, velocity and acceleration u
 
 def client(port: int):
     """A pymavlink GCS-side endpoint listening where the vehicle sends (udpin)."""
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
-                                      source_component=190)
+    conn = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+    )
     # MAVLink 2 common parser on this connection only, whatever dialect mavutil was imported
     # with (setting MAVLINK20 in os.environ here would leak into other tests' mavutil use)
     conn.mav = m2.MAVLink(conn, srcSystem=255, srcComponent=190)
@@ -67,8 +68,9 @@ def command(conn, cmd: int, *params: float, sysid: int = 1, timeout: float = 2.0
 
 
 def send_setpoint(conn, north: float, east: float, down: float, sysid: int = 1) -> None:
-    conn.mav.set_position_target_local_ned_send(0, sysid, 1, m2.MAV_FRAME_LOCAL_NED, SPT_MASK,
-                                                north, east, down, 0, 0, 0, 0, 0, 0, 0, 0)
+    conn.mav.set_position_target_local_ned_send(
+        0, sysid, 1, m2.MAV_FRAME_LOCAL_NED, SPT_MASK, north, east, down, 0, 0, 0, 0, 0, 0, 0, 0
+    )
 
 
 def stream(conn, seconds: float, ned: tuple[float, float, float], until=None):
@@ -122,8 +124,10 @@ def _arm_offboard_track_and_hold_on_setpoint_loss():
             ack = command(conn, m2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             assert ack is not None and ack.result == m2.MAV_RESULT_ACCEPTED
             ack = command(conn, m2.MAV_CMD_DO_SET_MODE, 1, 6, 0)
-            assert ack is not None and ack.result in (m2.MAV_RESULT_DENIED,
-                                                      m2.MAV_RESULT_TEMPORARILY_REJECTED)
+            assert ack is not None and ack.result in (
+                m2.MAV_RESULT_DENIED,
+                m2.MAV_RESULT_TEMPORARILY_REJECTED,
+            )
             stream(conn, 1.5, target_ned)
             conn.mav.command_long_send(1, 1, m2.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
             ack = stream(conn, 2.0, target_ned, lambda m: m.get_type() == "COMMAND_ACK")
@@ -133,16 +137,19 @@ def _arm_offboard_track_and_hold_on_setpoint_loss():
             assert decode_px4_custom_mode(hb.custom_mode) == OFFBOARD
 
             def converged(m) -> bool:
-                return m.get_type() == "LOCAL_POSITION_NED" and np.linalg.norm(
-                    np.array([m.x, m.y, m.z]) - target_ned) < 0.2
+                return (
+                    m.get_type() == "LOCAL_POSITION_NED"
+                    and np.linalg.norm(np.array([m.x, m.y, m.z]) - target_ned) < 0.2
+                )
 
             lp = stream(conn, 15.0, target_ned, converged)
             assert lp is not None, "LOCAL_POSITION_NED did not converge to the setpoint"
             pos = swarm.positions_enu()[0]
             assert np.allclose(pos, [0.0, 5.0, 3.0], atol=0.3)  # ENU: east, north, up
             t_stop = time.monotonic()
-            hb = wait_for(conn, "HEARTBEAT", 3.0,
-                          lambda m: decode_px4_custom_mode(m.custom_mode) == LOITER)
+            hb = wait_for(
+                conn, "HEARTBEAT", 3.0, lambda m: decode_px4_custom_mode(m.custom_mode) == LOITER
+            )
             assert hb is not None and time.monotonic() - t_stop < 2.6
             st = swarm.stats()[0]
             assert st["mode"] == "AUTO.LOITER" and st["armed"] and st["setpoints_received"] > 60
@@ -157,8 +164,7 @@ def _upload(conn, items: list[tuple], skip_first_request: bool = False) -> int:
     seen_first = False
     t_end = time.monotonic() + 10
     while time.monotonic() < t_end:
-        m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True,
-                            timeout=0.2)
+        m = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True, timeout=0.2)
         if m is None:
             continue
         if m.get_type() == "MISSION_ACK":
@@ -173,12 +179,36 @@ def _upload(conn, items: list[tuple], skip_first_request: bool = False) -> int:
 
 def _mission_upload_download_round_trip_and_clear():
     items = [
-        (0, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m2.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0,
-         473977420, 85455940, 5.0),
-        (1, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m2.MAV_CMD_NAV_WAYPOINT, 1.0, 0.5,
-         473978420, 85456940, 6.0),
-        (2, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m2.MAV_CMD_NAV_LAND, 0.0, 0.0,
-         473978420, 85456940, 0.0),
+        (
+            0,
+            m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            m2.MAV_CMD_NAV_TAKEOFF,
+            0.0,
+            0.0,
+            473977420,
+            85455940,
+            5.0,
+        ),
+        (
+            1,
+            m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            m2.MAV_CMD_NAV_WAYPOINT,
+            1.0,
+            0.5,
+            473978420,
+            85456940,
+            6.0,
+        ),
+        (
+            2,
+            m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            m2.MAV_CMD_NAV_LAND,
+            0.0,
+            0.0,
+            473978420,
+            85456940,
+            0.0,
+        ),
     ]
     with SimSwarm(1, base_port=16650) as swarm:
         conn = client(16650)
@@ -194,8 +224,7 @@ def _mission_upload_download_round_trip_and_clear():
                 conn.mav.mission_request_int_send(1, 1, seq, 0)
                 it = wait_for(conn, "MISSION_ITEM_INT", 2.0, lambda m, s=seq: m.seq == s)
                 assert it is not None
-                got.append((it.seq, it.frame, it.command, it.param1, it.param2, it.x, it.y,
-                            it.z))
+                got.append((it.seq, it.frame, it.command, it.param1, it.param2, it.x, it.y, it.z))
             conn.mav.mission_ack_send(1, 1, m2.MAV_MISSION_ACCEPTED, 0)
             assert got == items
             conn.mav.mission_clear_all_send(1, 1, 0)
@@ -207,8 +236,9 @@ def _mission_upload_download_round_trip_and_clear():
 
 
 def _fault_drop_and_kill():
-    faults = Faults(seed=3, per_vehicle={1: VehicleFaults(kill_at_s=2.5),
-                                         2: VehicleFaults(drop_out=1.0)})
+    faults = Faults(
+        seed=3, per_vehicle={1: VehicleFaults(kill_at_s=2.5), 2: VehicleFaults(drop_out=1.0)}
+    )
     with SimSwarm(2, base_port=16700, faults=faults) as swarm:
         c1, c2 = client(16700), client(16701)
         try:
@@ -266,12 +296,14 @@ def _signing_rejects_unsigned_and_accepts_signed(tmp_path):
             conn.close()
         wrong = client(16750)
         try:
-            wrong.setup_signing(bytes(32), sign_outgoing=True,
-                                allow_unsigned_callback=lambda *_: True)  # reads ours
+            wrong.setup_signing(
+                bytes(32), sign_outgoing=True, allow_unsigned_callback=lambda *_: True
+            )  # reads ours
             assert wait_for(wrong, "HEARTBEAT", 3.0) is not None  # (udpin learns the peer)
             before = swarm.stats()[0]["rejected_unsigned"]
-            wrong.mav.command_long_send(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
-                                        0, 0)
+            wrong.mav.command_long_send(
+                1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+            )
             drain(wrong, 0.5)
             st = swarm.stats()[0]
             assert not st["armed"] and st["rejected_unsigned"] == before + 1
@@ -308,11 +340,13 @@ def _mavsdk_discovers_a_simulated_vehicle():
     from mavsdk.plugins.telemetry.telemetry import Telemetry
 
     with SimSwarm(1, base_port=16850):
-        sdk = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(
-            mavsdk.ComponentType.GROUND_STATION))
+        sdk = mavsdk.Mavsdk(
+            mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
+        )
         try:
-            assert sdk.add_any_connection("udpin://0.0.0.0:16850") == \
-                mavsdk.ConnectionResult.SUCCESS
+            assert (
+                sdk.add_any_connection("udpin://0.0.0.0:16850") == mavsdk.ConnectionResult.SUCCESS
+            )
             system = sdk.first_autopilot(5.0)
             assert system is not None and system.is_connected()
             assert system.get_system_id() == 1
@@ -347,15 +381,17 @@ def _takeoff_then_mission_flown_at_five_times_real_time():
             assert command(conn, m2.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
             ack = command(conn, m2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt0 + 2.0)
             assert ack.result == m2.MAV_RESULT_ACCEPTED
-            hb = wait_for(conn, "HEARTBEAT", 6.0,
-                          lambda m: decode_px4_custom_mode(m.custom_mode) == LOITER)
+            hb = wait_for(
+                conn, "HEARTBEAT", 6.0, lambda m: decode_px4_custom_mode(m.custom_mode) == LOITER
+            )
             assert hb is not None
             assert abs(swarm.positions_enu()[0][2] - 2.0) < 0.15
             ack = command(conn, m2.MAV_CMD_DO_SET_MODE, 1, 4, 4)
             assert ack.result == m2.MAV_RESULT_ACCEPTED
             assert wait_for(conn, "MISSION_ITEM_REACHED", 6.0, lambda m: m.seq == 0) is not None
-            hb = wait_for(conn, "HEARTBEAT", 10.0,
-                          lambda m: not m.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED)
+            hb = wait_for(
+                conn, "HEARTBEAT", 10.0, lambda m: not m.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED
+            )
             assert hb is not None, "the mission did not land and disarm"
             assert np.allclose(swarm.positions_enu()[0], [0.0, 4.0, 0.0], atol=0.2)
         finally:
@@ -371,16 +407,19 @@ def bodies(tmp_path_factory) -> Concurrent:
     thread, after these.)
     """
     tmp = tmp_path_factory.mktemp("signing")
-    return Concurrent({  # longest first, four swarms at a time at most
-        "offboard": _arm_offboard_track_and_hold_on_setpoint_loss,
-        "faults": _fault_drop_and_kill,
-        "signing": lambda: _signing_rejects_unsigned_and_accepts_signed(tmp),
-        "takeoff": _takeoff_then_mission_flown_at_five_times_real_time,
-        "mavsdk": _mavsdk_discovers_a_simulated_vehicle,
-        "mission": _mission_upload_download_round_trip_and_clear,
-        "heartbeats": _heartbeats_from_two_vehicles_on_px4_sitl_ports,
-        "config": _config_errors_and_clean_stop,
-    }, at_most=4)
+    return Concurrent(
+        {  # longest first, four swarms at a time at most
+            "offboard": _arm_offboard_track_and_hold_on_setpoint_loss,
+            "faults": _fault_drop_and_kill,
+            "signing": lambda: _signing_rejects_unsigned_and_accepts_signed(tmp),
+            "takeoff": _takeoff_then_mission_flown_at_five_times_real_time,
+            "mavsdk": _mavsdk_discovers_a_simulated_vehicle,
+            "mission": _mission_upload_download_round_trip_and_clear,
+            "heartbeats": _heartbeats_from_two_vehicles_on_px4_sitl_ports,
+            "config": _config_errors_and_clean_stop,
+        },
+        at_most=4,
+    )
 
 
 def test_heartbeats_from_two_vehicles_on_px4_sitl_ports(bodies):

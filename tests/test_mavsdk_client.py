@@ -55,8 +55,9 @@ def call(start: Callable[..., Any], *args: Any, timeout_s: float = 10.0) -> tupl
         done.set()
 
     start(*args, callback)
-    assert done.wait(timeout_s), f"{getattr(start, '__name__', start)}: no callback within " \
-                                 f"{timeout_s} s"
+    assert done.wait(timeout_s), (
+        f"{getattr(start, '__name__', start)}: no callback within {timeout_s} s"
+    )
     return box[0]
 
 
@@ -107,19 +108,22 @@ class Link:
 @pytest.fixture(scope="module")
 def rig():
     """``(swarm, {sysid: Link})``: two simulated vehicles, one MAVSDK ground station."""
-    with SimSwarm(2, base_port=BASE_PORT, starts_enu=STARTS_ENU,
-                  origins_enu=ORIGINS_ENU) as swarm:
+    with SimSwarm(2, base_port=BASE_PORT, starts_enu=STARTS_ENU, origins_enu=ORIGINS_ENU) as swarm:
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
             for i in range(2):
                 sdk.add_any_connection_with_handle(f"udpin://127.0.0.1:{BASE_PORT + i}")
 
             def autopilots() -> dict[int, Any]:
-                return {s.get_system_id(): s for s in sdk.get_systems()
-                        if s.is_connected() and s.has_autopilot()}
+                return {
+                    s.get_system_id(): s
+                    for s in sdk.get_systems()
+                    if s.is_connected() and s.has_autopilot()
+                }
 
-            assert wait_until(lambda: len(autopilots()) == 2, 10.0, 0.2), \
+            assert wait_until(lambda: len(autopilots()) == 2, 10.0, 0.2), (
                 f"MAVSDK discovered {sorted(autopilots())}, expected systems 1 and 2"
+            )
             links = {sid: Link(s) for sid, s in autopilots().items()}
             yield swarm, links
         finally:
@@ -144,13 +148,21 @@ def test_telemetry_position_armed_and_flight_mode(rig):
     swarm, links = rig
     for i, sid in enumerate((1, 2)):
         link = links[sid]
-        assert wait_until(lambda link=link: link.position.count > 0
-                          and link.pos_ned.count > 0 and link.flight_mode.count > 0
-                          and link.armed.count > 0, 5.0), f"system {sid}: no telemetry"
+        assert wait_until(
+            lambda link=link: (
+                link.position.count > 0
+                and link.pos_ned.count > 0
+                and link.flight_mode.count > 0
+                and link.armed.count > 0
+            ),
+            5.0,
+        ), f"system {sid}: no telemetry"
         # Wait for a fresh sample (the first ones may predate the subscription's settling).
         n0, m0 = link.position.count, link.pos_ned.count
-        assert wait_until(lambda link=link, n0=n0, m0=m0: link.position.count > n0
-                          and link.pos_ned.count > m0, 3.0)
+        assert wait_until(
+            lambda link=link, n0=n0, m0=m0: link.position.count > n0 and link.pos_ned.count > m0,
+            3.0,
+        )
         ned = link.pos_ned.get().position
         got = np.array([ned.north_m, ned.east_m, ned.down_m])
         np.testing.assert_allclose(got, _expected_ned(swarm, i), atol=0.5)
@@ -158,11 +170,13 @@ def test_telemetry_position_armed_and_flight_mode(rig):
 
         pos = link.position.get()
         assert math.isfinite(pos.latitude_deg) and math.isfinite(pos.longitude_deg)
-        enu = pymap3d.geodetic2enu(pos.latitude_deg, pos.longitude_deg,
-                                   pos.absolute_altitude_m, *DEFAULT_HOME)
+        enu = pymap3d.geodetic2enu(
+            pos.latitude_deg, pos.longitude_deg, pos.absolute_altitude_m, *DEFAULT_HOME
+        )
         np.testing.assert_allclose(np.array(enu), swarm.positions_enu()[i], atol=0.5)
-        assert abs(pos.relative_altitude_m - (swarm.positions_enu()[i][2]
-                                              - ORIGINS_ENU[i][2])) < 0.5
+        assert (
+            abs(pos.relative_altitude_m - (swarm.positions_enu()[i][2] - ORIGINS_ENU[i][2])) < 0.5
+        )
 
         assert link.armed.get() is False
         assert link.flight_mode.get() == FlightMode.HOLD  # boots in AUTO.LOITER
@@ -180,10 +194,24 @@ def _mission_items(sid: int) -> list:
     cmds = [CMD_NAV_TAKEOFF, CMD_NAV_WAYPOINT, CMD_NAV_LAND]
     params = [(0.0, 0.0, 0.0, math.nan), (1.5, 0.4, 0.0, 90.0), (0.0, 0.0, 0.0, math.nan)]
     zs = [5.0, 7.5 + sid, 0.0]
-    return [RawItem(seq=k, frame=FRAME_GLOBAL_RELATIVE_ALT_INT, command=cmds[k],
-                    current=int(k == 0), autocontinue=1, param1=params[k][0],
-                    param2=params[k][1], param3=params[k][2], param4=params[k][3],
-                    x=pts[k][0], y=pts[k][1], z=zs[k], mission_type=0) for k in range(3)]
+    return [
+        RawItem(
+            seq=k,
+            frame=FRAME_GLOBAL_RELATIVE_ALT_INT,
+            command=cmds[k],
+            current=int(k == 0),
+            autocontinue=1,
+            param1=params[k][0],
+            param2=params[k][1],
+            param3=params[k][2],
+            param4=params[k][3],
+            x=pts[k][0],
+            y=pts[k][1],
+            z=zs[k],
+            mission_type=0,
+        )
+        for k in range(3)
+    ]
 
 
 def _same_float(a: float, b: float) -> bool:
@@ -202,8 +230,16 @@ def test_mission_raw_upload_then_download_equal(rig):
         assert result == MissionRawResult.SUCCESS, f"system {sid}: download {result!r}"
         assert len(got) == len(items)
         for a, b in zip(items, got, strict=True):
-            for name in ("seq", "frame", "command", "current", "autocontinue", "x", "y",
-                         "mission_type"):
+            for name in (
+                "seq",
+                "frame",
+                "command",
+                "current",
+                "autocontinue",
+                "x",
+                "y",
+                "mission_type",
+            ):
                 assert int(getattr(a, name)) == int(getattr(b, name)), (sid, a.seq, name)
             for name in ("param1", "param2", "param3", "param4", "z"):
                 assert _same_float(getattr(a, name), getattr(b, name)), (sid, a.seq, name)
@@ -233,8 +269,10 @@ def test_offboard_leg_with_mavsdk_offboard_plugin(rig):
 
     def arrived() -> bool:
         p = swarm.positions_enu()[i]
-        return bool(np.linalg.norm(p - target_enu) < 0.3
-                    and np.linalg.norm(swarm.stats()[i]["position_enu"] - p) < 0.5)
+        return bool(
+            np.linalg.norm(p - target_enu) < 0.3
+            and np.linalg.norm(swarm.stats()[i]["position_enu"] - p) < 0.5
+        )
 
     assert wait_until(arrived, 10.0), f"at {swarm.positions_enu()[i]}, want {target_enu}"
     time.sleep(0.5)  # settled, not passing through
@@ -244,8 +282,9 @@ def test_offboard_leg_with_mavsdk_offboard_plugin(rig):
 
     (result,) = call(link.offboard.stop_async, timeout_s=5.0)
     assert result == OffboardResult.SUCCESS, f"offboard stop: {result!r}"
-    assert wait_until(lambda: link.flight_mode.get() == FlightMode.HOLD, 3.0), \
+    assert wait_until(lambda: link.flight_mode.get() == FlightMode.HOLD, 3.0), (
         f"flight mode after stop: {link.flight_mode.get()!r}"
+    )
     assert swarm.stats()[i]["mode"] == "AUTO.LOITER"
     held = swarm.positions_enu()[i].copy()
     time.sleep(1.5)  # past COM_OF_LOSS_T: still holding where it stopped, still armed

@@ -37,8 +37,13 @@ def line_plan(starts, dirs) -> PlanResult:
 
 def straight_route(vid, start, u, speed=2.0, hold0=0.0) -> WaypointRoute:
     start, u = np.asarray(start, dtype=float), np.asarray(u, dtype=float)
-    return WaypointRoute(vid, [start, start + 10 * u, start + 20 * u], [0.0, speed, speed],
-                         [R] * 3, [hold0, 0.0, 0.0])
+    return WaypointRoute(
+        vid,
+        [start, start + 10 * u, start + 20 * u],
+        [0.0, speed, speed],
+        [R] * 3,
+        [hold0, 0.0, 0.0],
+    )
 
 
 def streams_of(plan, rate=20.0):
@@ -54,8 +59,10 @@ def crossing(hold0=0.0):
     holds ``hold0`` at its start)."""
     starts, dirs = [[-10.0, 0.0, Z], [0.0, -10.0, Z]], [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0)]
     plan = line_plan(starts, dirs)
-    routes = [straight_route("u0", starts[0], dirs[0]),
-              straight_route("u1", starts[1], dirs[1], hold0=hold0)]
+    routes = [
+        straight_route("u0", starts[0], dirs[0]),
+        straight_route("u1", starts[1], dirs[1], hold0=hold0),
+    ]
     return plan, streams_of(plan), routes
 
 
@@ -126,8 +133,13 @@ def test_corner_cutting_conflict(radius):
     # A large acceptance radius makes u0 turn early and cut the corner right through u1.
     inside = [8.5, 1.5, Z]
     plan = make_plan(np.zeros((2, 13, 3)), [[10.0, 10.0, Z], inside])  # goals = the routes' ends
-    corner = WaypointRoute("u0", [[0.0, 0.0, Z], [10.0, 0.0, Z], [10.0, 10.0, Z]],
-                           [0.0, 2.0, 2.0], [radius] * 3, [0.0] * 3)
+    corner = WaypointRoute(
+        "u0",
+        [[0.0, 0.0, Z], [10.0, 0.0, Z], [10.0, 10.0, Z]],
+        [0.0, 2.0, 2.0],
+        [radius] * 3,
+        [0.0] * 3,
+    )
     holder = WaypointRoute("u1", [inside], [0.0], [0.5], [0.0])
     report = validate_missions(plan, streams_of(plan), [corner, holder])
     run = report.run
@@ -155,8 +167,9 @@ def test_densely_sampled_feasible_plan_passes():
         pts = s.position_m[::20]  # one waypoint a second (20 Hz stream)
         assert np.allclose(s.t_s[::20], np.arange(len(pts)))
         legs = np.r_[0.0, np.linalg.norm(np.diff(pts, axis=0), axis=1)]
-        routes.append(WaypointRoute(s.vehicle_id, pts, legs / 1.0, [0.25] * len(pts),
-                                    [0.0] * len(pts)))
+        routes.append(
+            WaypointRoute(s.vehicle_id, pts, legs / 1.0, [0.25] * len(pts), [0.0] * len(pts))
+        )
     report = validate_missions(plan, streams, routes)
     assert report.passed, report.failed_checks
     assert report.min_separation_m > 4.0
@@ -190,8 +203,9 @@ def test_wind_and_noise_are_seeded_and_resisted():
 
 def test_unreached_final_waypoint_fails_goal_error():
     plan = line_plan([[0.0, 0.0, Z]], [(1.0, 0.0, 0.0)])
-    route = WaypointRoute("u0", [[0.0, 0.0, Z], [10.0, 0.0, Z], [20.0, 0.0, Z]],
-                          [0.0, 2.0, 0.0], [R] * 3, [0.0] * 3)  # speed 0 on the last leg
+    route = WaypointRoute(
+        "u0", [[0.0, 0.0, Z], [10.0, 0.0, Z], [20.0, 0.0, Z]], [0.0, 2.0, 0.0], [R] * 3, [0.0] * 3
+    )  # speed 0 on the last leg
     report = validate_missions(plan, streams_of(plan), [route])
     goal = check(report, "goal_error")
     assert not goal["passed"] and goal["unreached"] == ["u0"]
@@ -216,8 +230,13 @@ def test_routes_hash_and_input_errors():
     plan, streams, routes = crossing()
     h = routes_sha256(routes)
     assert h == routes_sha256(list(routes)) and len(h) == 64
-    moved = WaypointRoute("u1", routes[1].positions_m + [0.0, 0.0, 1e-9], routes[1].speeds_m_s,
-                          routes[1].acceptance_radius_m, routes[1].hold_s)
+    moved = WaypointRoute(
+        "u1",
+        routes[1].positions_m + [0.0, 0.0, 1e-9],
+        routes[1].speeds_m_s,
+        routes[1].acceptance_radius_m,
+        routes[1].hold_s,
+    )
     assert routes_sha256([routes[0], moved]) != h
     assert routes_sha256(routes[::-1]) != h
     with pytest.raises(ReplayInputError, match="routes"):

@@ -77,8 +77,11 @@ def hand_plan(home: dict[str, float] | None = HOME) -> PlanResult:
     fx = [1, 1, 0, 0, -1, -1, 0, 0]
     fy = [0, 0, 1, 1, 0, 0, -1, -1]
     base = np.column_stack([fx, fy, np.zeros(8)]).astype(float)
-    starts = [np.array([-12.0, -12.0, 10.0]), np.array([12.0, -12.0, 12.0]),
-              np.array([12.0, 12.0, 14.0])]
+    starts = [
+        np.array([-12.0, -12.0, 10.0]),
+        np.array([12.0, -12.0, 12.0]),
+        np.array([12.0, 12.0, 14.0]),
+    ]
     rolled = []
     for i, p0 in enumerate(starts):
         c, s = math.cos(i * math.pi / 2), math.sin(i * math.pi / 2)
@@ -128,8 +131,9 @@ def _validated_doc(plan_key: str, rate_hz: float) -> str:
 _PLANS: dict[str, PlanResult] = {}
 
 
-def write_validation(out: Path, streams, passed: bool = True, sha: str | None = None,
-                     plan: PlanResult | None = None) -> Path:
+def write_validation(
+    out: Path, streams, passed: bool = True, sha: str | None = None, plan: PlanResult | None = None
+) -> Path:
     """plan.json + a real validation.json (sim.validate) of ``plan`` (default: the hand plan),
     whose streams must be ``streams``; ``passed=False`` / ``sha`` then tamper with it."""
     plan = plan or hand_plan()
@@ -250,8 +254,9 @@ def test_max_deviation_holds_at_every_sample(streams, bound):
         worst = 0.0
         for i0, i1 in zip(idx[:-1], idx[1:], strict=True):
             for k in range(i0, i1 + 1):
-                worst = max(worst, _dist_to_segment(s.position_m[k], s.position_m[i0],
-                                                    s.position_m[i1]))
+                worst = max(
+                    worst, _dist_to_segment(s.position_m[k], s.position_m[i0], s.position_m[i1])
+                )
         assert worst <= bound + 1e-12 and m.max_deviation_m == pytest.approx(worst)
         assert m.max_deviation_m <= m.max_schedule_error_m <= bound + 1e-12
         # the items' own (1e-7 deg quantised) positions: within the bound + 1 cm everywhere
@@ -264,8 +269,10 @@ def test_max_deviation_holds_at_every_sample(streams, bound):
 
 def test_larger_bound_fewer_waypoints(streams):
     for s in streams:
-        counts = [len(build_mission(s, GEO_HOME, max_deviation_m=b).arrival_times_s)
-                  for b in (0.01, 0.05, 0.2, 0.5, 2.0, 10.0)]
+        counts = [
+            len(build_mission(s, GEO_HOME, max_deviation_m=b).arrival_times_s)
+            for b in (0.01, 0.05, 0.2, 0.5, 2.0, 10.0)
+        ]
         assert counts == sorted(counts, reverse=True)
         assert counts[0] > counts[-1]
         assert counts[-1] >= 2
@@ -316,8 +323,9 @@ def test_acceptance_radii_let_corners_be_taken_at_plan_speed():
     assert radii[3] == acceptance_radii(square, speed, 10.0, None)[3]  # the goal: no corner
     capped = acceptance_radii(square, speed, 0.5, 1.0)  # the corner cut R·tan(θ/4) ≤ 0.5 m
     assert capped[1] * math.tan(math.pi / 8) == pytest.approx(0.5)
-    straight = acceptance_radii(np.array([[0, 0, 5], [5, 0, 5], [9, 0, 5]], float),
-                                np.array([0.0, 3.0, 0.0]), 0.5, 1.0)
+    straight = acceptance_radii(
+        np.array([[0, 0, 5], [5, 0, 5], [9, 0, 5]], float), np.array([0.0, 3.0, 0.0]), 0.5, 1.0
+    )
     assert straight[1] == pytest.approx(0.25)  # no turn: nothing to slow down for
     np.testing.assert_allclose(turn_angles(square), [0, math.pi / 2, math.pi / 2, 0])
 
@@ -343,7 +351,8 @@ def test_px4_and_ardupilot_differ_by_the_home_item(streams):
     assert (home.frame, home.command) == (0, 16)
     assert home.z == pytest.approx(488.5, abs=1e-4)  # AMSL altitude of the raised origin
     assert (home.lat_deg, home.lon_deg) == pytest.approx(
-        (ap.vehicle_home.lat_deg, ap.vehicle_home.lon_deg), abs=1e-7)
+        (ap.vehicle_home.lat_deg, ap.vehicle_home.lon_deg), abs=1e-7
+    )
     for a, p in zip(ap.items[1:], px4.items, strict=True):
         if p.command == 17:  # ArduPilot rejects NaN there: the one documented difference
             assert math.isnan(p.param4) and a.param4 == 0.0
@@ -417,8 +426,15 @@ def test_plan_files_match_golden_px4(exported, vid):
 
 def test_plan_file_golden_ardupilot(plan, streams, tmp_path):
     write_validation(tmp_path, streams)
-    res = export_missions(tmp_path, plan, streams, formats={"plan"},
-                          autopilot=Autopilot.ARDUPILOT, origins=ORIGINS, end=EndAction.LAND)
+    res = export_missions(
+        tmp_path,
+        plan,
+        streams,
+        formats={"plan"},
+        autopilot=Autopilot.ARDUPILOT,
+        origins=ORIGINS,
+        end=EndAction.LAND,
+    )
     path = tmp_path / "missions" / "uav3.plan"
     doc = json.loads(path.read_text())
     check_plan_structure(doc)
@@ -463,8 +479,12 @@ def test_waypoints_reread_by_mavwp(exported, streams, tmp_path):
         assert rows[0].frame == 0 and rows[0].command == 16  # row 0 is home
         assert rows[0].z == pytest.approx(m.vehicle_home.alt_m)
         for it, w in zip(rows, loaded, strict=True):
-            assert (w.seq, w.command, w.current, w.autocontinue) == \
-                (it.seq, it.command, it.current, it.autocontinue)
+            assert (w.seq, w.command, w.current, w.autocontinue) == (
+                it.seq,
+                it.command,
+                it.current,
+                it.autocontinue,
+            )
             assert w.frame == {6: 3, 5: 0}.get(it.frame, it.frame)
             for a, b in zip((w.param1, w.param2, w.param3, w.param4), it.params, strict=True):
                 assert (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, abs=1e-6)
@@ -511,8 +531,10 @@ def test_scenario_origins_apply_and_delivery_config_overrides(plan, streams, tmp
     takeoff = res.missions["uav1"].items[0]
     assert takeoff.command == 22 and takeoff.z == pytest.approx(p[2] - 1.0, abs=1e-3)
     man = json.loads((tmp_path / "manifest.json").read_text())
-    assert man["vehicles"][0]["origin"] == {"source": "enu_offset",
-                                            "enu_offset_m": [-3.0, 4.0, 1.0]}
+    assert man["vehicles"][0]["origin"] == {
+        "source": "enu_offset",
+        "enu_offset_m": [-3.0, 4.0, 1.0],
+    }
     with pytest.raises(ScenarioError, match=r"vehicles\[0\]\.origin_enu_m"):
         bad = plan.scenario.model_dump(mode="json")
         bad["vehicles"][0]["origin_enu_m"] = [1.0, "x", 0.0]
@@ -525,10 +547,12 @@ def test_manifest(exported, streams):
     assert man["format"] == MANIFEST_FORMAT and man["generator"] == "dcaswarm"
     assert man["autopilot"] == "px4" and man["home"] == HOME
     raw = (out / "validation.json").read_bytes()
-    assert man["validation"] == {"file": "validation.json",
-                                 "sha256": hashlib.sha256(raw).hexdigest(),
-                                 "stream_sha256": stream_sha256(streams),
-                                 "plan_sha256": plan_sha256(hand_plan())}
+    assert man["validation"] == {
+        "file": "validation.json",
+        "sha256": hashlib.sha256(raw).hexdigest(),
+        "stream_sha256": stream_sha256(streams),
+        "plan_sha256": plan_sha256(hand_plan()),
+    }
     assert [v["id"] for v in man["vehicles"]] == ["uav1", "uav2", "uav3"]
     assert man["vehicles"][0]["origin"]["source"] == "plan_origin"
     assert man["vehicles"][1]["origin"]["enu_offset_m"] == [2.0, -1.0, 0.5]
@@ -573,9 +597,14 @@ def test_gate_hash_mismatch(tmp_path, streams):
     assert info.value.found == "0" * 64 and info.value.expected == stream_sha256(streams)
 
 
-@pytest.mark.parametrize("text", ["{not json", '{"format": "other/1"}',
-                                  json.dumps({"format": VALIDATION_FORMAT, "passed": "yes",
-                                              "stream_sha256": "x"})])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "{not json",
+        '{"format": "other/1"}',
+        json.dumps({"format": VALIDATION_FORMAT, "passed": "yes", "stream_sha256": "x"}),
+    ],
+)
 def test_gate_unreadable(tmp_path, streams, text):
     (tmp_path / "validation.json").write_text(text)
     with pytest.raises(ValidationUnreadableError) as info:

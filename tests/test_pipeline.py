@@ -47,18 +47,14 @@ def test_every_shipped_mission_passes_track_validation(mission_plans, tmp_path, 
 
 def test_forces_replay_of_zoh_plan_matches_plan(mission_plans, tmp_path) -> None:
     result, _ = mission_plans["paper_5"]
-    report = validate_plan(
-        result, tmp_path, ValidateOptions(mode=ReplayMode.FORCES, figures=False)
-    )
+    report = validate_plan(result, tmp_path, ValidateOptions(mode=ReplayMode.FORCES, figures=False))
     assert report.max_model_drift_m <= 1e-6
     assert report.passed
 
 
 def test_forces_replay_of_euler_plan_shows_drift(tmp_path) -> None:
     result = plan(load_scenario(DATA / "ref_random_N5.yaml"))
-    report = validate_plan(
-        result, tmp_path, ValidateOptions(mode=ReplayMode.FORCES, figures=False)
-    )
+    report = validate_plan(result, tmp_path, ValidateOptions(mode=ReplayMode.FORCES, figures=False))
     # Euler's positions ignore the force within a step: real physics drifts by ~ΔT·F·T/(2m).
     assert report.max_model_drift_m > 0.1
     doc = json.loads((tmp_path / "validation.json").read_text())
@@ -75,10 +71,12 @@ def test_paper_mode_plan_fails_validation_and_default_plan_passes(tmp_path) -> N
     assert report.pybullet_agrees
     # The default planner: continuous-time cuts and the exact (zoh) model. (An euler plan's
     # velocity jumps at plan points cannot be tracked within the speed limit.)
-    safe_sc = sc.model_copy(update={
-        "planner": sc.planner.model_copy(update={"intersample": Intersample.ON}),
-        "discretization": Discretization.ZOH,
-    })
+    safe_sc = sc.model_copy(
+        update={
+            "planner": sc.planner.model_copy(update={"intersample": Intersample.ON}),
+            "discretization": Discretization.ZOH,
+        }
+    )
     safe = plan(safe_sc)
     report = validate_plan(safe, tmp_path / "safe", ValidateOptions(figures=False))
     assert report.passed, report.failed_checks
@@ -94,8 +92,13 @@ def test_cli_run_writes_plan_validation_and_figures(tmp_path) -> None:
     assert plan_doc["status"] == "converged" and val_doc["passed"] is True
     loaded = PlanResult.load(out)
     assert val_doc["stream_sha256"] == stream_sha256(plan_streams(loaded, 20.0))
-    for name in ("sim_pairwise_distance", "sim_speed_ratio", "sim_force_ratio",
-                 "sim_trajectories_3d", "sim_trajectories_top"):
+    for name in (
+        "sim_pairwise_distance",
+        "sim_speed_ratio",
+        "sim_force_ratio",
+        "sim_trajectories_3d",
+        "sim_trajectories_top",
+    ):
         png = out / "figures" / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -156,8 +159,18 @@ def test_cli_plot_draws_the_paper_figures(mission_plans, tmp_path) -> None:
 
 
 def test_cli_sim_vehicles_runs_and_stops(tmp_path) -> None:
-    proc = dcaswarm("sim-vehicles", "--count", "2", "--base-port", "18740", "--duration", "2",
-                    "--scenario", "missions/demo_3.yaml", cwd=Path(__file__).parents[1])
+    proc = dcaswarm(
+        "sim-vehicles",
+        "--count",
+        "2",
+        "--base-port",
+        "18740",
+        "--duration",
+        "2",
+        "--scenario",
+        "missions/demo_3.yaml",
+        cwd=Path(__file__).parents[1],
+    )
     assert proc.returncode == 2 and "3 vehicles" in proc.stderr  # count must match the scenario
     proc = dcaswarm("sim-vehicles", "--count", "2", "--base-port", "18740", "--duration", "2")
     assert proc.returncode == 0, proc.stderr
@@ -173,8 +186,17 @@ def test_cli_micp_and_disturbed_validation_examples(mission_plans, tmp_path) -> 
     """
     root = Path(__file__).parents[1]
     out = tmp_path / "micp"
-    proc = dcaswarm("plan", "missions/demo_3.yaml", "--method", "micp", "--time-limit", "15",
-                    "-o", str(out), cwd=root)
+    proc = dcaswarm(
+        "plan",
+        "missions/demo_3.yaml",
+        "--method",
+        "micp",
+        "--time-limit",
+        "15",
+        "-o",
+        str(out),
+        cwd=root,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     doc = json.loads((out / "plan.json").read_text())
     assert doc["method"] == "micp" and doc["feasible"] is True
@@ -183,8 +205,20 @@ def test_cli_micp_and_disturbed_validation_examples(mission_plans, tmp_path) -> 
     folder = tmp_path / "mc"
     folder.mkdir()
     (folder / "plan.json").write_bytes(saved.read_bytes())
-    proc = dcaswarm("validate", str(folder), "--wind", "0.3", "0", "0", "--noise", "0.05",
-                    "--latency", "0.02", "--monte-carlo", "2")
+    proc = dcaswarm(
+        "validate",
+        str(folder),
+        "--wind",
+        "0.3",
+        "0",
+        "0",
+        "--noise",
+        "0.05",
+        "--latency",
+        "0.02",
+        "--monte-carlo",
+        "2",
+    )
     assert proc.returncode in (0, 1), proc.stderr  # a verdict either way, never bad input
     val = json.loads((folder / "validation.json").read_text())
     assert val["monte_carlo"]["runs"] == 2

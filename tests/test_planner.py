@@ -113,8 +113,12 @@ def test_paper_mode_matches_reference_runs(
 
 @pytest.mark.parametrize(
     "source",
-    [DATA / "ref_random_N5.yaml", DATA / "ref_swap_N5.yaml", ROOT / "missions" / "demo_3.yaml",
-     ROOT / "missions" / "paper_5.yaml"],
+    [
+        DATA / "ref_random_N5.yaml",
+        DATA / "ref_swap_N5.yaml",
+        ROOT / "missions" / "demo_3.yaml",
+        ROOT / "missions" / "paper_5.yaml",
+    ],
     ids=lambda p: p.stem,
 )
 def test_default_schedule_is_faster_and_no_worse_than_the_papers(source: Path) -> None:
@@ -228,7 +232,8 @@ def test_solver_tau_is_reduced_only_in_the_adaptive_tail() -> None:
     opts = sc.planner
     lam = np.array([0.2, 0.5])
     assert dca.solver_tau(sc, opts.tau_max, lam) == pytest.approx(
-        max(opts.tau0, dca.TAIL_TAU_FACTOR * 0.5))
+        max(opts.tau0, dca.TAIL_TAU_FACTOR * 0.5)
+    )
     assert dca.solver_tau(sc, opts.tau0, lam) == opts.tau0  # the ramp gets τ itself
     assert dca.solver_tau(sc, opts.tau_max, None) == opts.tau_max
     assert dca.solver_tau(sc, opts.tau_max, np.zeros(0)) == opts.tau_max
@@ -257,5 +262,6 @@ def test_reduced_tail_penalty_gives_the_iterates_of_tau_max(
         assert res.status is plain.status is PlanStatus.CONVERGED
         assert res.iterations == plain.iterations
         assert [r.objective for r in res.history] == pytest.approx(
-            [r.objective for r in plain.history], rel=1e-6)
+            [r.objective for r in plain.history], rel=1e-6
+        )
         assert res.min_separation_m >= sc.separation_m - 1e-6

@@ -57,9 +57,10 @@ def _wait(predicate, timeout_s: float, what: str) -> None:
 def _streaming(swarm: SimSwarm, starts_enu: list[list[float]]) -> bool:
     """Every vehicle armed in OFFBOARD and on its way: more than 0.5 m (horizontally) from its
     start, which only the stream phase does (the start phase climbs straight up to it)."""
-    return all(s["armed"] and s["mode"] == "OFFBOARD"
-               and math.dist(s["position_enu"][:2], start[:2]) > 0.5
-               for s, start in zip(swarm.stats(), starts_enu, strict=True))
+    return all(
+        s["armed"] and s["mode"] == "OFFBOARD" and math.dist(s["position_enu"][:2], start[:2]) > 0.5
+        for s, start in zip(swarm.stats(), starts_enu, strict=True)
+    )
 
 
 @pytest.mark.parametrize("how", list(PORTS))
@@ -76,9 +77,20 @@ def test_stop_signal_holds_every_vehicle(demo: Path, tmp_path: Path, how: str) -
     starts = load_scenario(ROOT / "missions" / "demo_3.yaml").starts_m.tolist()
     with SimSwarm(3, base_port=port, **layout.swarm_kwargs()) as swarm:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "dcaswarm", "stream", str(out), *vehicles,
-             "--origins", str(origins)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            [
+                sys.executable,
+                "-m",
+                "dcaswarm",
+                "stream",
+                str(out),
+                *vehicles,
+                "--origins",
+                str(origins),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         try:
             _wait(lambda: _streaming(swarm, starts), 60.0, "every vehicle streaming")
             if how == "double SIGINT":  # back to back: the later ones arrive before the hold

@@ -19,8 +19,18 @@ from sim.report import subsample, write_figures, write_report
 from sim.validate import monte_carlo, validate
 
 
-def make_plan(forces, starts, dt=1.0, disc="zoh", m=1.0, fmax=2.0, vmax=4.0, d=1.0,
-              v0=None, bounds=((-50, -50, 0), (50, 50, 30))) -> PlanResult:
+def make_plan(
+    forces,
+    starts,
+    dt=1.0,
+    disc="zoh",
+    m=1.0,
+    fmax=2.0,
+    vmax=4.0,
+    d=1.0,
+    v0=None,
+    bounds=((-50, -50, 0), (50, 50, 30)),
+) -> PlanResult:
     """A hand-made plan: roll the chosen (N, K, 3) forces out with the plan's own model."""
     forces = np.asarray(forces, dtype=float)
     n, k, _ = forces.shape
@@ -41,15 +51,25 @@ def make_plan(forces, starts, dt=1.0, disc="zoh", m=1.0, fmax=2.0, vmax=4.0, d=1
         "bounds_m": {"min": list(bounds[0]), "max": list(bounds[1])},
         "vehicle_defaults": {"mass_kg": m, "max_speed_m_s": vmax, "max_force_n": fmax},
         "vehicles": [
-            {"id": f"u{i}", "start_m": p[i, 0].tolist(), "goal_m": p[i, -1].tolist(),
-             "start_velocity_m_s": v[i, 0].tolist(), "goal_velocity_m_s": v[i, -1].tolist()}
+            {
+                "id": f"u{i}",
+                "start_m": p[i, 0].tolist(),
+                "goal_m": p[i, -1].tolist(),
+                "start_velocity_m_s": v[i, 0].tolist(),
+                "goal_velocity_m_s": v[i, -1].tolist(),
+            }
             for i in range(n)
         ],
     }
     trajectories = tuple(VehicleTrajectory(f"u{i}", p[i], v[i], forces[i]) for i in range(n))
-    return PlanResult(scenario=scenario_from_dict(doc), method=Method.DCA,
-                      status=PlanStatus.CONVERGED, trajectories=trajectories, iterations=1,
-                      wall_time_s=0.0)
+    return PlanResult(
+        scenario=scenario_from_dict(doc),
+        method=Method.DCA,
+        status=PlanStatus.CONVERGED,
+        trajectories=trajectories,
+        iterations=1,
+        wall_time_s=0.0,
+    )
 
 
 def bang_bang(k=11, steps=2, f=1.5, dirs=((1.0, 0.0, 0.0), (0.6, 0.8, 0.0))) -> np.ndarray:
@@ -57,7 +77,7 @@ def bang_bang(k=11, steps=2, f=1.5, dirs=((1.0, 0.0, 0.0), (0.6, 0.8, 0.0))) -> 
     out = np.zeros((len(dirs), k, 3))
     for i, u in enumerate(dirs):
         out[i, :steps] = f * np.asarray(u)
-        out[i, steps:2 * steps] = -f * np.asarray(u)
+        out[i, steps : 2 * steps] = -f * np.asarray(u)
     return out
 
 
@@ -92,8 +112,10 @@ def test_forces_replay_of_euler_plan_shows_model_drift():
     report = validate(euler, streams_of(euler), mode="forces")
     assert report.max_model_drift_m > 0.1
     # Physics under the held forces is the zoh motion, whatever the plan's model said.
-    assert np.abs(report.run.positions_m[:, report.run.plan_point_steps]
-                  - zoh.positions_m).max() < 1e-6
+    assert (
+        np.abs(report.run.positions_m[:, report.run.plan_point_steps] - zoh.positions_m).max()
+        < 1e-6
+    )
     assert check(report, "tracking_error")["informational"] is True
     assert check(report, "tracking_error")["passed"] is True
 
@@ -102,8 +124,13 @@ def test_forces_replay_of_euler_plan_shows_model_drift():
 def test_conflict_between_plan_points_fails_separation(mode):
     # Two vehicles cross the origin at t = 0.5 s; at the plan points they are 2.83 m > d apart.
     d = 2.0
-    plan = make_plan(np.zeros((2, 2, 3)), [[-2.0, 0.0, 10.0], [0.0, -2.0, 10.0]],
-                     v0=[[4.0, 0.0, 0.0], [0.0, 4.0, 0.0]], vmax=5.0, d=d)
+    plan = make_plan(
+        np.zeros((2, 2, 3)),
+        [[-2.0, 0.0, 10.0], [0.0, -2.0, 10.0]],
+        v0=[[4.0, 0.0, 0.0], [0.0, 4.0, 0.0]],
+        vmax=5.0,
+        d=d,
+    )
     assert plan.feasible  # the plan points alone look fine
     report = validate(plan, streams_of(plan), mode=mode)
     sep = check(report, "separation")
@@ -165,8 +192,9 @@ def test_track_mode_passes_feasible_plan(rate):
 def test_monte_carlo_is_reproducible():
     plan = make_plan(bang_bang(), STARTS)
     streams = streams_of(plan)
-    dist = Disturbances(wind_n=(0.1, -0.05, 0.0), force_noise_std_n=0.2, latency_s=0.05,
-                        drop_probability=0.2)
+    dist = Disturbances(
+        wind_n=(0.1, -0.05, 0.0), force_noise_std_n=0.2, latency_s=0.05, drop_probability=0.2
+    )
     a = monte_carlo(plan, streams, runs=3, seed=7, disturbances=dist).to_dict()
     b = monte_carlo(plan, streams, runs=3, seed=7, disturbances=dist).to_dict()
     c = monte_carlo(plan, streams, runs=3, seed=8, disturbances=dist).to_dict()
@@ -190,14 +218,33 @@ def test_report_document_and_stream_hash(tmp_path):
     report = validate(plan, streams)
     doc = report.to_dict()
     assert doc["stream_sha256"] == stream_sha256(streams)
-    for key in ("format", "passed", "mode", "rate_hz", "physics_hz", "min_separation_m",
-                "required_separation_m", "worst_pair", "max_force_ratio", "max_speed_ratio",
-                "geofence_violations", "max_tracking_error_m", "checks", "stream_sha256"):
+    for key in (
+        "format",
+        "passed",
+        "mode",
+        "rate_hz",
+        "physics_hz",
+        "min_separation_m",
+        "required_separation_m",
+        "worst_pair",
+        "max_force_ratio",
+        "max_speed_ratio",
+        "geofence_violations",
+        "max_tracking_error_m",
+        "checks",
+        "stream_sha256",
+    ):
         assert key in doc
     assert doc["format"] == "dcaswarm-validation/1" and doc["mode"] == "track"
     assert {c["name"] for c in doc["checks"]} >= {
-        "separation", "max_force", "max_speed", "geofence", "goal_error", "tracking_error",
-        "pybullet_crosscheck"}
+        "separation",
+        "max_force",
+        "max_speed",
+        "geofence",
+        "goal_error",
+        "tracking_error",
+        "pybullet_crosscheck",
+    }
     for c in doc["checks"]:
         assert {"name", "passed", "value", "limit", "margin"} <= set(c)
     assert doc["passed"] == all(c["passed"] for c in doc["checks"])
@@ -209,8 +256,9 @@ def test_report_document_and_stream_hash(tmp_path):
     assert series["positions_m"].shape == (2, s, 3)
     assert series["speed_ratio"].shape == series["force_ratio"].shape == (2, s)
     files = write_figures(report, tmp_path)
-    assert len(files) == 5 and all(f.parent == tmp_path / "figures" and f.stat().st_size
-                                   for f in files)
+    assert len(files) == 5 and all(
+        f.parent == tmp_path / "figures" and f.stat().st_size for f in files
+    )
 
 
 def test_gravity_needs_hover_thrust_from_the_same_limit():

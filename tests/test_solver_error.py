@@ -37,8 +37,9 @@ def _demo(backend: Backend = Backend.CLARABEL) -> Scenario:
     return sc.model_copy(update={"planner": sc.planner.model_copy(update={"backend": backend})})
 
 
-def _fail_on_call(monkeypatch: pytest.MonkeyPatch, cls: type, error: BaseException,
-                  call: int = 1) -> None:
+def _fail_on_call(
+    monkeypatch: pytest.MonkeyPatch, cls: type, error: BaseException, call: int = 1
+) -> None:
     """Make ``cls.solve`` raise ``error`` on its ``call``-th call (1-based)."""
     real = cls.solve
     calls = {"n": 0}
@@ -68,15 +69,18 @@ def _assert_solver_error(result: PlanResult, solver: str, *needles: str) -> None
 @pytest.mark.parametrize(
     ("error", "needles"),
     [
-        (SolverError("CLARABEL", "injected failure"), ("CLARABEL returned injected failure",
-                                                      "in iteration 1")),
+        (
+            SolverError("CLARABEL", "injected failure"),
+            ("CLARABEL returned injected failure", "in iteration 1"),
+        ),
         (PanicException("index out of bounds\nat src/x.rs"), ("PanicException", "index out")),
         (np.linalg.LinAlgError("Singular matrix"), ("LinAlgError: Singular matrix",)),
         (MemoryError("cannot allocate"), ("MemoryError",)),
     ],
 )
-def test_clarabel_failure_through_plan(monkeypatch: pytest.MonkeyPatch, error: BaseException,
-                                       needles: tuple[str, ...]) -> None:
+def test_clarabel_failure_through_plan(
+    monkeypatch: pytest.MonkeyPatch, error: BaseException, needles: tuple[str, ...]
+) -> None:
     _fail_on_call(monkeypatch, LatestClarabelSubproblem, error)
     result = plan(_demo())
     _assert_solver_error(result, "CLARABEL", *needles)
@@ -103,13 +107,15 @@ def test_cvxpy_backend_is_named_as_such(monkeypatch: pytest.MonkeyPatch) -> None
 
 
 @pytest.mark.parametrize("cuts", [CutPolicy.LATEST, CutPolicy.ACCUMULATE])
-def test_too_many_cut_rows_is_a_solver_error(monkeypatch: pytest.MonkeyPatch,
-                                             cuts: CutPolicy) -> None:
+def test_too_many_cut_rows_is_a_solver_error(
+    monkeypatch: pytest.MonkeyPatch, cuts: CutPolicy
+) -> None:
     monkeypatch.setattr(dca, "MAX_CUT_ROWS", 5)
     sc = _demo()
     result = plan(sc.model_copy(update={"planner": sc.planner.model_copy(update={"cuts": cuts})}))
-    _assert_solver_error(result, "CLARABEL", "collision cut rows, above the limit 5",
-                         "planner.limits.MAX_CUT_ROWS")
+    _assert_solver_error(
+        result, "CLARABEL", "collision cut rows, above the limit 5", "planner.limits.MAX_CUT_ROWS"
+    )
     assert result.iterations == 0
 
 

@@ -70,12 +70,21 @@ def _flight(out: Path) -> dict:
     """One 2-vehicle flight: vehicle 2 with an origin offset; MAVSDK- and pymavlink-style URLs."""
     streams = make_streams(2)
     write_validation(out, streams)
-    endpoints = {"uav1": f"udpin://127.0.0.1:{BASE_PORT}@11",
-                 "uav2": f"udpin:127.0.0.1:{BASE_PORT + 1}@12"}
-    with fleet(FakeVehicle(BASE_PORT, 11),
-               FakeVehicle(BASE_PORT + 1, 12, position_ned=below_start(1, ORIGIN2))) as fakes:
-        report = stream_swarm(streams, endpoints, origins={"uav2": ORIGIN2},
-                              options=StreamOptions(separation_m=1.0), out_dir=out)
+    endpoints = {
+        "uav1": f"udpin://127.0.0.1:{BASE_PORT}@11",
+        "uav2": f"udpin:127.0.0.1:{BASE_PORT + 1}@12",
+    }
+    with fleet(
+        FakeVehicle(BASE_PORT, 11),
+        FakeVehicle(BASE_PORT + 1, 12, position_ned=below_start(1, ORIGIN2)),
+    ) as fakes:
+        report = stream_swarm(
+            streams,
+            endpoints,
+            origins={"uav2": ORIGIN2},
+            options=StreamOptions(separation_m=1.0),
+            out_dir=out,
+        )
         time.sleep(0.1)
     doc = json.loads((out / "flight.json").read_text())
     return {"streams": streams, "fakes": fakes, "report": report, "doc": doc}
@@ -84,23 +93,28 @@ def _flight(out: Path) -> dict:
 def _heartbeat_loss(out: Path) -> dict:
     streams = make_streams(2)
     port = BASE_PORT + 10
-    bad = FakeVehicle(port + 1, 2, stop_heartbeat_after_offboard_s=0.3,
-                      position_ned=below_start(1))
+    bad = FakeVehicle(port + 1, 2, stop_heartbeat_after_offboard_s=0.3, position_ned=below_start(1))
     with fleet(FakeVehicle(port, 1), bad) as fakes:
-        report = stream_swarm(streams, two_endpoints(port),
-                              options=StreamOptions(separation_m=1.0))
+        report = stream_swarm(streams, two_endpoints(port), options=StreamOptions(separation_m=1.0))
         write_flight_json(report, out)
         time.sleep(0.1)
-    return {"streams": streams, "fakes": fakes, "bad": bad,
-            "doc": json.loads((out / "flight.json").read_text())}
+    return {
+        "streams": streams,
+        "fakes": fakes,
+        "bad": bad,
+        "doc": json.loads((out / "flight.json").read_text()),
+    }
 
 
 def _tracking_error(out: Path) -> dict:
     port = BASE_PORT + 20
-    with fleet(FakeVehicle(port, 1, offset_after_offboard_s=0.5),
-               FakeVehicle(port + 1, 2, position_ned=below_start(1))) as f:
-        report = stream_swarm(make_streams(2), two_endpoints(port),
-                              options=StreamOptions(separation_m=1.0))
+    with fleet(
+        FakeVehicle(port, 1, offset_after_offboard_s=0.5),
+        FakeVehicle(port + 1, 2, position_ned=below_start(1)),
+    ) as f:
+        report = stream_swarm(
+            make_streams(2), two_endpoints(port), options=StreamOptions(separation_m=1.0)
+        )
         time.sleep(0.1)
     return {"report": report, "fakes": f}
 
@@ -110,8 +124,11 @@ def _missing_vehicle(out: Path) -> dict:
     with fleet(FakeVehicle(BASE_PORT + 30, 1)) as (only,):
         t = time.monotonic()
         try:
-            stream_swarm(make_streams(2), endpoints,
-                         options=StreamOptions(separation_m=1.0, discovery_timeout_s=1.0))
+            stream_swarm(
+                make_streams(2),
+                endpoints,
+                options=StreamOptions(separation_m=1.0, discovery_timeout_s=1.0),
+            )
             err = None
         except VehicleNotFoundError as exc:
             err = exc
@@ -123,8 +140,11 @@ def _denied_arm(out: Path) -> dict:
     port = BASE_PORT + 40
     with fleet(FakeVehicle(port, 7, deny_arm=True)):
         try:
-            stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}@7"},
-                         options=StreamOptions(separation_m=1.0, start_stream_s=1.1))
+            stream_swarm(
+                make_streams(1),
+                {"uav1": f"udpin://127.0.0.1:{port}@7"},
+                options=StreamOptions(separation_m=1.0, start_stream_s=1.1),
+            )
             err = None
         except CommandFailedError as exc:
             err = exc
@@ -135,8 +155,11 @@ def _offboard_retried(out: Path) -> dict:
     """Arming after only 0.5 s of setpoints: OFFBOARD is TEMPORARILY_REJECTED, then retried."""
     port = BASE_PORT + 80
     with fleet(FakeVehicle(port, 1)) as (fake,):
-        report = stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}@1"},
-                              options=StreamOptions(separation_m=1.0, start_stream_s=0.5))
+        report = stream_swarm(
+            make_streams(1),
+            {"uav1": f"udpin://127.0.0.1:{port}@1"},
+            options=StreamOptions(separation_m=1.0, start_stream_s=0.5),
+        )
     return {"report": report, "fake": fake}
 
 
@@ -149,10 +172,15 @@ def _ctrl_c(out: Path) -> dict:
         if snapshot["phase"] == "stream" and snapshot["sample"] > 10:
             raise KeyboardInterrupt
 
-    with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2, position_ned=below_start(1))) \
-            as fakes:
-        report = stream_swarm(make_streams(2), two_endpoints(port),
-                              options=StreamOptions(separation_m=1.0), monitor=monitor)
+    with fleet(
+        FakeVehicle(port, 1), FakeVehicle(port + 1, 2, position_ned=below_start(1))
+    ) as fakes:
+        report = stream_swarm(
+            make_streams(2),
+            two_endpoints(port),
+            options=StreamOptions(separation_m=1.0),
+            monitor=monitor,
+        )
         time.sleep(0.1)
     return {"report": report, "fakes": fakes, "seen": seen}
 
@@ -161,8 +189,9 @@ def _separation(out: Path) -> dict:
     """Vehicles 4 m apart flown with d = 5 m: the telemetry separation aborts the flight."""
     port = BASE_PORT + 100
     with fleet(FakeVehicle(port, 1), FakeVehicle(port + 1, 2, position_ned=below_start(1))):
-        report = stream_swarm(make_streams(2), two_endpoints(port),
-                              options=StreamOptions(separation_m=5.0))
+        report = stream_swarm(
+            make_streams(2), two_endpoints(port), options=StreamOptions(separation_m=5.0)
+        )
     return {"report": report}
 
 
@@ -170,8 +199,12 @@ def _signing(out: Path) -> dict:
     key = bytes(range(32))
     port = BASE_PORT + 60
     with fleet(FakeVehicle(port, 1, signing_key=key)) as (fake,):
-        report = stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{port}@1"},
-                              signing_key=key, options=StreamOptions(separation_m=1.0))
+        report = stream_swarm(
+            make_streams(1),
+            {"uav1": f"udpin://127.0.0.1:{port}@1"},
+            signing_key=key,
+            options=StreamOptions(separation_m=1.0),
+        )
     return {"report": report, "fake": fake}
 
 
@@ -179,18 +212,32 @@ def _ardupilot(out: Path) -> dict:
     """ArduPilot: GUIDED (custom mode 4), arm, takeoff, stream, then LOITER (5) to hold."""
     streams = make_streams(2)
     port = BASE_PORT + 110
-    with fleet(FakeVehicle(port, 1, ardupilot=True),
-               FakeVehicle(port + 1, 2, ardupilot=True, position_ned=below_start(1))) as fakes:
-        report = stream_swarm(streams, two_endpoints(port), autopilot=Autopilot.ARDUPILOT,
-                              options=StreamOptions(separation_m=1.0))
+    with fleet(
+        FakeVehicle(port, 1, ardupilot=True),
+        FakeVehicle(port + 1, 2, ardupilot=True, position_ned=below_start(1)),
+    ) as fakes:
+        report = stream_swarm(
+            streams,
+            two_endpoints(port),
+            autopilot=Autopilot.ARDUPILOT,
+            options=StreamOptions(separation_m=1.0),
+        )
         time.sleep(0.1)
     return {"streams": streams, "report": report, "fakes": fakes}
 
 
-FLIGHTS = {"flight": _flight, "heartbeat_loss": _heartbeat_loss, "tracking": _tracking_error,
-           "missing": _missing_vehicle, "denied_arm": _denied_arm,
-           "offboard_retried": _offboard_retried, "ctrl_c": _ctrl_c,
-           "separation": _separation, "signing": _signing, "ardupilot": _ardupilot}
+FLIGHTS = {
+    "flight": _flight,
+    "heartbeat_loss": _heartbeat_loss,
+    "tracking": _tracking_error,
+    "missing": _missing_vehicle,
+    "denied_arm": _denied_arm,
+    "offboard_retried": _offboard_retried,
+    "ctrl_c": _ctrl_c,
+    "separation": _separation,
+    "signing": _signing,
+    "ardupilot": _ardupilot,
+}
 
 
 @pytest.fixture(scope="module")
@@ -239,8 +286,7 @@ def test_wire_format(flight):
         vel = np.array([[m.vx, m.vy, m.vz] for _, m in sp])
         np.testing.assert_allclose(vel, s.velocity_m_s[:, [1, 0, 2]] * [1, 1, -1], atol=1e-5)
         acc = np.array([[m.afx, m.afy, m.afz] for _, m in sp])
-        np.testing.assert_allclose(acc, s.acceleration_m_s2[:, [1, 0, 2]] * [1, 1, -1],
-                                   atol=1e-5)
+        np.testing.assert_allclose(acc, s.acceleration_m_s2[:, [1, 0, 2]] * [1, 1, -1], atol=1e-5)
         # Sent on an absolute RATE_HZ grid (time_boot_ms is the stream clock at the send): the
         # typical lateness stays under a period and does not grow — no drift from first to
         # last quarter. Receive times are not used: other flights share these 2 cores.
@@ -352,7 +398,6 @@ def test_jitter_three_vehicles():
     assert report.send_jitter_ms["p50"] <= report.send_jitter_ms["p99"]
 
 
-
 def test_offboard_retried_until_accepted(flights):
     """Arming after only 0.5 s of setpoints: OFFBOARD is TEMPORARILY_REJECTED, then retried."""
     report, fake = flights["offboard_retried"]["report"], flights["offboard_retried"]["fake"]
@@ -387,20 +432,27 @@ def test_signing(flights):
 
 def test_gate_refuses(tmp_path):
     with pytest.raises(ValidationMissingError):
-        stream_swarm(make_streams(1), {"uav1": f"udpin://127.0.0.1:{BASE_PORT + 70}"},
-                     options=StreamOptions(separation_m=1.0), out_dir=tmp_path)
+        stream_swarm(
+            make_streams(1),
+            {"uav1": f"udpin://127.0.0.1:{BASE_PORT + 70}"},
+            options=StreamOptions(separation_m=1.0),
+            out_dir=tmp_path,
+        )
 
 
-@pytest.mark.parametrize(("given", "want"), [
-    ("udpin://0.0.0.0:14540", "udpin:0.0.0.0:14540"),
-    ("udpin:0.0.0.0:14540", "udpin:0.0.0.0:14540"),
-    ("udpin://:14540", "udpin:0.0.0.0:14540"),
-    ("udp://:14540", "udpin:0.0.0.0:14540"),
-    ("udp://10.0.0.2:14540", "udpout:10.0.0.2:14540"),
-    ("udpout://127.0.0.1:14580", "udpout:127.0.0.1:14580"),
-    ("tcp://127.0.0.1:5760", "tcp:127.0.0.1:5760"),
-    ("tcpout://127.0.0.1:5760", "tcp:127.0.0.1:5760"),
-])
+@pytest.mark.parametrize(
+    ("given", "want"),
+    [
+        ("udpin://0.0.0.0:14540", "udpin:0.0.0.0:14540"),
+        ("udpin:0.0.0.0:14540", "udpin:0.0.0.0:14540"),
+        ("udpin://:14540", "udpin:0.0.0.0:14540"),
+        ("udp://:14540", "udpin:0.0.0.0:14540"),
+        ("udp://10.0.0.2:14540", "udpout:10.0.0.2:14540"),
+        ("udpout://127.0.0.1:14580", "udpout:127.0.0.1:14580"),
+        ("tcp://127.0.0.1:5760", "tcp:127.0.0.1:5760"),
+        ("tcpout://127.0.0.1:5760", "tcp:127.0.0.1:5760"),
+    ],
+)
 def test_endpoint_translation(given, want):
     assert pymavlink_url(given) == want
 
@@ -418,4 +470,5 @@ def test_ardupilot_guided_sequence(flights):
         assert any(c == mavlink.MAV_CMD_NAV_TAKEOFF for c, _ in kinds)
         assert (mavlink.MAV_CMD_DO_SET_MODE, 5) in kinds  # LOITER at the end (hold)
         assert len([1 for _, m in fake.setpoints if m.target_system == fake.sysid]) >= len(
-            streams[0].t_s)
+            streams[0].t_s
+        )

@@ -95,8 +95,9 @@ class AutopilotPeer:
     def last_mission(self, timeout_s: float = 5.0) -> list:
         assert self._got.wait(timeout_s), f"peer {self.system_id}: no incoming mission"
         with self._lock:
-            ok = [items for result, items in self.incoming
-                  if result == MissionRawServerResult.SUCCESS]
+            ok = [
+                items for result, items in self.incoming if result == MissionRawServerResult.SUCCESS
+            ]
         assert ok, f"peer {self.system_id}: incoming results {self.incoming}"
         return ok[-1]
 
@@ -132,7 +133,10 @@ def missions_for(ids: list[str], autopilot: Autopilot) -> dict[str, tuple[Missio
     ends = [EndAction.HOLD, EndAction.LAND]
     return {
         vid: build_mission(
-            stream(vid, 0.7 * i), HOME, autopilot=autopilot, end=ends[i % 2],
+            stream(vid, 0.7 * i),
+            HOME,
+            autopilot=autopilot,
+            end=ends[i % 2],
             max_deviation_m=0.3,
         ).items
         for i, vid in enumerate(ids)
@@ -161,11 +165,14 @@ def test_three_vehicles_concurrently(peers, autopilot):
         assert all(m[0].frame == 0 and m[0].seq == 0 for m in missions.values())  # home item
     ports = free_ports(3)
     endpoints = {vid: f"udpin://127.0.0.1:{p}" for vid, p in zip(ids, ports, strict=True)}
-    srv = {vid: peers(11 + i, f"udpout://127.0.0.1:{p}")
-           for i, (vid, p) in enumerate(zip(ids, ports, strict=True))}
+    srv = {
+        vid: peers(11 + i, f"udpout://127.0.0.1:{p}")
+        for i, (vid, p) in enumerate(zip(ids, ports, strict=True))
+    }
     t0 = time.monotonic()
-    res = upload_missions_sync(missions, endpoints, autopilot, timeout_s=30,
-                               discovery_timeout_s=10, strict_home=True)
+    res = upload_missions_sync(
+        missions, endpoints, autopilot, timeout_s=30, discovery_timeout_s=10, strict_home=True
+    )
     elapsed = time.monotonic() - t0
     assert list(res) == ids
     for i, vid in enumerate(ids):
@@ -184,13 +191,17 @@ def test_lossy_link_20_percent_both_ways(peers):
     ids = ["uav1", "uav2"]
     missions = missions_for(ids, Autopilot.PX4)
     up1, relay_port, up2 = free_ports(3)
-    with UdpRelay(relay_port, ("127.0.0.1", up1), drop_to_server=0.2, drop_to_client=0.2,
-                  seed=1234) as relay:
+    with UdpRelay(
+        relay_port, ("127.0.0.1", up1), drop_to_server=0.2, drop_to_client=0.2, seed=1234
+    ) as relay:
         p1 = peers(21, f"udpout://127.0.0.1:{relay_port}")
         p2 = peers(22, f"udpout://127.0.0.1:{up2}")  # a clean link alongside
         res = upload_missions_sync(
-            missions, {"uav1": f"udpin://127.0.0.1:{up1}", "uav2": f"udpin://127.0.0.1:{up2}"},
-            Autopilot.PX4, timeout_s=45, discovery_timeout_s=15,
+            missions,
+            {"uav1": f"udpin://127.0.0.1:{up1}", "uav2": f"udpin://127.0.0.1:{up2}"},
+            Autopilot.PX4,
+            timeout_s=45,
+            discovery_timeout_s=15,
         )
         stats = relay.stats
     for vid, peer in (("uav1", p1), ("uav2", p2)):
@@ -207,8 +218,9 @@ def test_total_loss_fails_cleanly_and_bounded(peers):
     with UdpRelay(relay_port, ("127.0.0.1", up), drop_to_server=1.0, drop_to_client=1.0):
         peers(31, f"udpout://127.0.0.1:{relay_port}")
         t0 = time.monotonic()
-        res = upload_missions_sync(missions, {"uav7": f"udpin://127.0.0.1:{up}"},
-                                   timeout_s=20, discovery_timeout_s=2)
+        res = upload_missions_sync(
+            missions, {"uav7": f"udpin://127.0.0.1:{up}"}, timeout_s=20, discovery_timeout_s=2
+        )
         elapsed = time.monotonic() - t0
     r = res["uav7"]
     assert not r.ok and r.items_sent == 0 and r.items_verified == 0
@@ -227,8 +239,13 @@ def test_uplink_loss_after_discovery_is_an_upload_timeout(peers):
         peer = peers(32, f"udpout://127.0.0.1:{relay_port}")
         t0 = time.monotonic()
         # MAVSDK gives up on a transfer after ~3 s: one attempt, then the deadline
-        res = upload_missions_sync(missions, {"uav8": f"udpin://127.0.0.1:{up}"},
-                                   timeout_s=5, discovery_timeout_s=3, transfer_timeout_s=3.5)
+        res = upload_missions_sync(
+            missions,
+            {"uav8": f"udpin://127.0.0.1:{up}"},
+            timeout_s=5,
+            discovery_timeout_s=3,
+            transfer_timeout_s=3.5,
+        )
         elapsed = time.monotonic() - t0
     r = res["uav8"]
     assert not r.ok, r
@@ -266,8 +283,9 @@ def test_mavsdk_result_code_is_reported(peers):
     items[1] = dataclasses.replace(items[1], current=1)
     (port,) = free_ports(1)
     peers(51, f"udpout://127.0.0.1:{port}")
-    res = upload_missions_sync({"uav5": items}, {"uav5": f"udpin://127.0.0.1:{port}"},
-                               timeout_s=15, discovery_timeout_s=5)
+    res = upload_missions_sync(
+        {"uav5": items}, {"uav5": f"udpin://127.0.0.1:{port}"}, timeout_s=15, discovery_timeout_s=5
+    )
     r = res["uav5"]
     assert not r.ok and isinstance(r.exception, MissionProtocolError)
     assert r.exception.result == "CURRENT_INVALID" and r.attempts == 1
@@ -279,17 +297,29 @@ def test_bind_error_is_per_vehicle(peers):
     (port,) = free_ports(1)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", port))
-        res = upload_missions_sync(missions, {"uav1": f"udpin://127.0.0.1:{port}"},
-                                   timeout_s=5, discovery_timeout_s=2)
+        res = upload_missions_sync(
+            missions, {"uav1": f"udpin://127.0.0.1:{port}"}, timeout_s=5, discovery_timeout_s=2
+        )
     r = res["uav1"]
     assert not r.ok and isinstance(r.exception, EndpointError) and r.error.startswith("uav1:")
 
 
 # -- comparison ---------------------------------------------------------------------------------
 def _item(seq: int = 0, **kw) -> MissionItem:
-    base = dict(seq=seq, frame=6, command=16, current=int(seq == 0), autocontinue=1,
-                param1=0.0, param2=0.3, param3=0.0, param4=math.nan, x=473977420, y=85455940,
-                z=12.3456789)
+    base = dict(
+        seq=seq,
+        frame=6,
+        command=16,
+        current=int(seq == 0),
+        autocontinue=1,
+        param1=0.0,
+        param2=0.3,
+        param3=0.0,
+        param4=math.nan,
+        x=473977420,
+        y=85455940,
+        z=12.3456789,
+    )
     base.update(kw)
     return MissionItem(**base)
 
@@ -329,8 +359,9 @@ def test_autopilot_mismatch_refused():
         def autopilot_type(self) -> int:
             return self.kind
 
-    v = _Vehicle("uav4", "udpin://127.0.0.1:15999", [], Autopilot.ARDUPILOT, 0.0, 1.0, 1.0,
-                 True, False)
+    v = _Vehicle(
+        "uav4", "udpin://127.0.0.1:15999", [], Autopilot.ARDUPILOT, 0.0, 1.0, 1.0, True, False
+    )
     with pytest.raises(AutopilotMismatchError, match="uav4: mission built for ardupilot"):
         v._check_autopilot(FakeSystem(int(mavsdk.Autopilot.PX4)))
     v._check_autopilot(FakeSystem(int(mavsdk.Autopilot.ARDUPILOT)))
@@ -338,23 +369,28 @@ def test_autopilot_mismatch_refused():
 
 
 # -- endpoints ----------------------------------------------------------------------------------
-@pytest.mark.parametrize(("given", "expected"), [
-    ("udpin://0.0.0.0:14540", "udpin://0.0.0.0:14540"),
-    ("udpin://:14540", "udpin://0.0.0.0:14540"),
-    ("udp://:14540", "udpin://0.0.0.0:14540"),
-    ("udp://0.0.0.0:14541", "udpin://0.0.0.0:14541"),
-    ("udp://192.168.1.12:14550", "udpout://192.168.1.12:14550"),
-    ("udpout://10.0.0.2:14555", "udpout://10.0.0.2:14555"),
-    ("tcp://127.0.0.1:5760", "tcpout://127.0.0.1:5760"),
-    ("tcpin://0.0.0.0:5760", "tcpin://0.0.0.0:5760"),
-    ("serial:///dev/ttyACM0:57600", "serial:///dev/ttyACM0:57600"),
-])
+@pytest.mark.parametrize(
+    ("given", "expected"),
+    [
+        ("udpin://0.0.0.0:14540", "udpin://0.0.0.0:14540"),
+        ("udpin://:14540", "udpin://0.0.0.0:14540"),
+        ("udp://:14540", "udpin://0.0.0.0:14540"),
+        ("udp://0.0.0.0:14541", "udpin://0.0.0.0:14541"),
+        ("udp://192.168.1.12:14550", "udpout://192.168.1.12:14550"),
+        ("udpout://10.0.0.2:14555", "udpout://10.0.0.2:14555"),
+        ("tcp://127.0.0.1:5760", "tcpout://127.0.0.1:5760"),
+        ("tcpin://0.0.0.0:5760", "tcpin://0.0.0.0:5760"),
+        ("serial:///dev/ttyACM0:57600", "serial:///dev/ttyACM0:57600"),
+    ],
+)
 def test_normalize_connection_url(given, expected):
     assert normalize_connection_url(given) == expected
 
 
-@pytest.mark.parametrize("bad", ["14540", "udpin://0.0.0.0", "udpout://0.0.0.0:14540",
-                                 "udpin://0.0.0.0:70000", "http://x:1"])
+@pytest.mark.parametrize(
+    "bad",
+    ["14540", "udpin://0.0.0.0", "udpout://0.0.0.0:14540", "udpin://0.0.0.0:70000", "http://x:1"],
+)
 def test_bad_urls_raise(bad):
     with pytest.raises(EndpointError, match="uav9"):
         normalize_connection_url(bad, "uav9")
@@ -375,8 +411,9 @@ def test_missing_or_duplicate_endpoint_raises_before_anything():
     with pytest.raises(EndpointError, match="b: .*no endpoint"):
         upload_missions_sync(items, {"a": "udpin://127.0.0.1:15999"})
     with pytest.raises(EndpointError, match="already used by a"):
-        upload_missions_sync(items, {"a": "udpin://127.0.0.1:15999",
-                                     "b": "udpin://127.0.0.1:15999"})
+        upload_missions_sync(
+            items, {"a": "udpin://127.0.0.1:15999", "b": "udpin://127.0.0.1:15999"}
+        )
 
 
 # -- the relay ----------------------------------------------------------------------------------
@@ -402,8 +439,14 @@ def _through_relay(seed: int, n: int = 400, drop: float = 0.2, **kw) -> tuple[li
     server.bind(("127.0.0.1", server_port))
     got: list[int] = []
     try:
-        with UdpRelay(relay_port, ("127.0.0.1", server_port), drop_to_server=drop,
-                      drop_to_client=drop, seed=seed, **kw) as relay:
+        with UdpRelay(
+            relay_port,
+            ("127.0.0.1", server_port),
+            drop_to_server=drop,
+            drop_to_client=drop,
+            seed=seed,
+            **kw,
+        ) as relay:
             deadline = time.monotonic() + 10.0
             for start in range(0, n, 50):  # in batches: socket buffers hold ~250 datagrams
                 for i in range(start, min(n, start + 50)):

@@ -55,8 +55,10 @@ def test_wrong_key_fails_cleanly_naming_the_vehicle():
         t0 = time.monotonic()
         res = upload_missions_signed(
             {"uav1": three_items(473977418, 85455939)},
-            {"uav1": f"udpin://127.0.0.1:{BASE + 4}"}, bytes(32),
-            timeout_s=10, discovery_timeout_s=2,
+            {"uav1": f"udpin://127.0.0.1:{BASE + 4}"},
+            bytes(32),
+            timeout_s=10,
+            discovery_timeout_s=2,
         )
         took = time.monotonic() - t0
     r = res["uav1"]
@@ -72,8 +74,9 @@ def test_vehicle_ignores_an_unsigned_mission_upload():
     from pymavlink.dialects.v20 import common as mavlink
 
     with SimSwarm(1, base_port=BASE + 8, signing_key=KEY) as swarm:
-        conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{BASE + 8}", source_system=255,
-                                          dialect="common")
+        conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{BASE + 8}", source_system=255, dialect="common"
+        )
         conn.mav = mavlink.MAVLink(conn, srcSystem=255, srcComponent=190)
         try:
             assert conn.wait_heartbeat(timeout=5) is not None
@@ -81,8 +84,9 @@ def test_vehicle_ignores_an_unsigned_mission_upload():
             replies = []
             while time.monotonic() < deadline:
                 conn.mav.mission_count_send(1, 1, 3)
-                msg = conn.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST"],
-                                      blocking=True, timeout=0.5)
+                msg = conn.recv_match(
+                    type=["MISSION_REQUEST_INT", "MISSION_REQUEST"], blocking=True, timeout=0.5
+                )
                 if msg is not None:
                     replies.append(msg)
         finally:
@@ -117,10 +121,20 @@ def test_cli_upload_with_signing_key_file(tmp_path, monkeypatch):
     key_file = tmp_path / "key.hex"
     key_file.write_text(KEY.hex())
     with SimSwarm(1, base_port=BASE + 8, signing_key=KEY):
-        result = CliRunner().invoke(app, [
-            "upload", str(tmp_path), f"--vehicle=uav1=udpin://127.0.0.1:{BASE + 8}",
-            "--autopilot", "px4", "--timeout", "20", "--signing-key-file", str(key_file),
-        ])
+        result = CliRunner().invoke(
+            app,
+            [
+                "upload",
+                str(tmp_path),
+                f"--vehicle=uav1=udpin://127.0.0.1:{BASE + 8}",
+                "--autopilot",
+                "px4",
+                "--timeout",
+                "20",
+                "--signing-key-file",
+                str(key_file),
+            ],
+        )
     assert result.exit_code == 0, result.output
     doc = json.loads((tmp_path / "upload.json").read_text())
     assert doc["vehicles"]["uav1"]["ok"] is True

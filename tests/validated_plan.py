@@ -47,13 +47,17 @@ def lane_plan(n: int, home: dict[str, float] | None = HOME) -> PlanResult:
         "discretization": "zoh",
         "bounds_m": {"min": [-50.0, -50.0, 0.0], "max": [50.0, 50.0, 50.0]},
         "vehicle_defaults": {"mass_kg": 1.0, "max_speed_m_s": 5.0, "max_force_n": 5.0},
-        "vehicles": [{"id": f"uav{i + 1}", "start_m": p[i, 0].tolist(),
-                      "goal_m": p[i, -1].tolist()} for i in range(n)],
+        "vehicles": [
+            {"id": f"uav{i + 1}", "start_m": p[i, 0].tolist(), "goal_m": p[i, -1].tolist()}
+            for i in range(n)
+        ],
     }
     if home is not None:
         doc["home"] = home
-    trajs = tuple(VehicleTrajectory(id=f"uav{i + 1}", position_m=p[i], velocity_m_s=v[i],
-                                    force_n=f[i]) for i in range(n))
+    trajs = tuple(
+        VehicleTrajectory(id=f"uav{i + 1}", position_m=p[i], velocity_m_s=v[i], force_n=f[i])
+        for i in range(n)
+    )
     return PlanResult(scenario_from_dict(doc), Method.DCA, PlanStatus.CONVERGED, trajs, 1, 0.0)
 
 
