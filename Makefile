@@ -17,11 +17,14 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check planner sim mavlink_bridge dcaswarm tests benchmarks
+	$(BIN)/ruff format --check planner sim mavlink_bridge dcaswarm tests benchmarks
 	$(BIN)/mypy
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check planner sim mavlink_bridge dcaswarm tests benchmarks
+	$(BIN)/ruff format --check planner sim mavlink_bridge dcaswarm tests benchmarks
+	$(BIN)/mypy
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
