@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Mapping
+from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -147,19 +148,8 @@ def fly_plan(
         )
         swarm.start()
     try:
-        if monitor_factory is None:
-            return stream_swarm(
-                streams,
-                endpoints,
-                autopilot,
-                rate_hz=rate_hz,
-                origins=vorigins,
-                options=opts,
-                signing_key=signing_key,
-                out_dir=out_dir,
-                home=home,
-            )
-        with monitor_factory(sc.separation_m) as monitor:
+        display = nullcontext() if monitor_factory is None else monitor_factory(sc.separation_m)
+        with display as monitor:
             return stream_swarm(
                 streams,
                 endpoints,
