@@ -13,11 +13,12 @@ from dcaswarm.inputs import check_number, check_out_dir
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.export import ExportFormat, ExportResult
 from mavlink_bridge.missions import Autopilot, EndAction
+from mavlink_bridge.records import MANIFEST_FILE, MISSION_VALIDATION_FILE
 from mavlink_bridge.signing import load_signing_key_file
 from sim.validate import ValidationReport
 
 #: What ``export`` writes in OUT (a folder in a file's place is refused before the gate).
-EXPORT_OUTPUTS = ("mission_validation.json", "manifest.json", "missions/", "setpoints/")
+EXPORT_OUTPUTS = (MISSION_VALIDATION_FILE, MANIFEST_FILE, "missions/", "setpoints/")
 UPLOAD_FILE = "upload.json"
 #: Longest per-vehicle ``--timeout`` of ``upload`` [s].
 MAX_UPLOAD_TIMEOUT_S = 3600.0

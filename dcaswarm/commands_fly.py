@@ -29,12 +29,11 @@ from dcaswarm.pipeline import ValidateOptions, check_validation_work, run_pipeli
 from dcaswarm.progress import IterationPrinter
 from mavlink_bridge.endpoints import VehicleEndpoint
 from mavlink_bridge.export import ExportFormat
-from mavlink_bridge.flight_log import FlightReport
+from mavlink_bridge.flight_log import FLIGHT_FILE, FlightReport
 from mavlink_bridge.missions import Autopilot, EndAction
 from planner import PlanResult, load_scenario
 from planner.trajectory import SetpointStream
 
-FLIGHT_FILE = "flight.json"
 #: Largest ``--identity-tolerance`` [m]; the match stays unambiguous only below d/2 anyway.
 MAX_IDENTITY_TOLERANCE_M = 100.0
 #: Highest ``--rate`` of ``stream`` [Hz] (the validated rate must equal it anyway).

@@ -9,8 +9,8 @@ import typer
 from rich.table import Table
 
 from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
-from dcaswarm.commands_deliver import print_export, print_export_failure
-from dcaswarm.commands_plan import print_plan_summary
+from dcaswarm.commands_deliver import EXPORT_OUTPUTS, print_export, print_export_failure
+from dcaswarm.commands_plan import PLAN_FILE, print_plan_summary
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
 from dcaswarm.errors import InputError
 from dcaswarm.inputs import check_number, check_out_dir
@@ -42,12 +42,9 @@ MAX_LATENCY_S = 10.0
 VALIDATE_OUTPUTS = (VALIDATION_FILE, "figures/")
 #: Files ``run`` writes in OUT.
 RUN_OUTPUTS = (
-    "plan.json",
+    PLAN_FILE,
     *VALIDATE_OUTPUTS,
-    "mission_validation.json",
-    "manifest.json",
-    "missions/",
-    "setpoints/",
+    *EXPORT_OUTPUTS,
 )
 
 ModeOpt = Annotated[ReplayMode, typer.Option("--mode", help="Replay mode.")]
