@@ -8,7 +8,12 @@ cap, 8 GiB address-space limit, one BLAS thread):
 * ``dcaswarm_cvxpy``  — ``backend: cvxpy, pairs: all``, paper model (N ≤ 15);
 * ``naive``           — :mod:`naive_dca` (cvxpy problem rebuilt every iteration, all pairs);
 * ``dccp``            — cvxgrp's ``dccp`` on ``‖p_i − p_j‖ ≥ d`` for all pairs and steps;
-* ``dcaswarm_safe``   — dcaswarm's defaults (zoh, intersample on): continuous-time safe.
+* ``dcaswarm_safe``   — dcaswarm's default model (zoh, intersample on: continuous-time safe)
+  with ``coupling: joint`` (one SOCP over the swarm, the paper's subproblem);
+* ``dcaswarm_split``  — the same model with ``coupling: split`` (group SOCPs joined by
+  separating planes, two worker processes), also on the harder families
+  (:data:`scenarios.HARD_FAMILIES`) and at 64 and 200 UAVs; each plan is then replayed in
+  pybullet (``validate``, track mode) and the verdict recorded.
 
 "Paper model" = forward Euler, separation at plan points only, no margin (comparable across
 the first four methods). Naive and dccp run only up to 25 UAVs. Results go to
@@ -46,34 +51,49 @@ for _p in (str(REPO), str(HERE)):
         sys.path.insert(0, _p)
 
 import scenarios  # noqa: E402
+from split_report import split_section  # noqa: E402
 
 from planner.scenario import PlannerOptions  # noqa: E402
 
 log = logging.getLogger("scaling")
 
 DEFAULT_OUT = HERE / "results"
-ALL_SIZES = (5, 10, 15, 25, 50, 100)
-METHODS = ("dcaswarm", "dcaswarm_cvxpy", "naive", "dccp", "dcaswarm_safe")
+ALL_SIZES = (5, 10, 15, 25, 50, 64, 100, 200)
+METHODS = ("dcaswarm", "dcaswarm_cvxpy", "naive", "dccp", "dcaswarm_safe", "dcaswarm_split")
+#: Sizes only the split mode runs at (the others' rows stop at 100 and skip 64).
+SPLIT_ONLY_SIZES = (64, 200)
+#: Largest N of the joint mode on the harder families (budget).
+HARD_JOINT_MAX_N = 50
 LABELS = {
     "dcaswarm": "dcaswarm (Clarabel, lazy pairs), paper model",
     "dcaswarm_cvxpy": "dcaswarm cvxpy backend, all pairs, paper model",
     "naive": "naive DCA (cvxpy rebuilt every iteration)",
     "dccp": "dccp (cvxgrp)",
-    "dcaswarm_safe": "dcaswarm default (continuous-safe)",
+    "dcaswarm_safe": "dcaswarm joint (continuous-safe)",
+    "dcaswarm_split": "dcaswarm split (continuous-safe)",
 }
 SHORT = {
     "dcaswarm": "dcaswarm",
     "dcaswarm_cvxpy": "dcaswarm cvxpy",
     "naive": "naive",
     "dccp": "dccp",
-    "dcaswarm_safe": "dcaswarm default (continuous-safe)",
+    "dcaswarm_safe": "dcaswarm joint (continuous-safe)",
+    "dcaswarm_split": "dcaswarm split (continuous-safe)",
 }
 #: Largest N each method runs at (larger sizes are reported as "not run: budget").
-MAX_N = {"dcaswarm": 10**9, "dcaswarm_safe": 10**9, "dcaswarm_cvxpy": 15, "naive": 25, "dccp": 25}
+MAX_N = {
+    "dcaswarm": 100,
+    "dcaswarm_safe": 100,
+    "dcaswarm_split": 10**9,
+    "dcaswarm_cvxpy": 15,
+    "naive": 25,
+    "dccp": 25,
+}
 #: Wall-time cap per run [s].
 CAP_S = {
     "dcaswarm": 300.0,
     "dcaswarm_safe": 300.0,
+    "dcaswarm_split": 600.0,
     "dcaswarm_cvxpy": 300.0,
     "naive": 300.0,
     "dccp": 300.0,
@@ -86,6 +106,7 @@ EPSILON = PlannerOptions().epsilon
 GRACE_S = 60.0
 SEPARATION_TOL_M = 1e-6
 PAPER_METHODS = ("dcaswarm", "dcaswarm_cvxpy", "naive", "dccp")
+ALL_FAMILIES = scenarios.FAMILIES + scenarios.HARD_FAMILIES
 
 
 # --------------------------------------------------------------------------------------------
@@ -96,20 +117,46 @@ PAPER_METHODS = ("dcaswarm", "dcaswarm_cvxpy", "naive", "dccp")
 def _scenario_for(family: str, n: int, method: str):
     from planner import scenario_from_dict
 
-    model = "default" if method == "dcaswarm_safe" else "paper"
+    model = "default" if method in ("dcaswarm_safe", "dcaswarm_split") else "paper"
     doc = scenarios.make(family, n, model=model)
     if method == "dcaswarm_cvxpy":
         doc["planner"] = {**doc["planner"], "backend": "cvxpy", "pairs": "all"}
+    if method == "dcaswarm_safe":
+        doc["planner"] = {**doc["planner"], "coupling": "joint"}
+    if method == "dcaswarm_split":
+        doc["planner"] = {**doc["planner"], "coupling": "split", "workers": SPLIT_WORKERS}
     return scenario_from_dict(doc)
 
 
-def _run_dcaswarm(sc, cap_s: float) -> dict[str, Any]:
+#: Worker processes of the split rows (the machine's two cores).
+SPLIT_WORKERS = 2
+
+
+def _validate_split(res) -> dict[str, Any]:
+    """Replay a split plan in pybullet (track mode, 20 Hz setpoints) and return the verdict."""
+    from planner.trajectory import SwarmTrajectory
+    from sim.validate import validate
+
+    t0 = time.perf_counter()
+    report = validate(res, SwarmTrajectory.from_plan(res).sample(20.0))
+    return {
+        "validation_passed": report.passed,
+        "validation_failed": list(report.failed_checks),
+        "validation_s": time.perf_counter() - t0,
+    }
+
+
+def _run_dcaswarm(sc, cap_s: float, validate: bool = False) -> dict[str, Any]:
     from planner import plan
 
     res = plan(sc, time_limit_s=cap_s)
     info = res.solver_info
     obj = res.objective
+    extra = _validate_split(res) if validate and res.trajectories else {}
     return {
+        **extra,
+        "coupling": info.get("coupling"),
+        "workers": info.get("workers"),
         "status": res.status.value,
         "iterations": res.iterations,
         "wall_time_s": res.wall_time_s,
@@ -193,8 +240,8 @@ def worker(spec_json: str) -> int:
     result: dict[str, Any]
     try:
         sc = _scenario_for(family, n, method)
-        if method in ("dcaswarm", "dcaswarm_safe", "dcaswarm_cvxpy"):
-            result = _run_dcaswarm(sc, spec["cap_s"])
+        if method in ("dcaswarm", "dcaswarm_safe", "dcaswarm_cvxpy", "dcaswarm_split"):
+            result = _run_dcaswarm(sc, spec["cap_s"], validate=method == "dcaswarm_split")
         elif method == "naive":
             result = _run_naive(sc, spec["cap_s"])
         elif method == "dccp":
@@ -208,6 +255,10 @@ def worker(spec_json: str) -> int:
     for key, val in list(result.items()):
         if isinstance(val, float) and not math.isfinite(val):
             result[key] = None
+    # Worker processes of the split mode are children of this one: their peak adds up.
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    result["peak_mem_total_mib"] = (own + (result.get("workers") or 0) * kids) / 1024.0
     Path(spec["out"]).write_text(json.dumps(result), encoding="utf-8")
     return 0
 
@@ -293,8 +344,19 @@ def run_job(family: str, n: int, method: str) -> dict[str, Any]:
 
 def plan_jobs(families: list[str], sizes: list[int], methods: list[str]) -> list[tuple]:
     """Jobs in run order: cheap ones first, naive/dccp at 25 UAVs last."""
-    jobs = [(f, n, m) for n in sorted(sizes) for f in families for m in methods if n <= MAX_N[m]]
+    jobs = [(f, n, m) for n in sorted(sizes) for f in families for m in methods if _runs(f, n, m)]
     return sorted(jobs, key=lambda j: (j[1] >= 25 and j[2] in ("naive", "dccp"), j[1]))
+
+
+def _runs(family: str, n: int, method: str) -> bool:
+    """Whether ``method`` runs on ``family`` at ``n`` UAVs (the rest: budget or not planned)."""
+    if family in scenarios.HARD_FAMILIES:
+        if method == "dcaswarm_safe":
+            return n <= HARD_JOINT_MAX_N
+        return method == "dcaswarm_split"
+    if n in SPLIT_ONLY_SIZES and method != "dcaswarm_split":
+        return False
+    return n <= MAX_N[method]
 
 
 def skipped_jobs(families: list[str], sizes: list[int], methods: list[str]) -> list[dict]:
@@ -304,7 +366,7 @@ def skipped_jobs(families: list[str], sizes: list[int], methods: list[str]) -> l
         for n in sizes
         for f in families
         for m in methods
-        if n > MAX_N[m]
+        if not _runs(f, n, m) and n > MAX_N[m]
     ]
 
 
@@ -405,7 +467,7 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
     """The human-readable report of ``doc`` (the raw JSON)."""
     runs = doc["runs"]
     idx = _index(runs)
-    families = [f for f in scenarios.FAMILIES if any(r["family"] == f for r in runs)]
+    families = [f for f in ALL_FAMILIES if any(r["family"] == f for r in runs)]
     sizes = sorted({r["n"] for r in runs})
     mach = doc["machine"]
     lines = [
@@ -482,7 +544,7 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
                     f"| {n} | {SHORT[m]} | {_status_cell(r)} | {_time_cell(r)} | "
                     f"{_fmt(r.get('iterations'), 'd')} | {_fmt(r.get('objective'), '.2f')} | "
                     f"{_fmt(gap, '+.3f', '')} | {_fmt(r.get('min_separation_continuous_m'), '.3f')}"
-                    f" | {_fmt(r.get('peak_mem_mib'), '.0f')} | {cuts} |"
+                    f" | {_fmt(_peak(r), '.0f')} | {cuts} |"
                 )
         lines += [
             "",
@@ -503,6 +565,7 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
                 f"{who or '—'} | {_fmt(_gap(idx, fam, n), '+.3f')} |"
             )
         lines.append("")
+    lines += split_section(idx, families, _peak)
     lines += (
         ["## Targets", ""]
         + _targets(idx, families)
@@ -517,6 +580,11 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
     if odd:
         lines += ["## Notes", ""] + [f"- {x}" for x in odd] + [""]
     path.write_text("\n".join(lines), encoding="utf-8")
+
+
+def _peak(r: dict) -> float | None:
+    """Peak memory [MiB]: the process, plus its worker processes where it had any."""
+    return r.get("peak_mem_total_mib") or r.get("peak_mem_mib")
 
 
 def _ratio_cell(idx: dict, fam: str, n: int, method: str, ratio: float | None) -> str:
@@ -626,7 +694,7 @@ def write_plot(doc: dict[str, Any], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     runs = [r for r in doc["runs"] if r.get("status") != "not run: budget"]
-    families = [f for f in scenarios.FAMILIES if any(r["family"] == f for r in runs)]
+    families = [f for f in ALL_FAMILIES if any(r["family"] == f for r in runs)]
     fig, axes = plt.subplots(1, len(families), figsize=(6.0 * len(families), 4.5), squeeze=False)
     for ax, fam in zip(axes[0], families, strict=True):
         for m in METHODS:
@@ -687,7 +755,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--quick", action="store_true", help="sizes 5 and 10, circle_swap only")
     ap.add_argument("--sizes", type=int, nargs="+", help=f"swarm sizes (default {ALL_SIZES})")
-    ap.add_argument("--families", nargs="+", choices=scenarios.FAMILIES)
+    ap.add_argument("--families", nargs="+", choices=ALL_FAMILIES)
     ap.add_argument("--methods", nargs="+", choices=METHODS)
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
     ap.add_argument(

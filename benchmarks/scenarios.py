@@ -1,7 +1,7 @@
 """Seeded generators of congested swarm scenarios for the scaling benchmark.
 
-Both return scenario dicts in dcaswarm's schema (:func:`planner.scenario_from_dict`), with the
-paper's parameters: d = 5 m, K = 30 (K = 40 from 100 UAVs on), m = 1 kg, v_max = 5 m/s,
+All return scenario dicts in dcaswarm's schema (:func:`planner.scenario_from_dict`), with the
+paper's parameters: d = 5 m, K = 30 (K = 40 from 64 UAVs on), m = 1 kg, v_max = 5 m/s,
 F_max = 2 N, ρ^f = 1, a = 0.01. ``model`` picks the planner model:
 
 * ``paper``: forward-Euler dynamics, separation at plan points only, no margin (the paper's
@@ -13,7 +13,11 @@ Families:
 * :func:`circle_swap`: antipodal swap through a shared centre (every straight line meets every
   other at the centre at the same time);
 * :func:`random_box`: random starts and goals in a box, each goal 15–40 m from its start and
-  aimed roughly through the box centre, so many straight lines collide.
+  aimed roughly through the box centre, so many straight lines collide;
+* the harder families (:data:`HARD_FAMILIES`): :func:`sphere_swap` (antipodal swap on a
+  sphere: head-on encounters from every 3-D direction), :func:`formation_shuffle` (a dense
+  grid block whose members swap places at random) and :func:`random_assignment` (random
+  starts and goals paired at random).
 """
 
 from __future__ import annotations
@@ -32,11 +36,14 @@ START_GAP_M = 1.0
 REACH_FACTOR = 1.3
 MODELS = ("paper", "default")
 FAMILIES = ("circle_swap", "random_box")
+#: Harder families (fully 3-D, dense, arbitrary assignments), benchmarked with the default
+#: model and the split and joint couplings.
+HARD_FAMILIES = ("sphere_swap", "formation_shuffle", "random_assignment")
 
 
 def steps_for(n: int) -> int:
-    """K for an ``n``-UAV scenario: 30, or 40 from 100 UAVs on."""
-    return 40 if n >= 100 else 30
+    """K for an ``n``-UAV scenario: 30, or 40 from 64 UAVs on."""
+    return 40 if n >= 64 else 30
 
 
 def _dt_for(distance_m: float, steps: int) -> float:
@@ -178,6 +185,98 @@ def random_box(n: int, seed: int = 0, *, model: str = "paper") -> dict[str, Any]
     return _document(f"random_box_N{n}_s{seed}", st, go, lo, hi, steps, dt, model)
 
 
+def sphere_swap(n: int, *, seed: int = 0, model: str = "paper") -> dict[str, Any]:
+    """``n`` UAVs on a sphere, each flying to its antipode: fully 3-D head-on encounters.
+
+    Starts are a Fibonacci lattice on a sphere (rotated by a random rotation from ``seed``)
+    whose radius keeps every two starts ≥ d + 1 m apart; every straight line passes through
+    the centre at mid-time, from every direction. The box leaves 8 m around the sphere.
+    """
+    if n < 2:
+        raise ValueError("sphere_swap needs at least 2 UAVs")
+    rng = np.random.default_rng(seed)
+    k = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * k / n)
+    azimuth = math.pi * (1.0 + math.sqrt(5.0)) * k
+    unit = np.column_stack(
+        [np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)]
+    )
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    unit = unit @ q.T
+    radius = 10.0
+    while _min_pairwise(radius * unit) < SEPARATION_M + START_GAP_M:
+        radius += 0.5
+    centre = np.array([0.0, 0.0, radius + 8.0])
+    starts = centre + radius * unit
+    goals = centre - radius * unit
+    half = radius + 8.0
+    lo, hi = np.array([-half, -half, 0.0]), np.array([half, half, 2.0 * half])
+    steps = steps_for(n)
+    dt = _dt_for(2.0 * radius, steps)
+    return _document(f"sphere_swap_N{n}", starts, goals, lo, hi, steps, dt, model)
+
+
+def formation_shuffle(n: int, *, seed: int = 0, model: str = "paper") -> dict[str, Any]:
+    """A dense 3-D grid formation (d + 1 m spacing) whose members swap places at random.
+
+    Starts fill a near-cubic grid; each vehicle's goal is another grid point (a random
+    permutation from ``seed``) moved by 2 m sideways, so the whole block crosses itself:
+    every vehicle has neighbours at d + 1 m all the way, in every direction.
+    """
+    if n < 2:
+        raise ValueError("formation_shuffle needs at least 2 UAVs")
+    rng = np.random.default_rng(seed)
+    side = math.ceil(n ** (1.0 / 3.0))
+    spacing = SEPARATION_M + START_GAP_M
+    grid = np.array(
+        [(x, y, z) for z in range(side) for y in range(side) for x in range(side)], float
+    )[:n]
+    centre = np.array([0.0, 0.0, 12.0 + spacing * (side - 1) / 2.0])
+    starts = (grid - grid.mean(axis=0)) * spacing + centre
+    goals = starts[rng.permutation(n)] + np.array([2.0, 0.0, 0.0])
+    half = spacing * side / 2.0 + 15.0
+    lo = np.array([-half, -half, 0.0])
+    hi = np.array([half, half, centre[2] + half])
+    steps = steps_for(n)
+    dt = _dt_for(float(np.linalg.norm(goals - starts, axis=1).max()), steps)
+    return _document(f"formation_shuffle_N{n}_s{seed}", starts, goals, lo, hi, steps, dt, model)
+
+
+def random_assignment(n: int, seed: int = 0, *, model: str = "paper") -> dict[str, Any]:
+    """Random starts and random goals in a 3-D box, paired at random (no aiming).
+
+    Starts and goals are drawn independently (rejection sampling, pairwise ≥ d + 1 m) in a
+    box of side ``max(40, 9·n^(1/3))`` m and height 30 m and assigned by a random permutation:
+    lines of every length and direction, crossing anywhere.
+    """
+    if n < 2:
+        raise ValueError("random_assignment needs at least 2 UAVs")
+    rng = np.random.default_rng(seed)
+    side = max(40.0, 9.0 * n ** (1.0 / 3.0))
+    half = side / 2.0
+    inner_lo, inner_hi = np.array([-half, -half, 5.0]), np.array([half, half, 35.0])
+    need = SEPARATION_M + START_GAP_M
+
+    def draw() -> np.ndarray:
+        pts: list[np.ndarray] = []
+        tries = 0
+        while len(pts) < n:
+            tries += 1
+            if tries > 200_000:
+                raise RuntimeError(f"random_assignment: cannot place {n} UAVs")
+            p = rng.uniform(inner_lo, inner_hi)
+            if not pts or np.min(np.linalg.norm(np.array(pts) - p, axis=1)) >= need:
+                pts.append(p)
+        return np.array(pts)
+
+    starts = draw()
+    goals = draw()[rng.permutation(n)]
+    lo, hi = np.array([-half - 5.0, -half - 5.0, 0.0]), np.array([half + 5.0, half + 5.0, 40.0])
+    steps = steps_for(n)
+    dt = _dt_for(float(np.linalg.norm(goals - starts, axis=1).max()), steps)
+    return _document(f"random_assignment_N{n}_s{seed}", starts, goals, lo, hi, steps, dt, model)
+
+
 def straight_line_conflicts(starts: np.ndarray, goals: np.ndarray, steps: int) -> int:
     """Number of pairs closer than d at some plan point of the straight-line, same-time plan."""
     s = np.linspace(0.0, 1.0, steps)
@@ -194,6 +293,12 @@ def make(family: str, n: int, *, model: str = "paper", seed: int = 0) -> dict[st
         return circle_swap(n, seed=seed, model=model)
     if family == "random_box":
         return random_box(n, seed, model=model)
+    if family == "sphere_swap":
+        return sphere_swap(n, seed=seed, model=model)
+    if family == "formation_shuffle":
+        return formation_shuffle(n, seed=seed, model=model)
+    if family == "random_assignment":
+        return random_assignment(n, seed, model=model)
     raise ValueError(f"unknown family {family!r} (choose {', '.join(FAMILIES)})")
 
 

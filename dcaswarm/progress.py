@@ -14,11 +14,15 @@ from planner import IterationRecord
 def format_record(rec: IterationRecord) -> str:
     """One line describing an iteration."""
     delta = "—" if rec.delta is None else f"{rec.delta:+.3e}"
-    return (
+    cuts = f"cuts {rec.cuts}" if rec.groups is None else f"planes {rec.cuts}"
+    line = (
         f"iter {rec.iteration:4d}  τ {rec.tau:9.3g}  f0 {rec.objective:12.4f}  "
-        f"max slack {rec.max_slack:9.2e}  δ {delta}  cuts {rec.cuts}  "
+        f"max slack {rec.max_slack:9.2e}  δ {delta}  {cuts}  "
         f"solve {rec.solve_time_s:.3f} s"
     )
+    if rec.groups is not None and rec.slowest_group_s is not None:
+        line += f"  groups {rec.groups}  slowest group {rec.slowest_group_s:.3f} s"
+    return line
 
 
 class IterationPrinter:

@@ -63,11 +63,17 @@ class CutSet:
         intersample: cuts between plan points (steps k = 0..K−2, σ = closest approach) or at
             the free plan points only (k = 1..K−2, σ = 0).
         rows: the pair-steps to cut; default every pair on every step (see :meth:`full_rows`).
+        intersample_margin_m: extra separation asked of cuts between plan points [m].
     """
 
     def __init__(
-        self, scenario: Scenario, intersample: bool, rows: PairSteps | None = None
+        self,
+        scenario: Scenario,
+        intersample: bool,
+        rows: PairSteps | None = None,
+        intersample_margin_m: float = INTERSAMPLE_MARGIN_M,
     ) -> None:
+        self.intersample_margin_m = intersample_margin_m
         n, steps = scenario.n_vehicles, scenario.horizon.steps
         self.scenario = scenario
         self.intersample = intersample
@@ -84,7 +90,7 @@ class CutSet:
         self.diff_scaled = sp.csr_matrix(
             (np.concatenate([inv_m[self.i], -inv_m[self.j]]), (idx, cols)), shape=shape
         )
-        self.force_coef = 0.5 if scenario.discretization is Discretization.ZOH else 0.0
+        self.force_coef = force_coefficient(scenario)
 
     @staticmethod
     def full_rows(scenario: Scenario, intersample: bool) -> PairSteps:
@@ -111,15 +117,28 @@ class CutSet:
             return np.zeros(len(self))
         return closest_on_rows(self.trajectory(p, v, f), self.rows)[0]
 
+    def positions(
+        self,
+        p: np.ndarray,
+        v: np.ndarray,
+        f: np.ndarray,
+        vehicle: np.ndarray,
+        sigma: np.ndarray,
+    ) -> np.ndarray:
+        """(M, 3) positions [m] of ``vehicle[r]`` at ``sigma[r]`` into step ``k_r`` (ENU).
+
+        The model of the cut rows: ``q = p_k + σ v_k + c σ² f_k/m`` (see the module docstring).
+        """
+        k = self.k
+        s = sigma[:, None]
+        accel = f[vehicle, k] / self.scenario.mass_kg[vehicle][:, None]
+        return p[vehicle, k] + s * v[vehicle, k] + self.force_coef * s**2 * accel
+
     def separations(
         self, p: np.ndarray, v: np.ndarray, f: np.ndarray, sigma: np.ndarray
     ) -> np.ndarray:
         """(M, 3) ``Δ_r`` of iterate (p, v, f) at the cut times ``sigma`` (M,) [m]."""
-        a = f / self.scenario.mass_kg[:, None, None]
-        i, j, k = self.i, self.j, self.k
-        s = sigma[:, None]
-        delta = (p[i, k] - p[j, k]) + s * (v[i, k] - v[j, k])
-        return delta + self.force_coef * s**2 * (a[i, k] - a[j, k])
+        return self.positions(p, v, f, self.i, sigma) - self.positions(p, v, f, self.j, sigma)
 
     def linearise(
         self, p: np.ndarray, v: np.ndarray, f: np.ndarray, sigma: np.ndarray | None = None
@@ -140,7 +159,7 @@ class CutSet:
         n_hat = delta / norm[:, None]
         s = sigma[:, None]
         d = self.scenario.separation_m + self.scenario.planner.margin_m
-        target = np.where(sigma > 0.0, d + INTERSAMPLE_MARGIN_M, d)
+        target = np.where(sigma > 0.0, d + self.intersample_margin_m, d)
         return Linearisation(
             a_p=n_hat,
             a_v=s * n_hat,
@@ -155,6 +174,36 @@ class CutSet:
         """(M,) left-hand sides ``n̂_r · Δ_r(x)`` of the cuts ``lin`` at a point x = (p, v, f)."""
         delta = self.separations(p, v, f, lin.sigma_s)
         return np.sum(delta * lin.a_p, axis=1)
+
+    def midpoint_offsets(
+        self, lin: Linearisation, p: np.ndarray, v: np.ndarray, f: np.ndarray
+    ) -> np.ndarray:
+        """(M,) offsets ``c_r = n̂_r · (q_i + q_j)/2`` [m] of the planes through the midpoints
+        of each row's two positions at (p, v, f) (the separating planes of the split mode)."""
+        mid = self.positions(p, v, f, self.i, lin.sigma_s) + self.positions(
+            p, v, f, self.j, lin.sigma_s
+        )
+        return 0.5 * np.sum(mid * lin.a_p, axis=1)
+
+    def half_values(
+        self,
+        lin: Linearisation,
+        offsets_m: np.ndarray,
+        p: np.ndarray,
+        v: np.ndarray,
+        f: np.ndarray,
+    ) -> np.ndarray:
+        """(M, 2) how far [m] vehicle i and vehicle j of each row stand on their sides of the
+        plane ``n̂_r · q = c_r``: ``n̂·q_i − c`` and ``c − n̂·q_j``. They sum to the cut value,
+        so both ≥ target/2 implies the cut (see :mod:`planner.split`)."""
+        qi = np.sum(self.positions(p, v, f, self.i, lin.sigma_s) * lin.a_p, axis=1)
+        qj = np.sum(self.positions(p, v, f, self.j, lin.sigma_s) * lin.a_p, axis=1)
+        return np.stack([qi - offsets_m, offsets_m - qj], axis=1)
+
+
+def force_coefficient(scenario: Scenario) -> float:
+    """``c`` of the cut rows' force term ``c σ² f/m``: 1/2 for zoh, 0 for euler."""
+    return 0.5 if scenario.discretization is Discretization.ZOH else 0.0
 
 
 def straight_line_state(positions_m: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:

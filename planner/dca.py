@@ -39,6 +39,7 @@ from planner.lazy import CUT_MARGIN_FRACTION, KEEP_MARGIN_FRACTION, PairScreen, 
 from planner.limits import MAX_CUT_ROWS, Deadline
 from planner.plan import IterationRecord, PlanResult, PlanStatus
 from planner.scenario import (
+    Coupling,
     CutPolicy,
     InitialPoint,
     Intersample,
@@ -46,6 +47,7 @@ from planner.scenario import (
     Scenario,
     Schedule,
 )
+from planner.split import SPLIT_EPSILON_REL, SplitPairs, coupling_of, workers_of
 from planner.subproblem import (
     Subproblem,
     SubproblemSolution,
@@ -329,26 +331,10 @@ def solve_dca(
     """
     t0 = time.perf_counter()
     deadline = Deadline(time_limit_s, t0)
-    opts = scenario.planner
     run = Run()
-    manager: _AllPairs | _ScreenedPairs | None = None
+    manager: _Manager | None = None
     try:
-        intersample = opts.intersample is Intersample.ON
-        lazy = opts.pairs is PairSelection.LAZY and opts.cuts is CutPolicy.LATEST
-        run.info.update(
-            {
-                "cuts_policy": opts.cuts.value,
-                "intersample": opts.intersample.value,
-                "pairs": "lazy" if lazy else "all",
-                "pair_steps": len(CutSet.full_rows(scenario, intersample)),
-                "schedule": opts.schedule.value,
-                "initial": opts.initial.value,
-            }
-        )
-        if opts.cuts is CutPolicy.ACCUMULATE:
-            manager = _AllPairs(scenario, intersample)
-        else:
-            manager = _ScreenedPairs(scenario, intersample, lazy)
+        manager = _manager(scenario, run)
         _iterate(scenario, manager, run, deadline, progress)
     except BaseException as err:  # noqa: BLE001 - solver failures become a status, not a crash
         failure = solver_failure(err)
@@ -359,14 +345,57 @@ def solve_dca(
         run.info["reason"] = failure[1]
         run.info["failed_iteration"] = len(run.history) + 1
         log.warning("DCA stopped by a solver failure: %s", failure[1])
+    finally:
+        if isinstance(manager, SplitPairs):
+            manager.close()
     if time_limit_s is not None:
         run.info["time_limit_s"] = float(time_limit_s)
     return plan_of(scenario, manager, run, time.perf_counter() - t0)
 
 
+_Manager = _AllPairs | _ScreenedPairs | SplitPairs
+
+
+def _manager(scenario: Scenario, run: Run) -> _Manager:
+    """The row manager for ``scenario``'s options; records them in ``run.info``."""
+    opts = scenario.planner
+    intersample = opts.intersample is Intersample.ON
+    lazy = opts.pairs is PairSelection.LAZY and opts.cuts is CutPolicy.LATEST
+    coupling = coupling_of(scenario)
+    run.info.update(
+        {
+            "cuts_policy": opts.cuts.value,
+            "intersample": opts.intersample.value,
+            "pairs": "lazy" if lazy else "all",
+            "pair_steps": len(CutSet.full_rows(scenario, intersample)),
+            "schedule": opts.schedule.value,
+            "initial": opts.initial.value,
+            "coupling": coupling.value,
+            "epsilon_rel": epsilon_rel_of(scenario),
+        }
+    )
+    if opts.cuts is CutPolicy.ACCUMULATE:
+        return _AllPairs(scenario, intersample)
+    if coupling is Coupling.SPLIT:
+        workers = workers_of(scenario)
+        run.info["workers"] = workers
+        return SplitPairs(scenario, intersample, lazy, workers)
+    return _ScreenedPairs(scenario, intersample, lazy)
+
+
+def epsilon_rel_of(scenario: Scenario) -> float:
+    """ε_rel in force: ``planner.epsilon_rel``, else :data:`SPLIT_EPSILON_REL` for ``split``
+    with the adaptive schedule and 0 (the paper's absolute rule only) otherwise."""
+    opts = scenario.planner
+    if opts.epsilon_rel is not None:
+        return opts.epsilon_rel
+    split = coupling_of(scenario) is Coupling.SPLIT
+    return SPLIT_EPSILON_REL if split and opts.schedule is Schedule.ADAPTIVE else 0.0
+
+
 def _iterate(
     scenario: Scenario,
-    manager: _AllPairs | _ScreenedPairs,
+    manager: _Manager,
     run: Run,
     deadline: Deadline,
     progress: Callable[[IterationRecord], None] | None,
@@ -382,6 +411,11 @@ def _iterate(
         timed_out(run, "warm start")
         return
     tau = opts.tau0
+    eps_rel = epsilon_rel_of(scenario)
+    # The split mode's planes sit at the linearisation point's midpoints: an extrapolated point
+    # would put them where the current iterate breaks them (slack at τ_max), so it never
+    # extrapolates.
+    split = isinstance(manager, SplitPairs)
     prev_merit: float | None = None
     adaptive = opts.schedule is Schedule.ADAPTIVE
     prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -418,6 +452,7 @@ def _iterate(
         penalty = tau * float(slack.sum())
         merit = f0 + penalty
         delta = None if prev_merit is None else merit - prev_merit
+        split_stats = manager.last_stats if isinstance(manager, SplitPairs) else None
         record = IterationRecord(
             iteration=m + 1,
             tau=tau,
@@ -427,6 +462,8 @@ def _iterate(
             delta=delta,
             cuts=n_cuts,
             solve_time_s=sol.solve_time_s,
+            groups=split_stats.groups if split_stats else None,
+            slowest_group_s=split_stats.slowest_solve_s if split_stats else None,
         )
         run.history.append(record)
         if progress is not None:
@@ -436,17 +473,20 @@ def _iterate(
         # Adaptive tail: extrapolate while the safe iterates keep improving; restart otherwise.
         extrapolate = (
             adaptive
+            and not split
             and tau >= opts.tau_max
             and max_slack <= SLACK_TOL_M
             and delta is not None
             and delta <= 0.0
         )
-        if tau >= opts.tau_max and delta is not None and abs(delta) <= opts.epsilon:
+        tolerance = max(opts.epsilon, eps_rel * abs(f0))
+        if tau >= opts.tau_max and delta is not None and abs(delta) <= tolerance:
             # With intersample cuts the iterate must also be safe between plan points; the
             # cuts move to the new closest approaches, so keep iterating until it is.
             if not intersample or _continuous_gap(scenario, p, v, f) <= SLACK_TOL_M:
-                run.status = PlanStatus.CONVERGED
-                break
+                if not (isinstance(manager, SplitPairs) and manager.widen()):
+                    run.status = PlanStatus.CONVERGED
+                    break
         if deadline.expired():
             timed_out(run, f"after iteration {m + 1}")
             break
@@ -455,7 +495,7 @@ def _iterate(
 
 def _solve_subproblem(
     scenario: Scenario,
-    manager: _AllPairs | _ScreenedPairs,
+    manager: _Manager,
     run: Run,
     hat: tuple[np.ndarray, np.ndarray, np.ndarray],
     tau: float,

@@ -96,6 +96,10 @@ class PairScreen:
         keep_margin_m: pair-steps of the last held row set (:meth:`hold`) start while below
             ``d + keep_margin_m`` (default ``cut_margin_m``, i.e. no hysteresis; between
             ``cut_margin_m`` and ``margin_m``).
+        split: rows are pairs of half-spaces around the midpoint planes
+            (:mod:`planner.split`): :meth:`violated` checks both halves instead of the cut.
+        intersample_margin_m: the cuts' extra separation between plan points [m] (see
+            :class:`~planner.cuts.CutSet`).
     """
 
     #: Cap on the cut times banked per pair-step.
@@ -109,8 +113,12 @@ class PairScreen:
         all_pairs: bool = False,
         cut_margin_m: float | None = None,
         keep_margin_m: float | None = None,
+        split: bool = False,
+        intersample_margin_m: float = INTERSAMPLE_MARGIN_M,
     ) -> None:
         self.scenario = scenario
+        self.split = split
+        self.intersample_margin_m = intersample_margin_m
         self.intersample = intersample
         self.margin_m = float(margin_m)
         self.cut_margin_m = self.margin_m if cut_margin_m is None else float(cut_margin_m)
@@ -143,6 +151,10 @@ class PairScreen:
             dist = np.linalg.norm(p[rows.i, rows.k] - p[rows.j, rows.k], axis=1)
             return np.zeros(len(rows)), dist
         return closest_on_rows(self._probe.trajectory(p, v, f), rows)
+
+    def keys(self, rows: PairSteps) -> np.ndarray:
+        """(Q,) integer key of each row's pair-step (unique per pair and step)."""
+        return self._key(rows)
 
     def _key(self, rows: PairSteps) -> np.ndarray:
         n, steps = self.scenario.n_vehicles, self.scenario.horizon.steps
@@ -231,13 +243,16 @@ class PairScreen:
             hat: (p, v, f) of the linearisation point x̂, each (N, K, 3).
             new: (p, v, f) of the subproblem's solution x.
         """
-        d = self.scenario.separation_m + self.scenario.planner.margin_m + INTERSAMPLE_MARGIN_M
+        d = self.scenario.separation_m + self.scenario.planner.margin_m + self.intersample_margin_m
         p0, v0, f0 = hat
         p1, v1, f1 = new
         full = self.full
         lb = self._lower_bound(p0, v0, f0)
         disp = self._displacement(hat, new)  # (N, K-1) or (N, K)
-        safe = lb - disp[full.i, full.k] - disp[full.j, full.k] >= d + VIOLATION_TOL_M
+        e_i, e_j = disp[full.i, full.k], disp[full.j, full.k]
+        # A half moves by at most its own vehicle's displacement from ‖Δ(x̂)‖/2 ≥ LB/2.
+        moved = 2.0 * np.maximum(e_i, e_j) if self.split else e_i + e_j
+        safe = lb - moved >= d + VIOLATION_TOL_M
         suspect = ~safe & ~self._membership(active)
         rows = full.subset(suspect)
         if not len(rows):
@@ -249,9 +264,13 @@ class PairScreen:
         expanded, owner = self.bank(rows.subset(in_band), sigma[in_band], record=False)
         owner = np.concatenate([np.flatnonzero(in_band)[owner], np.flatnonzero(~in_band)])
         check = merge(expanded, Screened(rows.subset(~in_band), sigma[~in_band]))
-        cuts = CutSet(self.scenario, self.intersample, check.rows)
+        cuts = CutSet(self.scenario, self.intersample, check.rows, self.intersample_margin_m)
         lin: Linearisation = cuts.linearise(p0, v0, f0, check.sigma_s)
-        failed = cuts.cut_values(lin, p1, v1, f1) < lin.target_m - VIOLATION_TOL_M
+        if self.split:
+            halves = cuts.half_values(lin, cuts.midpoint_offsets(lin, p0, v0, f0), p1, v1, f1)
+            failed = np.any(halves < 0.5 * lin.target_m[:, None] - VIOLATION_TOL_M, axis=1)
+        else:
+            failed = cuts.cut_values(lin, p1, v1, f1) < lin.target_m - VIOLATION_TOL_M
         bad = np.zeros(len(rows), dtype=bool)
         bad[owner[failed]] = True
         return self.bank(rows.subset(bad), sigma[bad])[0]

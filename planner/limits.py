@@ -38,9 +38,12 @@ MAX_STEPS = 1_000
 #: 100 UAVs × K = 200 (20,000): the first subproblem took 10 s, and the second, with the
 #: 192,729 cut rows the lazy check found, 60 s and 3.6 GiB for one interior-point iteration.
 MAX_PLAN_POINTS = 8_000
-#: Most pair-steps N(N−1)/2·K, the rows the collision screen examines every iteration: twice
-#: the largest benchmark (198,000 at 100 UAVs, K = 40).
-MAX_PAIR_STEPS = 400_000
+#: Most pair-steps N(N−1)/2·K, the rows the collision screen examines every iteration: the
+#: largest benchmark (200 UAVs, K = 40: 776,100) with a little room. The screen's arrays are
+#: vectorised over them (tens of MiB at this size).
+MAX_PAIR_STEPS = 800_000
+#: Most worker processes a split-coupling plan may ask for (``planner.workers``).
+MAX_PLANNER_WORKERS = 256
 #: Most collision cut rows in one DCA subproblem (the lazy screen's rows plus those its check
 #: adds); a plan that needs more ends with status ``solver_error``. About 5× the largest
 #: benchmark subproblem (19,000 rows, the 100-UAV continuous-safe swap, ~79 s per iteration).

@@ -87,6 +87,10 @@ class IterationRecord:
     """Linearised collision constraints in the subproblem."""
     solve_time_s: float
     """Solver time for the subproblem [s]."""
+    groups: int | None = None
+    """``coupling: split``: vehicle groups the subproblem was split into; else None."""
+    slowest_group_s: float | None = None
+    """``coupling: split``: longest single group solve [s]; else None."""
 
 
 @dataclass(frozen=True)
@@ -208,19 +212,7 @@ class PlanResult:
                 }
                 for t in self.trajectories
             ],
-            "history": [
-                {
-                    "iteration": h.iteration,
-                    "tau": h.tau,
-                    "objective": h.objective,
-                    "penalty": h.penalty,
-                    "max_slack": h.max_slack,
-                    "delta": h.delta,
-                    "cuts": h.cuts,
-                    "solve_time_s": h.solve_time_s,
-                }
-                for h in self.history
-            ],
+            "history": [_history_doc(h) for h in self.history],
             "solver_info": self.solver_info,
         }
 
@@ -347,3 +339,21 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _history_doc(h: IterationRecord) -> dict[str, Any]:
+    """``history[m]`` of ``plan.json``; the split mode's fields only when set."""
+    doc: dict[str, Any] = {
+        "iteration": h.iteration,
+        "tau": h.tau,
+        "objective": h.objective,
+        "penalty": h.penalty,
+        "max_slack": h.max_slack,
+        "delta": h.delta,
+        "cuts": h.cuts,
+        "solve_time_s": h.solve_time_s,
+    }
+    if h.groups is not None:
+        doc["groups"] = h.groups
+        doc["slowest_group_s"] = h.slowest_group_s
+    return doc

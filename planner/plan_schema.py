@@ -99,6 +99,10 @@ class HistoryDoc(_Record):
     """Cut rows in the subproblem."""
     solve_time_s: NonNegative
     """Solver time [s]."""
+    groups: Count | None = None
+    """Split coupling: vehicle groups of the subproblem."""
+    slowest_group_s: NonNegative | None = None
+    """Split coupling: longest single group solve [s]."""
 
 
 class PlanDoc(BaseModel):

@@ -78,6 +78,8 @@ HomeAltitude = Annotated[
 ]
 Growth = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1.0, le=limits.MAX_MU)]
 Tolerance = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_EPSILON)]
+RelativeTolerance = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=1.0)]
+Workers = Annotated[int, Field(strict=True, ge=1, le=limits.MAX_PLANNER_WORKERS)]
 Clearance = Annotated[
     float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=limits.MAX_SEPARATION_M)
 ]
@@ -150,6 +152,19 @@ class Schedule(str, Enum):
     #: The paper's ramp until an iterate has zero slack, then τ = τ_max at once (default): a
     #: zero-slack iterate's subproblem has the same solution for every larger τ.
     ADAPTIVE = "adaptive"
+
+
+class Coupling(str, Enum):
+    """How a DCA subproblem holds the collision cuts, each of which ties two vehicles."""
+
+    #: One SOCP over the whole swarm, every cut coupling its two vehicles (the paper's).
+    JOINT = "joint"
+    #: One small SOCP per vehicle, solved in parallel: each cut becomes two half-spaces around
+    #: the plane through the pair's midpoint (:mod:`planner.split`); for large swarms.
+    SPLIT = "split"
+    #: ``joint`` below :data:`planner.split.SPLIT_FROM_VEHICLES` vehicles, ``split`` from
+    #: there on (the default; chosen by measurement, see the README's Performance section).
+    AUTO = "auto"
 
 
 class InitialPoint(str, Enum):
@@ -271,6 +286,16 @@ class PlannerOptions(_Model):
     """τ schedule: ``adaptive`` (jump to τ_max once the slack is zero) or ``paper``."""
     initial: InitialPoint = InitialPoint.REPULSION
     """Initial point: ``repulsion`` warm start or ``straight`` lines (the paper's)."""
+    coupling: Coupling = Coupling.AUTO
+    """Subproblem form: ``joint`` (one SOCP, the paper's), ``split`` (one SOCP per vehicle
+    around separating planes, parallel) or ``auto`` (by swarm size)."""
+    epsilon_rel: RelativeTolerance | None = None
+    """Relative stopping tolerance: also stop when τ = τ̄ and |δ_m| ≤ ε_rel·|f0|. None: the
+    mode's default (:data:`planner.split.SPLIT_EPSILON_REL` for ``split`` with the adaptive
+    schedule, else 0, i.e. only the paper's absolute ε)."""
+    workers: Workers | None = None
+    """Processes solving the vehicle subproblems of ``split`` (None: the CPUs available;
+    the plan does not depend on it)."""
 
 
 class Scenario(_Model):
@@ -470,6 +495,10 @@ def _check_physics_unguarded(sc: Scenario) -> None:
     opts = sc.planner
     if opts.tau_max < opts.tau0:
         raise ScenarioError("planner.tau_max", "must be at least planner.tau0")
+    if opts.coupling is Coupling.SPLIT and opts.cuts is CutPolicy.ACCUMULATE:
+        raise ScenarioError("planner.coupling", "split needs planner.cuts: latest")
+    if opts.coupling is Coupling.SPLIT and opts.backend is Backend.CVXPY:
+        raise ScenarioError("planner.coupling", "split needs planner.backend: clarabel")
 
 
 def scenario_from_dict(doc: Any) -> Scenario:

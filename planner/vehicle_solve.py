@@ -1,0 +1,215 @@
+"""The small SOCPs of the split mode, and the worker processes that solve them.
+
+With the separating planes fixed (:mod:`planner.split`) the subproblem of the whole swarm
+falls apart into one small SOCP per *group* of vehicles: the group's dynamics, limits,
+geofence and objective terms, the joint cuts between two members
+(``n̂·(q_a − q_b) ≥ D − s``, as in :mod:`planner.cuts`) and one half-space row
+``u·q_a ≥ t − s`` per plane towards a vehicle of another group, where ``q`` is a vehicle's
+position at the row's cut time (``p_k + σ v_k + c σ² f_k/m``). Each is built with the same
+conic layout as the joint subproblem (:class:`planner.backend_clarabel.ConicLayout`, on a
+scenario holding the group's vehicles only) and solved by Clarabel.
+
+:class:`GroupPool` solves a batch of them in this process (``workers = 1``) or in worker
+processes. A solve depends only on its task, so the plan is the same whatever the number of
+workers or the order in which they finish.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from planner.backend_clarabel import LatestClarabelSubproblem
+from planner.cuts import CutSet, Linearisation, force_coefficient
+from planner.scenario import Scenario
+from planner.subproblem import SubproblemStatus, solver_failure
+from planner.trajectory import PairSteps
+
+
+@dataclass(frozen=True)
+class GroupTask:
+    """One group's subproblem: its members, their rows and the penalty weight."""
+
+    vehicles: np.ndarray
+    """(G,) scenario indices of the members, ascending."""
+    first: np.ndarray
+    """(M,) member (index into ``vehicles``) whose state enters each row with ``+``."""
+    second: np.ndarray
+    """(M,) member entering with ``−`` (a joint cut), or −1 (a half-space row)."""
+    k: np.ndarray
+    """(M,) step of each row."""
+    lin: Linearisation
+    """(M,) rows ``a_p·Δp_k + a_v·Δv_k + a_f·Δf_k/m ≥ target_m − s`` (``target_m`` [m])."""
+    tau: float
+    """Penalty weight on the slack sum."""
+    time_limit_s: float | None
+    """Solver time limit [s] (None: none)."""
+
+
+@dataclass(frozen=True)
+class GroupSolution:
+    """What one group's solve returned."""
+
+    vehicles: np.ndarray
+    """(G,) scenario indices of the members."""
+    status: SubproblemStatus
+    solver_status: str
+    """Clarabel's status, or the failure's one-line reason."""
+    solve_time_s: float
+    """Wall time of the build and solve [s]."""
+    p: np.ndarray | None = None
+    """(G, K, 3) positions [m], ENU; None unless solved."""
+    v: np.ndarray | None = None
+    """(G, K, 3) velocities [m/s]."""
+    f: np.ndarray | None = None
+    """(G, K, 3) forces [N]."""
+    slack: np.ndarray | None = None
+    """(M,) slacks [m] of the task's rows."""
+    multipliers: np.ndarray | None = None
+    """(M,) multipliers of the task's rows [cost units per m]."""
+
+
+class GroupCuts(CutSet):
+    """Joint and half-space rows of a group scenario, in the form the conic layout reads.
+
+    A row of :class:`~planner.cuts.CutSet` is the difference of two vehicles' states; here a
+    row may also hold one vehicle only (coefficient +1, and 1/m on the force).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        intersample: bool,
+        first: np.ndarray,
+        second: np.ndarray,
+        k: np.ndarray,
+    ) -> None:
+        steps = scenario.horizon.steps
+        m = len(k)
+        self.scenario = scenario
+        self.intersample = intersample
+        self.rows = PairSteps(np.asarray(first), np.asarray(second), np.asarray(k))
+        self.i, self.j, self.k = self.rows.i, self.rows.j, self.rows.k
+        pair = self.j >= 0
+        rows = np.concatenate([np.arange(m), np.flatnonzero(pair)])
+        veh = np.concatenate([self.i, self.j[pair]])
+        sign = np.concatenate([np.ones(m), -np.ones(int(pair.sum()))])
+        cols = veh * steps + np.concatenate([self.k, self.k[pair]])
+        shape = (m, scenario.n_vehicles * steps)
+        self.diff = sp.csr_matrix((sign, (rows, cols)), shape=shape)
+        scaled = sign / scenario.mass_kg[veh]
+        self.diff_scaled = sp.csr_matrix((scaled, (rows, cols)), shape=shape)
+        self.force_coef = force_coefficient(scenario)
+
+
+def group_scenario(scenario: Scenario, vehicles: np.ndarray) -> Scenario:
+    """``scenario`` with only ``vehicles`` (their own limits kept, nothing re-validated)."""
+    members = [scenario.vehicles[i] for i in vehicles.tolist()]
+    return scenario.model_copy(update={"vehicles": members})
+
+
+class _Solver:
+    """Solves :class:`GroupTask` s of one scenario (one instance per process)."""
+
+    def __init__(self, scenario: Scenario, intersample: bool) -> None:
+        self.scenario = scenario
+        self.intersample = intersample
+
+    def solve(self, task: GroupTask) -> GroupSolution:
+        t0 = time.perf_counter()
+        try:
+            return self._solve(task, t0)
+        except BaseException as err:  # noqa: BLE001 - a solver failure is a status
+            failure = solver_failure(err)
+            if failure is None:
+                raise
+            elapsed = time.perf_counter() - t0
+            return GroupSolution(task.vehicles, SubproblemStatus.FAILED, failure[1], elapsed)
+
+    def _solve(self, task: GroupTask, t0: float) -> GroupSolution:
+        sub_sc = group_scenario(self.scenario, task.vehicles)
+        cuts = GroupCuts(sub_sc, self.intersample, task.first, task.second, task.k)
+        sol = LatestClarabelSubproblem(sub_sc, cuts).solve([task.lin], task.tau, task.time_limit_s)
+        elapsed = time.perf_counter() - t0
+        if not sol.usable:
+            return GroupSolution(task.vehicles, sol.status, sol.solver_status, elapsed)
+        p, v, f, slack = sol.arrays()
+        mult = sol.multipliers if sol.multipliers is not None else np.zeros(len(slack))
+        return GroupSolution(
+            task.vehicles, sol.status, sol.solver_status, elapsed, p, v, f, slack, mult
+        )
+
+
+_WORKER: _Solver | None = None
+"""The worker process's solver (set by :func:`_start_worker`)."""
+
+
+def _start_worker(scenario: Scenario, intersample: bool) -> None:
+    global _WORKER  # noqa: PLW0603 - per-process state of a process-pool worker
+    _WORKER = _Solver(scenario, intersample)
+
+
+def _solve_in_worker(tasks: list[GroupTask]) -> list[GroupSolution]:
+    if _WORKER is None:
+        raise RuntimeError("group worker used before its initializer ran")
+    return [_WORKER.solve(task) for task in tasks]
+
+
+def available_cpus() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+class GroupPool:
+    """Solves batches of group subproblems, in this process or in ``workers`` processes.
+
+    Args:
+        scenario: the problem.
+        intersample: rows between plan points (velocity and force terms) or at plan points.
+        workers: processes to use; 1 solves in this process.
+    """
+
+    def __init__(self, scenario: Scenario, intersample: bool, workers: int) -> None:
+        self.workers = max(1, int(workers))
+        self._local = _Solver(scenario, intersample)
+        self._executor: ProcessPoolExecutor | None = None
+        if self.workers > 1:
+            # fork: workers start in milliseconds with the modules loaded, and a caller's
+            # script needs no ``if __name__ == "__main__"`` guard (spawn would re-run it).
+            methods = multiprocessing.get_all_start_methods()
+            ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
+            self._executor = ProcessPoolExecutor(
+                self.workers,
+                mp_context=ctx,
+                initializer=_start_worker,
+                initargs=(scenario, intersample),
+            )
+
+    def solve(self, tasks: list[GroupTask]) -> list[GroupSolution]:
+        """Solutions of ``tasks``, in task order."""
+        if self._executor is None or len(tasks) < 2:
+            return [self._local.solve(task) for task in tasks]
+        # Contiguous chunks, a few per worker, so a slow chunk does not idle the others.
+        n_chunks = min(len(tasks), 4 * self.workers)
+        size = math.ceil(len(tasks) / n_chunks)
+        chunks = [tasks[i : i + size] for i in range(0, len(tasks), size)]
+        out: list[GroupSolution] = []
+        for part in self._executor.map(_solve_in_worker, chunks):
+            out.extend(part)
+        return out
+
+    def close(self) -> None:
+        """Stop the worker processes (idempotent)."""
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
