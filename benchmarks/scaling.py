@@ -63,7 +63,7 @@ METHODS = ("dcaswarm", "dcaswarm_cvxpy", "naive", "dccp", "dcaswarm_safe", "dcas
 #: Sizes only the split mode runs at (the others' rows stop at 100 and skip 64).
 SPLIT_ONLY_SIZES = (64, 200)
 #: Largest N of the joint mode on the harder families (budget).
-HARD_JOINT_MAX_N = 50
+HARD_JOINT_MAX_N = 25
 LABELS = {
     "dcaswarm": "dcaswarm (Clarabel, lazy pairs), paper model",
     "dcaswarm_cvxpy": "dcaswarm cvxpy backend, all pairs, paper model",

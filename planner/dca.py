@@ -412,10 +412,6 @@ def _iterate(
         return
     tau = opts.tau0
     eps_rel = epsilon_rel_of(scenario)
-    # The split mode's planes sit at the linearisation point's midpoints: an extrapolated point
-    # would put them where the current iterate breaks them (slack at τ_max), so it never
-    # extrapolates.
-    split = isinstance(manager, SplitPairs)
     prev_merit: float | None = None
     adaptive = opts.schedule is Schedule.ADAPTIVE
     prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -426,6 +422,14 @@ def _iterate(
         if extrapolate and prev_sol is not None:
             hat = _extrapolated(hat, prev_sol)
         sol, n_cuts = _solve_subproblem(scenario, manager, run, hat, tau, multipliers, deadline, m)
+        if hat[0] is not p and _split_rollback(manager, sol):
+            # The split mode's planes sit at the linearisation point's midpoints; at an
+            # extrapolated point they may cut off the current iterate (slack at τ_max): solve
+            # again at the iterate itself, where every plane is met.
+            run.extrapolation_rollbacks += 1
+            sol, n_cuts = _solve_subproblem(
+                scenario, manager, run, (p, v, f), tau, multipliers, deadline, m
+            )
         if sol.status is SubproblemStatus.TIME_LIMIT:
             timed_out(run, f"subproblem {m + 1}")
             break
@@ -473,7 +477,6 @@ def _iterate(
         # Adaptive tail: extrapolate while the safe iterates keep improving; restart otherwise.
         extrapolate = (
             adaptive
-            and not split
             and tau >= opts.tau_max
             and max_slack <= SLACK_TOL_M
             and delta is not None
@@ -491,6 +494,13 @@ def _iterate(
             timed_out(run, f"after iteration {m + 1}")
             break
         tau = next_tau(scenario, tau, max_slack)
+
+
+def _split_rollback(manager: _Manager, sol: SubproblemSolution) -> bool:
+    """True when a split subproblem at an extrapolated point left slack (see :func:`_iterate`)."""
+    if not isinstance(manager, SplitPairs) or not sol.usable:
+        return False
+    return float(sol.arrays()[3].max(initial=0.0)) > SLACK_TOL_M
 
 
 def _solve_subproblem(

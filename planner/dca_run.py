@@ -53,6 +53,8 @@ class Run:
     """Largest slack of the latest iterate [m]."""
     penalty_resolves: int = 0
     """Subproblems solved again with τ_max after τ' left slack."""
+    extrapolation_rollbacks: int = 0
+    """Split subproblems solved again at the iterate after the extrapolated point left slack."""
     info: dict[str, object] = field(default_factory=dict)
     """``solver_info`` under construction."""
 
@@ -75,6 +77,8 @@ def plan_of(
     if manager is not None:
         info["resolves"] = manager.resolves
         info["penalty_resolves"] = run.penalty_resolves
+        if run.extrapolation_rollbacks:
+            info["extrapolation_rollbacks"] = run.extrapolation_rollbacks
         if isinstance(manager, _ScreenedManager):  # the screened (lazy or all-pairs) rows
             info["max_cut_rows"] = manager.max_active  # rows: a pair-step may have several
             info["max_active_pair_steps"] = manager.max_pair_steps

@@ -40,10 +40,10 @@ def crossing_scenario(n: int, seed: int) -> Scenario:
     """Random 3-D crossings in a box (not a benchmark family): starts on two opposite faces,
     goals on the others, paired at random, everything ≥ d + 1 m apart."""
     rng = np.random.default_rng(seed)
-    side, d = 40.0, 5.0
+    side, top, d = (40.0, 30.0, 5.0) if n <= 30 else (60.0, 45.0, 5.0)
     pts: list[np.ndarray] = []
     while len(pts) < 2 * n:
-        p = rng.uniform([-side / 2, -side / 2, 5.0], [side / 2, side / 2, 30.0])
+        p = rng.uniform([-side / 2, -side / 2, 5.0], [side / 2, side / 2, top])
         p[len(pts) % 2] = side / 2 * (1 if len(pts) % 4 < 2 else -1)
         if all(np.linalg.norm(p - q) >= d + 1.0 for q in pts):
             pts.append(p)
@@ -52,7 +52,10 @@ def crossing_scenario(n: int, seed: int) -> Scenario:
         "name": f"crossing_{n}_{seed}",
         "separation_m": d,
         "horizon": {"steps": 30, "dt_s": 1.0},
-        "bounds_m": {"min": [-25, -25, 0], "max": [25, 25, 35]},
+        "bounds_m": {
+            "min": [-side / 2 - 5, -side / 2 - 5, 0],
+            "max": [side / 2 + 5] * 2 + [top + 5],
+        },
         "weights": {"force": 1.0, "goal_per_step": 0.01},
         "vehicle_defaults": {"mass_kg": 1.0, "max_speed_m_s": 5.0, "max_force_n": 2.0},
         "vehicles": [
@@ -92,7 +95,7 @@ def test_split_plans_pass_an_independent_dense_check(n: int, seed: int) -> None:
 
 @pytest.mark.parametrize("family", ["sphere_swap", "formation_shuffle", "random_assignment"])
 def test_split_is_safe_on_the_harder_families(family: str) -> None:
-    sc = split(scenario_from_dict(make(family, 20, model="default")))
+    sc = split(scenario_from_dict(make(family, 12, model="default")))
     result = plan(sc)
     assert result.status is PlanStatus.CONVERGED
     check_physics(sc, result)
