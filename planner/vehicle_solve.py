@@ -21,6 +21,7 @@ import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,7 @@ import scipy.sparse as sp
 
 from planner.backend_clarabel import LatestClarabelSubproblem
 from planner.cuts import CutSet, Linearisation, force_coefficient
+from planner.errors import SolverError
 from planner.scenario import Scenario
 from planner.subproblem import SubproblemStatus, solver_failure
 from planner.trajectory import PairSteps
@@ -204,8 +206,11 @@ class GroupPool:
         size = math.ceil(len(tasks) / n_chunks)
         chunks = [tasks[i : i + size] for i in range(0, len(tasks), size)]
         out: list[GroupSolution] = []
-        for part in self._executor.map(_solve_in_worker, chunks):
-            out.extend(part)
+        try:
+            for part in self._executor.map(_solve_in_worker, chunks):
+                out.extend(part)
+        except BrokenProcessPool as err:
+            raise SolverError("CLARABEL", f"a worker process died: {err}") from err
         return out
 
     def close(self) -> None:

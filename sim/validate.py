@@ -41,7 +41,7 @@ import numpy as np
 
 from planner.check_limits import CheckLimits
 from planner.digest import plan_sha256, scenario_sha256
-from planner.dynamics import pair_indices
+from planner.dynamics import closest_approach
 from planner.plan import SEPARATION_TOL_M, PlanResult
 from planner.trajectory import SetpointStream, stream_sha256
 from sim.controller import ControllerGains
@@ -208,15 +208,14 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
     n = sc.n_vehicles
     d = sc.separation_m
     pos = run.positions_m
-    # -- separation over every physics sample -------------------------------------------------
-    ii, jj = pair_indices(n)
+    # -- separation over every physics sample (pairs in chunks: bounded memory) ----------------
     min_sep, worst, worst_key = math.inf, None, None
-    if len(ii):
-        sep = np.linalg.norm(pos[ii] - pos[jj], axis=-1)  # (P, S+1)
-        q, s = np.unravel_index(int(np.argmin(sep)), sep.shape)
-        min_sep = float(sep[q, s])
-        worst = (ids[ii[q]], ids[jj[q]], float(run.t_s[s]))
-        worst_key = (int(s), int(ii[q]), int(jj[q]))
+    closest = closest_approach(pos)
+    if closest.pair is not None and closest.sample is not None:
+        (i, j), s = closest.pair, closest.sample
+        min_sep = closest.distance_m
+        worst = (ids[i], ids[j], float(run.t_s[s]))
+        worst_key = (s, i, j)
     agree = all(qr.agrees(d) for qr in run.queries)
     disagreements = sum(not qr.agrees(d) for qr in run.queries)
     if worst_key is not None:

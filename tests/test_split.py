@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 
 from dcaswarm.progress import format_record
-from planner import PlanStatus, load_scenario, plan, scenario_from_dict
+from planner import PlanStatus, load_scenario, plan, scenario_from_dict, vehicle_solve
 from planner.dca import epsilon_rel_of
 from planner.dynamics import closest_approach, objective_terms
 from planner.errors import ScenarioError
@@ -218,3 +219,16 @@ def test_bad_split_options_name_the_field(options: dict, message: str) -> None:
     doc["planner"].update(options)
     with pytest.raises(ScenarioError, match=message.replace(".", r"\.")):
         scenario_from_dict(doc)
+
+
+def _die(tasks: list) -> list:
+    """A worker that dies mid-task (stands in for a crash or the OOM killer)."""
+    os._exit(3)
+
+
+def test_a_dying_worker_is_a_solver_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The real worker processes; one exits mid-task: the plan says so, nothing hangs."""
+    monkeypatch.setattr(vehicle_solve, "_solve_in_worker", _die)
+    result = plan(split(crossing_scenario(6, 10), workers=2))
+    assert result.status is PlanStatus.SOLVER_ERROR
+    assert "worker process died" in result.solver_info["reason"]
