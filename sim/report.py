@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.dynamics import pair_indices
+from planner.dynamics import closest_approach
 from planner.plan import write_json_atomic
 from sim.errors import ReplayInputError
 from sim.replay import SimRun
@@ -77,10 +77,7 @@ def write_figures(source: ValidationReport | SimRun, out_dir: str | Path) -> lis
     series = time_series(run)
     pos = series["positions_m"]
     n = pos.shape[0]
-    worst = None
-    if n >= 2:
-        ii, jj = pair_indices(n)
-        worst = int(np.argmin(np.linalg.norm(pos[ii] - pos[jj], axis=-1).min(axis=0)))
+    worst = closest_approach(pos).sample if n >= 2 else None  # pairs in chunks
     idx = subsample(len(series["t_s"]), worst)
     t = series["t_s"][idx]
     out = Path(out_dir) / "figures"
