@@ -324,13 +324,13 @@ class SplitPairs:
             results = self.pool.solve(self._tasks(rows, todo, tau, deadline))
             wall += time.perf_counter() - t0
             solves += len(results)
-            slowest = max([slowest, *(r.solve_time_s for r in results)])
+            slowest = max([slowest, *(r.wall_s for r in results)])
             solved.update(zip(todo.tolist(), results, strict=True))
             status = _combined(list(solved.values()))
             if status not in (SubproblemStatus.SOLVED, SubproblemStatus.INACCURATE):
                 return self._failed(status, solved, wall), len(chosen.rows)
             for r in results:
-                p[r.vehicles], v[r.vehicles], f[r.vehicles] = r.p, r.v, r.f
+                p[r.vehicles], v[r.vehicles], f[r.vehicles] = r.solution.arrays()[:3]
             if deadline.expired():
                 return _timed_out(wall), len(chosen.rows)
             extra = self.screen.violated(chosen.rows, hat, (p, v, f))
@@ -401,7 +401,7 @@ class SplitPairs:
         """The combined outcome when a group's solve was not usable (names its vehicles)."""
         bad = next(r for _, r in sorted(solved.items()) if r.status is status)
         names = ", ".join(self.scenario.ids[i] for i in bad.vehicles.tolist())
-        return SubproblemSolution(status, f"vehicles {names}: {bad.solver_status}", wall)
+        return SubproblemSolution(status, f"vehicles {names}: {bad.solution.solver_status}", wall)
 
 
 def _timed_out(wall_s: float) -> SubproblemSolution:
@@ -422,7 +422,8 @@ def _slot_values(
     mult = np.zeros(n_slots)
     for g, r in solved.items():
         sl = slice(int(rows.bounds[g]), int(rows.bounds[g + 1]))
-        if r.slack is not None and r.multipliers is not None:
-            slack[rows.slot[sl]] = r.slack
-            mult[rows.slot[sl]] = r.multipliers
+        sol = r.solution
+        if sol.slack is not None and sol.multipliers is not None:
+            slack[rows.slot[sl]] = sol.slack
+            mult[rows.slot[sl]] = sol.multipliers
     return slack, mult

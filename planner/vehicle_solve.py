@@ -31,7 +31,7 @@ from planner.backend_clarabel import LatestClarabelSubproblem
 from planner.cuts import CutSet, Linearisation, force_coefficient
 from planner.errors import SolverError
 from planner.scenario import Scenario
-from planner.subproblem import SubproblemStatus, solver_failure
+from planner.subproblem import SubproblemSolution, SubproblemStatus, solver_failure
 from planner.trajectory import PairSteps
 
 
@@ -61,21 +61,15 @@ class GroupSolution:
 
     vehicles: np.ndarray
     """(G,) scenario indices of the members."""
-    status: SubproblemStatus
-    solver_status: str
-    """Clarabel's status, or the failure's one-line reason."""
-    solve_time_s: float
+    solution: SubproblemSolution
+    """The group subproblem's outcome: (G, K, 3) arrays and (M,) slacks and multipliers of
+    the task's rows when usable; on a failure the status and the one-line reason."""
+    wall_s: float
     """Wall time of the build and solve [s]."""
-    p: np.ndarray | None = None
-    """(G, K, 3) positions [m], ENU; None unless solved."""
-    v: np.ndarray | None = None
-    """(G, K, 3) velocities [m/s]."""
-    f: np.ndarray | None = None
-    """(G, K, 3) forces [N]."""
-    slack: np.ndarray | None = None
-    """(M,) slacks [m] of the task's rows."""
-    multipliers: np.ndarray | None = None
-    """(M,) multipliers of the task's rows [cost units per m]."""
+
+    @property
+    def status(self) -> SubproblemStatus:
+        return self.solution.status
 
 
 class GroupCuts(CutSet):
@@ -133,20 +127,14 @@ class _Solver:
             if failure is None:
                 raise
             elapsed = time.perf_counter() - t0
-            return GroupSolution(task.vehicles, SubproblemStatus.FAILED, failure[1], elapsed)
+            failed = SubproblemSolution(SubproblemStatus.FAILED, failure[1], elapsed)
+            return GroupSolution(task.vehicles, failed, elapsed)
 
     def _solve(self, task: GroupTask, t0: float) -> GroupSolution:
         sub_sc = group_scenario(self.scenario, task.vehicles)
         cuts = GroupCuts(sub_sc, self.intersample, task.first, task.second, task.k)
         sol = LatestClarabelSubproblem(sub_sc, cuts).solve([task.lin], task.tau, task.time_limit_s)
-        elapsed = time.perf_counter() - t0
-        if not sol.usable:
-            return GroupSolution(task.vehicles, sol.status, sol.solver_status, elapsed)
-        p, v, f, slack = sol.arrays()
-        mult = sol.multipliers if sol.multipliers is not None else np.zeros(len(slack))
-        return GroupSolution(
-            task.vehicles, sol.status, sol.solver_status, elapsed, p, v, f, slack, mult
-        )
+        return GroupSolution(task.vehicles, sol, time.perf_counter() - t0)
 
 
 _WORKER: _Solver | None = None
