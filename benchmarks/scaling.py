@@ -104,6 +104,8 @@ MEMORY_LIMIT_B = 8 * 1024**3
 EPSILON = PlannerOptions().epsilon
 #: Extra time a worker gets past its cap to finish the iteration in flight and report.
 GRACE_S = 60.0
+#: Extra time a split run gets for its pybullet validation (200 vehicles: minutes).
+VALIDATION_GRACE_S = 900.0
 SEPARATION_TOL_M = 1e-6
 PAPER_METHODS = ("dcaswarm", "dcaswarm_cvxpy", "naive", "dccp")
 ALL_FAMILIES = scenarios.FAMILIES + scenarios.HARD_FAMILIES
@@ -276,6 +278,8 @@ def run_job(family: str, n: int, method: str) -> dict[str, Any]:
     """Run one job in a subprocess; returns the worker's result plus process measurements."""
     cap = CAP_S[method]
     hard = cap + (0.0 if method == "dccp" else GRACE_S)
+    if method == "dcaswarm_split":
+        hard += VALIDATION_GRACE_S  # the pybullet replay after the plan
     with tempfile.TemporaryDirectory(prefix="scaling_") as tmp:
         out = Path(tmp) / "result.json"
         spec = {"family": family, "n": n, "method": method, "cap_s": cap, "out": str(out)}
