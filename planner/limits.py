@@ -39,8 +39,9 @@ MAX_STEPS = 1_000
 #: 192,729 cut rows the lazy check found, 60 s and 3.6 GiB for one interior-point iteration.
 MAX_PLAN_POINTS = 8_000
 #: Most pair-steps N(N−1)/2·K, the rows the collision screen examines every iteration: the
-#: largest benchmark (200 UAVs, K = 40: 776,100) with a little room. The screen's arrays are
-#: vectorised over them (tens of MiB at this size).
+#: largest benchmark (200 UAVs, K = 40: 796,000 by this count). With MAX_VEHICLES and
+#: MAX_PLAN_POINTS as they are it cannot be exceeded; it stays as the guard for the screen's
+#: arrays (vectorised over these rows, tens of MiB at this size) if either is raised.
 MAX_PAIR_STEPS = 800_000
 #: Most worker processes a split-coupling plan may ask for (``planner.workers``).
 MAX_PLANNER_WORKERS = 256

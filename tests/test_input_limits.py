@@ -142,7 +142,7 @@ def test_cli_dot_dot_name_writes_nothing(tmp_path: Path) -> None:
         (lambda: _swarm(2, steps=200_000), "horizon.steps", "less than or equal to 1000"),
         (lambda: _swarm(2, steps=10**6), "horizon.steps", "less than or equal to 1000"),
         (lambda: _swarm(100, steps=201), "horizon.steps", "20,100 plan points"),
-        (lambda: _swarm(200, steps=21), "vehicles", "417,900 pair-steps"),
+        (lambda: _swarm(200, steps=41), "horizon.steps", "8,200 plan points"),
         (lambda: _swarm(2, steps=10, dt_s=500.0), "horizon.dt_s", "4500 s is above the limit"),
         (lambda: _swarm(2, steps=10, dt_s=1e6), "horizon.dt_s", "less than or equal to 3600"),
         (lambda: _swarm(2, steps=10, dt_s=1e-4), "horizon.dt_s", "below the smallest"),
