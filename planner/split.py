@@ -62,7 +62,8 @@ SPLIT_CUT_MARGIN_FRACTION = 0.5
 #: circle swap were up to 1.2e-4 m with the joint mode's 0.1 mm. 2 mm absorbs them.
 SPLIT_INTERSAMPLE_MARGIN_M = 2e-3
 #: Most vehicles in one group subproblem at first (1 would put every vehicle alone).
-#: Measured (default model, 2 workers; objective vs. the joint mode): groups of 1 / 4 / 8
+#: Measured before the imbalance weight and the extrapolated tail (default model, 2 workers;
+#: objective vs. the joint mode): groups of 1 / 4 / 8
 #: vehicles: circle swap 15 UAVs +3.1 / +1.5 / +1.0 %, random box 25 UAVs +2.0 / +0.6 /
 #: +0.6 %; 8 / 16: random box 50 +0.7 / +0.3 % (12 / 9 s), random box 100 +0.9 / +0.4 %
 #: (30 / 46 s), circle swap 50 +4.0 / +1.8 % (40 / 99 s).
@@ -70,7 +71,7 @@ GROUP_MAX_VEHICLES = 8
 #: Grouping weight of a pair: its summed cut multipliers plus this × their imbalance
 #: ``|λ_i − λ_j|`` (nonzero only across groups, where a joint solve would trade room). With
 #: 10 instead of 0: circle swap 25 UAVs +1.4 % in 18 s instead of +2.7 % in 22 s, random box
-#: 50 +0.1 % instead of +0.3 %, circle swap 15 +0.6 % instead of +0.6 %.
+#: 50 +0.1 % instead of +0.3 %, circle swap 15 +0.6 % either way.
 IMBALANCE_WEIGHT = 10.0
 #: When the split iterates meet the stopping rule with groups smaller than this, the group
 #: size doubles and the DCA goes on: larger groups trade more room inside one solve. 8 → 16
