@@ -152,10 +152,6 @@ class PairScreen:
             return np.zeros(len(rows)), dist
         return closest_on_rows(self._probe.trajectory(p, v, f), rows)
 
-    def keys(self, rows: PairSteps) -> np.ndarray:
-        """(Q,) integer key of each row's pair-step (unique per pair and step)."""
-        return self._key(rows)
-
     def _key(self, rows: PairSteps) -> np.ndarray:
         n, steps = self.scenario.n_vehicles, self.scenario.horizon.steps
         return (rows.i * n + rows.j) * steps + rows.k

@@ -282,8 +282,6 @@ class SplitPairs:
         )
         self.pool = GroupPool(scenario, intersample, workers)
         self.resolves = 0
-        self.widenings = 0
-        """Times the stopping rule held and the groups grew instead (see :meth:`widen`)."""
         self.max_active = 0
         self.max_pair_steps = 0
         self.last_stats: SplitStats | None = None
@@ -299,7 +297,6 @@ class SplitPairs:
         if self.group_max >= min(GROUP_MAX_FINAL, self.scenario.n_vehicles):
             return False
         self.group_max = min(2 * self.group_max, GROUP_MAX_FINAL)
-        self.widenings += 1
         return True
 
     def solve(

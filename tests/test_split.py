@@ -159,8 +159,7 @@ def test_relative_stopping_rule() -> None:
     assert result.status is PlanStatus.CONVERGED
     last = result.history[-1]
     assert last.delta is not None and abs(last.delta) <= 0.05 * abs(last.objective)
-    # Every earlier iteration at τ_max with zero slack and a continuous-safe iterate would have
-    # stopped: the rule did not fire before its tolerance was met.
+    # A looser relative tolerance never needs more iterations than the default one.
     assert result.iterations <= plan(sc).iterations
 
 
