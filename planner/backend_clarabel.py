@@ -15,7 +15,8 @@ over the reduced vector ``y`` with ``x = T y`` (:mod:`planner.elimination`: forc
 Constraint rows, in order:
 
 * zero cone: boundary states, ``f[K−1] = 0``, dynamics;
-* nonnegative cone: box bounds, ``t_f ≤ fmax``, ``s ≥ 0``;
+* nonnegative cone: box bounds (with zoh also on each step's middle Bézier point,
+  :func:`planner.dynamics.hull_velocity_coefficient_s`), ``t_f ≤ fmax``, ``s ≥ 0``;
 * SOC(4) cones: ``‖v‖ ≤ vmax``, ``‖f‖ ≤ t_f``, ``‖p − goal‖ ≤ t_g``;
 * nonnegative cone (last, so the rest never moves): cut rows
   ``−(a_p·ΔP + a_v·ΔV + a_f·ΔF/m) − s ≤ −d``, one block per kept linearisation.
@@ -38,7 +39,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from planner.cuts import CutSet, Linearisation
-from planner.dynamics import force_gains, goal_weights
+from planner.dynamics import force_gains, goal_weights, hull_velocity_coefficient_s
 from planner.elimination import expand, substitution
 from planner.errors import SolverError
 from planner.scenario import Scenario
@@ -230,17 +231,20 @@ class ConicLayout:
         top += n_dyn
         b.append(np.zeros(n_dyn))
         n_zero = top
-        # Nonnegative cone: lo ≤ P ≤ hi and s ≥ 0.
+        # Nonnegative cone: lo ≤ P ≤ hi (and, with zoh, lo ≤ P + ΔT/2·V ≤ hi) and s ≥ 0.
         all_rows = np.arange(nr)
-        lo = np.tile(np.asarray(scenario.bounds_m.min, dtype=float), nr)
-        hi = np.tile(np.asarray(scenario.bounds_m.max, dtype=float), nr)
-        idx = np.arange(3 * nr)
-        add(idx, xyz(self.off_p, all_rows), -1.0)
-        b.append(-lo)
-        top += 3 * nr
-        add(idx, xyz(self.off_p, all_rows), 1.0)
-        b.append(hi)
-        top += 3 * nr
+        lo_m = np.asarray(scenario.bounds_m.min, dtype=float)
+        hi_m = np.asarray(scenario.bounds_m.max, dtype=float)
+        hull_s = hull_velocity_coefficient_s(scenario)
+        boxes = [(all_rows, None)] if hull_s is None else [(all_rows, None), (cur, hull_s)]
+        for plan_rows, v_coef in boxes:
+            idx = np.arange(3 * len(plan_rows))
+            for sign, bound in ((-1.0, -lo_m), (1.0, hi_m)):
+                add(idx, xyz(self.off_p, plan_rows), sign)
+                if v_coef is not None:
+                    add(idx, xyz(self.off_v, plan_rows), sign * v_coef)
+                b.append(np.tile(bound, len(plan_rows)))
+                top += len(idx)
         # t_f ≤ F_max: with ‖f‖ ≤ t_f (the objective's epigraph cone below) this is exactly
         # ‖f‖ ≤ F_max (some t_f fits between them iff it holds), one nonnegative row instead
         # of a second SOC(4) on the same force. On the 15-UAV circle swap's first subproblem

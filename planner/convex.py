@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-from planner.dynamics import force_gains, goal_weights
+from planner.dynamics import force_gains, goal_weights, hull_velocity_coefficient_s
 from planner.scenario import Scenario
 
 
@@ -77,6 +77,10 @@ def build_convex_model(scenario: Scenario) -> ConvexModel:
         P >= lo,
         P <= hi,
     ]
+    hull_s = hull_velocity_coefficient_s(scenario)
+    if hull_s is not None:
+        middle = P[cur] + hull_s * V[cur]
+        constraints += [middle >= lo, middle <= hi]
     goal_rows = np.repeat(scenario.goals_m, k, axis=0)
     w_rows = np.tile(goal_weights(scenario), n)
     f0 = scenario.weights.force * cp.sum(cp.norm(F, 2, axis=1)) + w_rows @ cp.norm(

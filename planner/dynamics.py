@@ -31,6 +31,21 @@ def force_gains(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
     return pos_gain, vel_gain
 
 
+def hull_velocity_coefficient_s(scenario: Scenario) -> float | None:
+    """ΔT/2 with zoh, ``None`` with euler: the geofence between plan points.
+
+    With zoh a step's arc ``p(t) = p_k + v_k t + ½ a_k t²`` (t ∈ [0, ΔT]) is a quadratic
+    Bézier curve with control points ``p_k``, ``p_k + ΔT/2 · v_k`` and ``p_{k+1}``, and lies in
+    their convex hull. Keeping the middle point in the box as well as the plan points therefore
+    keeps the whole arc inside it, at every instant: an inner approximation of the continuous
+    geofence, linear in the states (it binds only where a vehicle runs along a wall). With euler
+    the plan points are joined by straight segments, which the box at the points already holds.
+    """
+    if scenario.discretization is Discretization.ZOH:
+        return 0.5 * scenario.horizon.dt_s
+    return None
+
+
 def goal_weights(scenario: Scenario) -> np.ndarray:
     """(K,) weights ρ^k = a·k for k = 1..K."""
     k = np.arange(1, scenario.horizon.steps + 1, dtype=float)

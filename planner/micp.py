@@ -27,7 +27,12 @@ from typing import Any
 import numpy as np
 
 from planner import limits
-from planner.dynamics import force_gains, goal_weights, pair_indices
+from planner.dynamics import (
+    force_gains,
+    goal_weights,
+    hull_velocity_coefficient_s,
+    pair_indices,
+)
 from planner.errors import OptionError
 from planner.plan import Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import Scenario
@@ -140,6 +145,7 @@ def _payload(scenario: Scenario, time_limit_s: float, levels: int, mip_gap: floa
         "fmax": scenario.max_force_n,
         "lo": lo,
         "hi": hi,
+        "hull_s": hull_velocity_coefficient_s(scenario),
         "w_force": float(scenario.weights.force),
         "w_goal": goal_weights(scenario),
         "d": d,
@@ -229,6 +235,10 @@ def _build_and_solve(scip: Any, data: dict) -> dict:  # noqa: PLR0915 (one model
                     model.addCons(
                         p[i, k + 1, a] == p[i, k, a] + data["dt"] * v[i, k, a] + gp * f[i, k, a]
                     )
+                    if data["hull_s"] is not None:  # the arc's middle Bézier point in the box
+                        middle = p[i, k, a] + data["hull_s"] * v[i, k, a]
+                        model.addCons(middle >= float(lo[a]))
+                        model.addCons(middle <= float(hi[a]))
             diag = float(np.linalg.norm(hi - lo))
             for k in range(k_steps):
                 model.addCons(scip.quicksum(v[i, k, a] * v[i, k, a] for a in range(3)) <= vmax**2)

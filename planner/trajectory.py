@@ -168,6 +168,20 @@ class SwarmTrajectory:
         end = np.linalg.norm(self.v[:, :-1] + self.dt_s * self.a[:, :-1], axis=2)
         return np.maximum(start, end).max(axis=1)
 
+    def extent_m(self) -> tuple[np.ndarray, np.ndarray]:
+        """Exact ``(low, high)`` corners, each ``(N, 3)``, of each vehicle's continuous path.
+
+        Per step and axis the position is a quadratic in σ ∈ [0, ΔT]: its extremes are at the
+        ends or at the vertex σ* = −v/a when that lies inside the step.
+        """
+        p0, v0, half_a = self.step_coefficients()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vertex = np.where(half_a != 0.0, -v0 / (2.0 * half_a), 0.0)
+        sigma = np.clip(vertex, 0.0, self.dt_s)
+        inner = p0 + sigma * v0 + sigma**2 * half_a
+        ends = np.concatenate([self.p, inner], axis=1)
+        return ends.min(axis=1), ends.max(axis=1)
+
     def step_coefficients(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(p_k, v_k, a_k/2)``, each ``(N, K−1, 3)``: position on step k is p + σv + σ²·a/2."""
         return self.p[:, :-1], self.v[:, :-1], 0.5 * self.a[:, :-1]

@@ -89,5 +89,7 @@ def test_layout_has_fewer_variables_and_rows(discretization: str) -> None:
     # zero cone: boundary rows (4·3N) plus the position dynamics that zoh keeps
     kept_dyn = 3 * n * (k - 1) if discretization == "zoh" else 0
     assert lay.cones[0].__class__.__name__ == "ZeroConeT"
-    # nonnegative: box (6NK), t_f ≤ F_max (NK), s ≥ 0; then three SOC(4) per plan row
-    assert lay.n_fixed == 12 * n + kept_dyn + 6 * n * k + n * k + len(cuts) + 12 * n * k
+    # nonnegative: box (6NK; with zoh also 6N(K-1) on the arcs' middle points), t_f ≤ F_max
+    # (NK), s ≥ 0; then three SOC(4) per plan row
+    box = 6 * n * k + (6 * n * (k - 1) if discretization == "zoh" else 0)
+    assert lay.n_fixed == 12 * n + kept_dyn + box + n * k + len(cuts) + 12 * n * k

@@ -95,7 +95,10 @@ def _check_convex_part(r: PlanResult) -> None:
     info = r.solver_info
     json.dumps(info, allow_nan=False)
     assert r.objective is not None
-    assert r.objective.total == pytest.approx(info["primal_bound"], rel=1e-5)
+    # f0 recomputed from the solution against SCIP's own value: SCIP holds the epigraph rows
+    # ‖f‖² ≤ t_f² only to its feasibility tolerance (1e-6), so ‖f‖ may exceed t_f by up to
+    # ~1e-3 where t_f ≈ 0 (measured: 6.7e-5 relative on the 2-level swap)
+    assert r.objective.total == pytest.approx(info["primal_bound"], rel=1e-4)
     assert info["dual_bound"] <= info["primal_bound"] * (1 + 1e-4) + 1e-9
     assert info["nodes"] == r.iterations >= 1
     assert info["first_solution_s"] is not None
