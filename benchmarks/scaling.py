@@ -482,6 +482,7 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
         f"Machine: {mach['cores']} cores ({mach['cpu']}), shared with other work; "
         f"Python {mach['python']}, cvxpy {mach['cvxpy']}, Clarabel {mach['clarabel']}, "
         f"dccp {mach['dccp']}; {mach['platform']}.",
+        *_other_machines(runs, mach["cpu"]),
         "",
         "Each run is a separate subprocess (one BLAS thread, 8 GiB address-space cap); peak "
         "memory is that process's max RSS (it includes ~100–200 MiB of Python/cvxpy imports). "
@@ -584,6 +585,20 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
     if odd:
         lines += ["## Notes", ""] + [f"- {x}" for x in odd] + [""]
     path.write_text("\n".join(lines), encoding="utf-8")
+
+
+def _other_machines(runs: list[dict], cpu: str) -> list[str]:
+    """A line per later run on another CPU (``--append``), naming the rows it re-measured."""
+    later: dict[tuple[str, str], list[str]] = {}
+    for r in runs:
+        if r.get("cpu") not in (None, cpu):
+            label = f"{r['family']} {r['n']} {SHORT[r['method']]}"
+            later.setdefault((r["run_date"], r["cpu"]), []).append(label)
+    return [
+        f"Re-measured {date} on another machine ({other}), times not comparable with the "
+        f"other rows': {', '.join(labels)}."
+        for (date, other), labels in sorted(later.items())
+    ]
 
 
 def _peak(r: dict) -> float | None:
@@ -796,6 +811,7 @@ def main(argv: list[str] | None = None) -> int:
             "methods": methods,
             "runs": skipped_jobs(families, sizes, methods),
         }
+        new_date, cpu = doc["date"], doc["machine"]["cpu"]
         if args.append and json_path.exists():
             old = json.loads(json_path.read_text(encoding="utf-8"))
             new_keys = {(f, n, m) for f in families for n in sizes for m in methods}
@@ -812,6 +828,7 @@ def main(argv: list[str] | None = None) -> int:
             log.info("[%d/%d] %s N=%d %s ...", q, len(jobs), fam, n, m)
             rec = run_job(fam, n, m)
             rec["scenario"] = info[(fam, n)]
+            rec["run_date"], rec["cpu"] = new_date, cpu
             log.info(
                 "    %s in %s s, %s it, objective %s, %.0f MiB",
                 rec.get("status"),
