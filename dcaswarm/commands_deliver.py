@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from dcaswarm.cli import EXIT_FAILED, app, console, err_console, user_errors
+from dcaswarm.app import EXIT_FAILED, app, console, err_console, user_errors
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
 from dcaswarm.inputs import check_number, check_out_dir
 from mavlink_bridge.errors import BridgeError

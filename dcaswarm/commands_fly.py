@@ -11,7 +11,7 @@ import typer
 from rich.live import Live
 from rich.table import Table
 
-from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
+from dcaswarm.app import EXIT_FAILED, app, console, default_out_dir, user_errors
 from dcaswarm.commands_deliver import load_origins_file, run_export
 from dcaswarm.commands_plan import print_plan_summary
 from dcaswarm.commands_validate import RUN_OUTPUTS, print_report, require_home

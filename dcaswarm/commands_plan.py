@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
+from dcaswarm.app import EXIT_FAILED, app, console, default_out_dir, user_errors
 from dcaswarm.inputs import check_number, check_out_dir
 from dcaswarm.progress import IterationPrinter
 from planner import Method, PlanResult, limits, load_scenario

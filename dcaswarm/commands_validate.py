@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from dcaswarm.cli import EXIT_FAILED, app, console, default_out_dir, user_errors
+from dcaswarm.app import EXIT_FAILED, app, console, default_out_dir, user_errors
 from dcaswarm.commands_deliver import EXPORT_OUTPUTS, print_export, print_export_failure
 from dcaswarm.commands_plan import PLAN_FILE, print_plan_summary
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
@@ -29,9 +29,9 @@ from mavlink_bridge.export import ExportFormat
 from mavlink_bridge.missions import Autopilot
 from planner import PlanResult, Scenario, load_scenario
 from planner.errors import ScenarioError
-from planner.trajectory import sample_times
+from planner.trajectory import DEFAULT_RATE_HZ, sample_times
 from sim.disturbances import Disturbances
-from sim.replay import ReplayMode
+from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode
 from sim.validate import ValidationReport
 
 #: Most seeded replays one ``--monte-carlo`` runs.
@@ -138,8 +138,8 @@ def _fmt(value: object) -> str:
 def validate_command(
     out: Annotated[Path, typer.Argument(help="Folder holding plan.json.")],
     mode: ModeOpt = ReplayMode.TRACK,
-    rate: RateOpt = 20.0,
-    physics_hz: PhysicsOpt = 240.0,
+    rate: RateOpt = DEFAULT_RATE_HZ,
+    physics_hz: PhysicsOpt = DEFAULT_PHYSICS_HZ,
     wind: WindOpt = (0.0, 0.0, 0.0),
     noise: NoiseOpt = 0.0,
     latency: LatencyOpt = 0.0,
@@ -187,7 +187,7 @@ def run_command(
         Path | None, typer.Option("-o", "--out", help="Output folder (default out/<name>/).")
     ] = None,
     mode: ModeOpt = ReplayMode.TRACK,
-    rate: RateOpt = 20.0,
+    rate: RateOpt = DEFAULT_RATE_HZ,
     autopilot: Annotated[
         Autopilot, typer.Option("--autopilot", help="Firmware of the exported missions.")
     ] = Autopilot.PX4,

@@ -84,13 +84,6 @@ def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
     return (int(main_mode) & 0xFF) << 16 | (int(sub_mode) & 0xFF) << 24
 
 
-def decode_mode(autopilot: Autopilot, custom_mode: int) -> tuple[int, int]:
-    """``(main/mode number, sub mode)`` from ``HEARTBEAT.custom_mode``."""
-    if autopilot is Autopilot.PX4:
-        return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
-    return int(custom_mode), 0
-
-
 def mav_autopilot_name(value: int) -> str:
     """``MAV_AUTOPILOT`` enum name of ``value`` (e.g. ``MAV_AUTOPILOT_PX4``)."""
     entry = mavlink.enums["MAV_AUTOPILOT"].get(int(value))
@@ -101,12 +94,6 @@ def mav_result_name(value: int) -> str:
     """``MAV_RESULT`` enum name without prefix (e.g. ``DENIED``)."""
     entry = mavlink.enums["MAV_RESULT"].get(int(value))
     return entry.name.removeprefix("MAV_RESULT_") if entry is not None else f"RESULT {value}"
-
-
-def mav_cmd_name(value: int) -> str:
-    """``MAV_CMD`` enum name (e.g. ``MAV_CMD_DO_SET_MODE``)."""
-    entry = mavlink.enums["MAV_CMD"].get(int(value))
-    return entry.name if entry is not None else f"MAV_CMD {value}"
 
 
 #: A COMMAND_LONG as ``(name, MAV_CMD, (param1, …, param7))``.

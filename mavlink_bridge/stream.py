@@ -415,7 +415,8 @@ def stream_swarm(
     autopilot: Autopilot = Autopilot.PX4,
     rate_hz: float | None = None,
     origins: Mapping[str, VehicleOrigin] | None = None,
-    options: StreamOptions | None = None,
+    *,
+    options: StreamOptions,
     monitor: Monitor | None = None,
     signing_key: bytes | None = None,
     out_dir: str | Path | None = None,
@@ -437,8 +438,6 @@ def stream_swarm(
         VehicleNotFoundError / CommandFailedError / StartHoldTimeoutError / StreamError: the
             flight could not start (every vehicle commanded is told to hold first).
     """
-    if options is None:
-        raise StreamError("", "StreamOptions(separation_m=...) are required")
     if out_dir is not None:
         preflight.check_out_dir(out_dir)
         preflight.check_separation(require_validated(out_dir, list(streams)), options.separation_m)

@@ -466,7 +466,7 @@ class LatestClarabelSubproblem(_ClarabelSubproblem):
             or not hasattr(self.solver, "update")
             or not self.solver.is_data_update_allowed()
         ):
-            # The first solve sets up (and equilibrates) with real cut data.
+            # The first solve sets up (symbolic and numeric factorisation) with real cut data.
             self.solver = self._new_solver(self.a, q, self.b, self.cones)
         else:
             try:

@@ -199,3 +199,23 @@ def test_path_with_markup_characters(tmp_path: Path, folder: str) -> None:
     path.write_text("- not a mapping\n", encoding="utf-8")
     out = tmp_path / "out"
     _assert_refused(_run("plan", path, "-o", out, cwd=tmp_path), out, str(path), "mapping")
+
+
+def test_cli_app_has_every_command_once_imported() -> None:
+    """``dcaswarm.cli.app`` is the whole command line on import, in a fresh interpreter (no
+    registration step), and every ``@app.command`` of the command modules is on it."""
+    code = (
+        "import typer; from dcaswarm.cli import app; "
+        "print(' '.join(sorted(typer.main.get_command(app).commands)))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    )
+    declared = sorted(
+        line.split('"')[1]
+        for path in (Path(__file__).resolve().parents[1] / "dcaswarm").glob("commands_*.py")
+        for line in path.read_text(encoding="utf-8").splitlines()
+        if line.startswith("@app.command(")
+    )
+    assert len(declared) >= 9
+    assert proc.stdout.split() == declared

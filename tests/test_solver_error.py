@@ -135,9 +135,8 @@ def test_micp_process_failure_is_a_solver_error(monkeypatch: pytest.MonkeyPatch)
 
 
 def test_cli_writes_the_plan_and_exits_1(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    from dcaswarm.cli import _register, app
+    from dcaswarm.cli import app
 
-    _register()
     _fail_on_call(monkeypatch, LatestClarabelSubproblem, SolverError("CLARABEL", "injected"))
     out = tmp_path / "out"
     proc = CliRunner().invoke(app, ["plan", str(DEMO), "-o", str(out)])

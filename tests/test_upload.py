@@ -3,7 +3,7 @@
 Each peer is MAVSDK's own vehicle side: a MAVSDK instance configured as an AUTOPILOT component
 (its own system id, heartbeats on) with the ``mission_raw_server`` plugin, which accepts mission
 uploads and serves downloads. Peers talk ``udpout://127.0.0.1:P`` to the uploader listening on
-``udpin://127.0.0.1:P`` (or to a :class:`~mavlink_bridge.udp_relay.UdpRelay` in between).
+``udpin://127.0.0.1:P`` (or to a :class:`udp_relay.UdpRelay` in between).
 Ports are taken from 15500 upward (never 14540–14600).
 """
 
@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 import pytest
+from udp_relay import UdpRelay
 
 from mavlink_bridge.errors import (
     AutopilotMismatchError,
@@ -27,7 +28,6 @@ from mavlink_bridge.errors import (
 )
 from mavlink_bridge.frames import GeoPoint
 from mavlink_bridge.missions import Autopilot, EndAction, MissionItem, build_mission
-from mavlink_bridge.udp_relay import UdpRelay
 from mavlink_bridge.upload import (
     COMPARED_FIELDS,
     _Vehicle,

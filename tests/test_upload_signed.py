@@ -113,9 +113,8 @@ def test_key_file_forms(tmp_path):
 def test_cli_upload_with_signing_key_file(tmp_path, monkeypatch):
     """``dcaswarm upload --signing-key-file`` in-process, the export replaced by hand-made items."""
     import dcaswarm.delivery
-    from dcaswarm.cli import _register, app
+    from dcaswarm.cli import app
 
-    _register()
     items = three_items(473977418, 85455939)
     monkeypatch.setattr(dcaswarm.delivery, "missions_for_upload", lambda out, ap: {"uav1": items})
     key_file = tmp_path / "key.hex"

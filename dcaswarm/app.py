@@ -1,0 +1,93 @@
+"""The ``dcaswarm`` Typer application and what its commands share.
+
+The commands live in ``dcaswarm/commands_*.py`` and register themselves on :data:`app`;
+:mod:`dcaswarm.cli` imports them all, so ``dcaswarm.cli.app`` is the complete command line.
+
+Exit codes: 0 success, 1 the job ran but its result fails (no collision-free plan, a failed
+check), 2 bad input (one line on stderr naming the file and field, no traceback).
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from dcaswarm.errors import InputError, JobFailedError
+from mavlink_bridge.errors import BridgeError, ExportWriteError
+from planner.errors import PlannerError
+from sim.errors import SimError, ValidationEngineError
+
+# click's exceptions, from wherever this typer takes click (vendored in typer ≥ 0.26).
+_click_errors = sys.modules[typer.BadParameter.__module__]
+ClickException: type[Exception] = _click_errors.ClickException
+#: click < 8.2 has no NoArgsIsHelpError (it printed help itself); then nothing matches it.
+NoArgsIsHelpError: type[Exception] | tuple[()] = getattr(_click_errors, "NoArgsIsHelpError", ())
+
+#: Library errors that mean "bad input": reported in one line with exit code 2.
+USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError, BridgeError, InputError)
+#: Errors of a job that ran and failed (its result is written): one line, exit code 1.
+JOB_ERRORS: tuple[type[Exception], ...] = (JobFailedError, ValidationEngineError, ExportWriteError)
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Plan, validate and deliver collision-free multi-UAV missions (penalty DCA).",
+)
+console = Console()
+err_console = Console(stderr=True)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+
+def fail_bad_input(message: str) -> typer.Exit:
+    """Print ``error: message`` on stderr and return the exit to raise (code 2)."""
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    return typer.Exit(EXIT_BAD_INPUT)
+
+
+def user_errors(func: F) -> F:
+    """Turn deliberate library errors into one line on stderr: exit code 2 for bad input,
+    1 for a job that failed (:data:`JOB_ERRORS`)."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except JOB_ERRORS as err:
+            err_console.print(
+                f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True
+            )
+            raise typer.Exit(EXIT_FAILED) from None
+        except USER_ERRORS as err:
+            raise fail_bad_input(str(err)) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+@app.callback()
+def _root(
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False,
+) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def default_out_dir(scenario_name: str) -> Path:
+    """``out/<scenario name>/``, the default output folder."""
+    return Path("out") / scenario_name
