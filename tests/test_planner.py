@@ -154,18 +154,22 @@ def test_paper_mode_can_pass_closer_between_samples_and_default_cannot() -> None
 
 
 def test_accumulate_policy_is_faithful_and_never_labels_collisions_converged() -> None:
-    """The paper's growing cut set: on a swap it cannot drive the slack to zero (measured)."""
+    """The paper's growing cut set: from the paper's straight start it cannot drive the slack
+    of a swap to zero (5.04 m left, measured), and that plan is never labelled converged;
+    from the repulsion start it converges to a separated plan."""
     sc = with_planner(load_scenario(DATA / "ref_swap_N5.yaml"), cuts=CutPolicy.ACCUMULATE)
-    result = plan(sc)
-    assert result.iterations >= 2
-    cuts = [h.cuts for h in result.history]
+    stuck = plan(with_planner(sc, initial=InitialPoint.STRAIGHT))
+    assert stuck.iterations >= 2
+    cuts = [h.cuts for h in stuck.history]
     assert cuts == [cuts[0] * (m + 1) for m in range(len(cuts))]  # one set added per iteration
-    if result.history[-1].max_slack > 1e-6:
-        assert result.status is PlanStatus.INFEASIBLE
-        assert result.solver_info["max_slack_m"] == pytest.approx(result.history[-1].max_slack)
-        assert not result.flyable  # whatever the paths look like, planning does not vouch
-    else:
-        assert result.flyable
+    assert stuck.history[-1].max_slack > 1.0
+    assert stuck.status is PlanStatus.INFEASIBLE
+    assert stuck.solver_info["max_slack_m"] == pytest.approx(stuck.history[-1].max_slack)
+    assert not stuck.flyable  # whatever the paths look like, planning does not vouch
+    freed = plan(sc)
+    assert freed.status is PlanStatus.CONVERGED and freed.flyable
+    assert freed.history[-1].max_slack <= 1e-6
+    assert freed.min_separation_m >= sc.separation_m - TOL
 
 
 def test_single_vehicle_needs_no_cuts_and_is_optimal_straight() -> None:
