@@ -8,7 +8,6 @@ Nothing is written unless :func:`~mavlink_bridge.gate.require_validated` passes.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -26,6 +25,7 @@ from mavlink_bridge.qgc_plan import DEFAULT_CRUISE_SPEED_M_S, plan_document, wri
 from mavlink_bridge.setpoint_csv import write_setpoint_csv
 from mavlink_bridge.staging import StagedOutputs
 from mavlink_bridge.waypoints import write_waypoints
+from planner.digest import file_sha256
 from planner.plan import PlanResult, write_bytes_atomic, write_json_atomic
 from planner.scenario import Scenario
 from planner.trajectory import SetpointStream
@@ -62,10 +62,6 @@ class ExportResult:
     """Path relative to OUT (posix) → file."""
     missions: dict[str, Mission]
     """Vehicle id → its mission."""
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _resolve_origins(origins: Any, scenario: Scenario, home: GeoPoint) -> dict[str, VehicleOrigin]:
@@ -249,7 +245,7 @@ def _stage_files(
         "scenario": sc.name,
         "rate_hz": streams[0].rate_hz if streams else None,
         "vehicles": vehicles,
-        "files": {rel: {"sha256": _sha256(p)} for rel, p in sorted(files.items())},
+        "files": {rel: {"sha256": file_sha256(p)} for rel, p in sorted(files.items())},
     }
     return manifest, sorted(files)
 

@@ -16,11 +16,11 @@ Arrays: ``(N, M, 3)`` positions [m] / velocities [m/s] / accelerations [m/s²], 
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 
 import numpy as np
 
+from planner.digest import HashedRecord, arrays_sha256
 from planner.dynamics import pair_indices
 from planner.errors import OptionError, WorkLimitError
 from planner.limits import MAX_STREAM_SAMPLES
@@ -327,10 +327,13 @@ def stream_sha256(streams: tuple[SetpointStream, ...] | list[SetpointStream]) ->
     The send gate compares this with the ``stream_sha256`` of a passed validation, so any
     change to what would be sent (a sample, the rate, the vehicle set or order) changes it.
     """
-    h = hashlib.sha256()
-    h.update(b"dcaswarm-stream/1\n")
-    for s in streams:
-        h.update(f"{s.vehicle_id}\n{s.rate_hz!r}\n{len(s.t_s)}\n".encode())
-        for arr in (s.t_s, s.position_m, s.velocity_m_s, s.acceleration_m_s2):
-            h.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
-    return h.hexdigest()
+    return arrays_sha256(
+        b"dcaswarm-stream/1\n",
+        (
+            HashedRecord(
+                f"{s.vehicle_id}\n{s.rate_hz!r}\n{len(s.t_s)}\n",
+                (s.t_s, s.position_m, s.velocity_m_s, s.acceleration_m_s2),
+            )
+            for s in streams
+        ),
+    )

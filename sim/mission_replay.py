@@ -51,7 +51,6 @@ Checks (names as in :mod:`sim.validate`, computed by :func:`sim.validate.evaluat
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import time
@@ -61,6 +60,7 @@ from typing import Any
 
 import numpy as np
 
+from planner.digest import HashedRecord, arrays_sha256
 from planner.dynamics import pair_indices
 from planner.plan import PlanResult
 from planner.trajectory import SetpointStream, SwarmTrajectory
@@ -163,13 +163,16 @@ class WaypointRoute:
 
 def routes_sha256(routes: Sequence[WaypointRoute]) -> str:
     """SHA-256 of the exact routes (ids, order, final_hold and every array as float64)."""
-    h = hashlib.sha256()
-    h.update(b"dcaswarm-routes/1\n")
-    for r in routes:
-        h.update(f"{r.vehicle_id}\n{r.n_waypoints}\n{int(r.final_hold)}\n".encode())
-        for arr in (r.positions_m, r.speeds_m_s, r.acceptance_radius_m, r.hold_s):
-            h.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
-    return h.hexdigest()
+    return arrays_sha256(
+        b"dcaswarm-routes/1\n",
+        (
+            HashedRecord(
+                f"{r.vehicle_id}\n{r.n_waypoints}\n{int(r.final_hold)}\n",
+                (r.positions_m, r.speeds_m_s, r.acceptance_radius_m, r.hold_s),
+            )
+            for r in routes
+        ),
+    )
 
 
 @dataclass
