@@ -26,6 +26,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +37,23 @@ from planner.plan import write_text_atomic
 
 FLIGHT_FORMAT = "dcaswarm-flight/1"
 FLIGHT_FILE = "flight.json"
+
+
+class StreamPhase(str, Enum):
+    """Where a streamed flight is (the monitor snapshots' ``phase``), in order."""
+
+    #: Links opened, waiting for every vehicle's heartbeat.
+    DISCOVER = "discover"
+    #: Every vehicle heard: checking system ids and positions against the plan start.
+    IDENTIFY = "identify"
+    #: Holding the first setpoint while arming and switching to OFFBOARD / GUIDED.
+    START = "start"
+    #: Sending the validated setpoint streams, in step.
+    STREAM = "stream"
+    #: Streams finished: every vehicle told to hold at its last setpoint.
+    END = "end"
+    #: Stopped early (fault, lost link, signal): every commanded vehicle told to hold.
+    ABORT = "abort"
 
 
 @dataclass

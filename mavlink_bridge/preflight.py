@@ -45,7 +45,7 @@ from mavlink_bridge.errors import (
     VehicleNotFoundError,
     WrongStartPositionError,
 )
-from mavlink_bridge.flight_log import FLIGHT_FILE
+from mavlink_bridge.flight_log import FLIGHT_FILE, StreamPhase
 from mavlink_bridge.frames import from_local_ned
 from mavlink_bridge.missions import EndAction
 from planner.trajectory import SetpointStream
@@ -256,7 +256,7 @@ def identify(sw: Any, links: Sequence[Any], o: StreamOptions) -> None:
         return not missing
 
     sw.run(found, safety=False)
-    sw.phase = "identify"
+    sw.phase = StreamPhase.IDENTIFY
     deadline = sw.now() + o.identity_timeout_s
     geo = sw.home is not None
 

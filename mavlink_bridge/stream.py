@@ -61,6 +61,7 @@ from mavlink_bridge.errors import (
 from mavlink_bridge.flight_log import (
     AbortReason,
     FlightReport,
+    StreamPhase,
     VehicleLog,
     finish_report,
     update_separation,
@@ -169,7 +170,7 @@ class _Swarm:
         self.enu = np.full((len(links), 3), np.nan)  # latest telemetry, common ENU frame [m]
         self.t0 = self.tick_origin = self.hb_next = self.mon_next = time.monotonic()
         self.n = self.k = 0  # scheduler tick, stream sample
-        self.phase = "discover"
+        self.phase: StreamPhase = StreamPhase.DISCOVER
         self.sender: Callable[[_Link], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
         self.jitter: list[float] = []  # actual - scheduled send time of each streamed message
         self.stream_ticks: list[float] = []
@@ -193,7 +194,7 @@ class _Swarm:
     def _tick(self, mono: float) -> None:
         due = self.tick_origin + self.n / self.rate
         while self.sender is not None and mono >= due:
-            streaming = self.phase == "stream"
+            streaming = self.phase is StreamPhase.STREAM
             for ln in self.links:
                 pos, vel, acc = self.sender(ln)
                 ms = int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
@@ -215,7 +216,7 @@ class _Swarm:
                     ln.log.setpoints_sent += 1
                     if ln.log.first_stream_send_t_s is None:
                         ln.log.first_stream_send_t_s = sent - self.t0
-                elif self.phase == "start":
+                elif self.phase is StreamPhase.START:
                     ln.log.start_setpoints_sent += 1
             self.n += 1
             due = self.tick_origin + self.n / self.rate
@@ -285,7 +286,7 @@ class _Swarm:
             ln.tel_pos = np.array([msg.x, msg.y, msg.z], dtype=float)
             ln.tel_speed = float(math.sqrt(msg.vx**2 + msg.vy**2 + msg.vz**2))
             ln.tel_t = t
-            if self.phase == "stream":
+            if self.phase is StreamPhase.STREAM:
                 self._check_tracking(ln, t)
         elif kind == "GLOBAL_POSITION_INT" and self.home is not None:
             ln.geo_enu = geodetic_to_enu(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, self.home)
@@ -333,7 +334,11 @@ class _Swarm:
                     )
                 )
             start = self.report.stream_start_t_s
-            if self.phase == "stream" and start is not None and t - max(ln.tel_t, start) > lim:
+            if (
+                self.phase is StreamPhase.STREAM
+                and start is not None
+                and t - max(ln.tel_t, start) > lim
+            ):
                 raise _Abort(
                     AbortReason(
                         ln.vid,
@@ -499,7 +504,7 @@ def _run(
         _fly(sw, links, autopilot, o)
         report.completed = True
         stop.begin_hold()
-        sw.phase = "end"
+        sw.phase = StreamPhase.END
         end = modes.land_mode(autopilot) if o.end is EndAction.LAND else hold
         sw.command_all(end, strict=False, safety=False)
     except (KeyboardInterrupt, Exception) as exc:  # any error too: hold whatever happened
@@ -517,7 +522,7 @@ def _run(
             reason.detail,
         )
         if sw is not None and sw.commanded:
-            sw.sender, sw.phase = None, "abort"
+            sw.sender, sw.phase = None, StreamPhase.ABORT
             try:
                 sw.command_all(hold, strict=False, safety=False)
             except (KeyboardInterrupt, Exception):  # KeyboardInterrupt: not the main thread
@@ -546,7 +551,7 @@ def _reason(exc: BaseException, sw: _Swarm | None) -> AbortReason:
 
 def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions) -> None:
     preflight.identify(sw, links, o)  # nothing that moves a vehicle is sent before it passes
-    sw.phase, sw.tick_origin, sw.n = "start", time.monotonic(), 0
+    sw.phase, sw.tick_origin, sw.n = StreamPhase.START, time.monotonic(), 0
     sw.sender = lambda ln: (ln.pos[0], np.zeros(3), np.zeros(3))
     t_cmd = sw.now() + o.start_stream_s
     arm, set_mode = modes.arm_command(), modes.set_mode_command(modes.offboard_mode(autopilot))
@@ -585,7 +590,7 @@ def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions)
     sw.run(at_start)
     # The common start: the next tick of the one scheduler, for every vehicle at once.
     sw.tick_origin += sw.n / sw.rate
-    sw.n, sw.k, sw.phase = 0, 0, "stream"
+    sw.n, sw.k, sw.phase = 0, 0, StreamPhase.STREAM
     sw.report.stream_start_t_s = sw.tick_origin - sw.t0
     sw.sender = lambda ln: (ln.pos[sw.k], ln.vel[sw.k], ln.acc[sw.k])
     m = len(links[0].pos)

@@ -20,7 +20,7 @@ from fake_vehicle import FakeVehicle, fleet
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.errors import CommandFailedError, ValidationMissingError, VehicleNotFoundError
-from mavlink_bridge.flight_log import FLIGHT_FORMAT
+from mavlink_bridge.flight_log import FLIGHT_FORMAT, StreamPhase
 from mavlink_bridge.frames import VehicleOrigin
 from mavlink_bridge.missions import Autopilot
 from mavlink_bridge.stream import (
@@ -412,7 +412,9 @@ def test_ctrl_c_holds_all_and_reports(flights):
     report, fakes, seen = got["report"], got["fakes"], got["seen"]
     assert report.aborted and report.abort_reason.reason == "interrupted"
     assert all(fake.mode_commands(4, 3) for fake in fakes)
-    assert {"discover", "start", "stream"} <= {s["phase"] for s in seen}
+    assert {StreamPhase.DISCOVER, StreamPhase.START, StreamPhase.STREAM} <= {
+        s["phase"] for s in seen
+    }
     assert set(seen[-1]["vehicles"]) == {"uav1", "uav2"}
 
 
