@@ -117,10 +117,11 @@ def print_report(report: ValidationReport, path: Path) -> None:
             _fmt(check.get("limit")),
         )
     console.print(table)
-    if report.worst_pair is not None:
-        a, b, t = report.worst_pair
+    worst = report.worst_pair
+    if worst is not None:
         console.print(
-            f"closest approach {report.min_separation_m:.4f} m between {a} and {b} at t = {t:.2f} s"
+            f"closest approach {report.min_separation_m:.4f} m between {worst.vehicle_a} and "
+            f"{worst.vehicle_b} at t = {worst.t_s:.2f} s"
             f" (required {report.required_separation_m:g} m)"
         )
     verdict = "[green]PASSED[/]" if report.passed else "[bold red]FAILED[/]"

@@ -81,11 +81,12 @@ class MissionValidationFailed(BridgeError):
         self.plan_margin_m = plan_margin_m
         failed = ", ".join(report.failed_checks)
         where, hints = "", []
-        if self.separation_only and report.worst_pair is not None:
-            a, b, t = report.worst_pair
+        worst = report.worst_pair
+        if self.separation_only and worst is not None:
             where = (
-                f": {a} and {b} come within {report.min_separation_m:.3f} m "
-                f"(d = {report.required_separation_m:g} m) at t = {t:.2f} s"
+                f": {worst.vehicle_a} and {worst.vehicle_b} come within "
+                f"{report.min_separation_m:.3f} m (d = {report.required_separation_m:g} m) at "
+                f"t = {worst.t_s:.2f} s"
             )
             hints.append(
                 "the plan leaves too little clearance for mission-mode tracking: "

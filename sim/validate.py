@@ -35,7 +35,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -95,6 +95,17 @@ def _check(name: str, passed: bool, value: Any, limit: Any, upper: bool, **extra
     }
 
 
+class WorstPair(NamedTuple):
+    """The closest pair of a replay (``validation.json``: ``[vehicle_a, vehicle_b, t_s]``)."""
+
+    vehicle_a: str
+    """Id of the first vehicle (scenario order)."""
+    vehicle_b: str
+    """Id of the second vehicle."""
+    t_s: float
+    """Replay time of the closest approach [s]."""
+
+
 @dataclass
 class ValidationReport:
     """Outcome of one validation; :meth:`to_dict` is the ``validation.json`` document."""
@@ -106,7 +117,7 @@ class ValidationReport:
     gravity: bool
     min_separation_m: float
     required_separation_m: float
-    worst_pair: tuple[str, str, float] | None
+    worst_pair: WorstPair | None
     max_force_ratio: float
     max_demand_ratio: float
     max_speed_ratio: float
@@ -214,7 +225,7 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
     if closest.pair is not None and closest.sample is not None:
         (i, j), s = closest.pair, closest.sample
         min_sep = closest.distance_m
-        worst = (ids[i], ids[j], float(run.t_s[s]))
+        worst = WorstPair(ids[i], ids[j], float(run.t_s[s]))
         worst_key = (s, i, j)
     agree = all(qr.agrees(d) for qr in run.queries)
     disagreements = sum(not qr.agrees(d) for qr in run.queries)

@@ -136,7 +136,9 @@ def test_conflict_between_plan_points_fails_separation(mode):
     sep = check(report, "separation")
     assert not sep["passed"] and sep["margin"] < 0
     assert report.min_separation_m < 0.05
-    assert list(report.worst_pair[:2]) == ["u0", "u1"] and abs(report.worst_pair[2] - 0.5) < 0.01
+    worst = report.worst_pair
+    assert worst is not None and (worst.vehicle_a, worst.vehicle_b) == ("u0", "u1")
+    assert abs(worst.t_s - 0.5) < 0.01
     assert report.pybullet_agrees and check(report, "pybullet_crosscheck")["passed"]
     contacts = [q for q in report.run.queries if q.pybullet_m is not None and q.pybullet_m < d]
     assert contacts, "pybullet saw the overlap"
