@@ -48,7 +48,7 @@ import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
 from sim.controller import ControllerGains, saturate
-from sim.mission_server import GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer
+from sim.mission_server import GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer, StoredMissionItem
 from sim.px4_modes import (
     MAIN_AUTO,
     MAIN_OFFBOARD,
@@ -195,7 +195,7 @@ class Vehicle:
                 self.mission_server.handle(m, now_s)
 
     @property
-    def missions(self) -> dict[int, list]:
+    def missions(self) -> dict[int, list[StoredMissionItem]]:
         """The stored mission (0), fence (1) and rally (2) items (:mod:`sim.mission_server`)."""
         return self.mission_server.missions
 
@@ -370,8 +370,8 @@ class Vehicle:
         return M.MAV_RESULT_ACCEPTED
 
     # -------------------------------------------------------------- missions
-    def _item_target(self, item: tuple) -> np.ndarray | None:
-        _, frame, _, _, _, _, _, _, _, x, y, z = item
+    def _item_target(self, item: StoredMissionItem) -> np.ndarray | None:
+        frame, x, y, z = item.frame, item.x, item.y, item.z
         if frame not in GLOBAL_FRAMES:
             return None
         lat0, lon0, alt0 = self.cfg.home
@@ -391,7 +391,7 @@ class Vehicle:
         items = self.missions[0]
         while self._mission_seq < len(items):
             item = items[self._mission_seq]
-            cmd = item[2]
+            cmd = item.command
             tgt = self._item_target(item)
             if cmd == M.MAV_CMD_NAV_LAND:
                 base = tgt if tgt is not None else self.pos
@@ -411,15 +411,16 @@ class Vehicle:
             self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
             return
         item = items[self._mission_seq]
-        if item[2] == M.MAV_CMD_NAV_LAND:
+        waypoint = item.command == M.MAV_CMD_NAV_WAYPOINT
+        if item.command == M.MAV_CMD_NAV_LAND:
             if self.landed():
                 self._disarm()
                 self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
             return
-        accept = item[6] if item[2] == M.MAV_CMD_NAV_WAYPOINT and item[6] > 0 else WAYPOINT_ACCEPT_M
+        accept = item.param2 if waypoint and item.param2 > 0 else WAYPOINT_ACCEPT_M
         if np.linalg.norm(self.target - self.pos) > accept:
             return
-        hold = item[5] if item[2] == M.MAV_CMD_NAV_WAYPOINT else 0.0
+        hold = item.param1 if waypoint else 0.0
         if self._mission_hold_until is None:
             self._mission_hold_until = now_s + max(hold, 0.0)
         if now_s < self._mission_hold_until:
