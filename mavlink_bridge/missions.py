@@ -24,7 +24,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -339,6 +339,154 @@ def check_takeoff_altitude(vehicle_id: str, takeoff_alt_m: float) -> None:
         )
 
 
+@dataclass(frozen=True)
+class _Legs:
+    """Where a mission's waypoints are and how each leg is flown (plan ENU)."""
+
+    sample: np.ndarray
+    """(W,) stream sample of each waypoint (takeoff point first, goal last)."""
+    bound_m: float | None
+    """The requested deviation bound, or None with fixed spacing [m]."""
+    enu_m: np.ndarray
+    """(W, 3) waypoint positions [m]."""
+    times_s: np.ndarray
+    """(W,) planned arrival times [s]."""
+    deviation_m: float
+    """Largest path deviation of any stream sample [m]."""
+    schedule_error_m: float
+    """Largest schedule deviation of any stream sample [m]."""
+    length_m: np.ndarray
+    """(W−1,) leg lengths [m]."""
+    duration_s: np.ndarray
+    """(W−1,) leg durations [s]."""
+    speed_m_s: np.ndarray
+    """(W−1,) average leg speeds [m/s]."""
+    flown_m_s: np.ndarray
+    """(W−1,) commanded leg speeds (peak, 0 for holds) [m/s]."""
+    radius_m: np.ndarray
+    """(W,) acceptance radii [m]."""
+
+
+def _plan_legs(
+    stream: SetpointStream,
+    waypoint_every_s: float | None,
+    max_deviation_m: float | None,
+    max_accel_m_s2: float | None,
+) -> _Legs:
+    """Choose the waypoints of ``stream`` and size its legs (see :func:`build_mission`)."""
+    sel, bound = _choose(stream, waypoint_every_s, max_deviation_m)
+    t = np.asarray(stream.t_s, dtype=float)
+    pos = np.asarray(stream.position_m, dtype=float)
+    speed = np.linalg.norm(np.asarray(stream.velocity_m_s, dtype=float), axis=1)
+    wp, wt = pos[sel], t[sel]
+    dev = float(np.max(path_deviation(pos, sel)))
+    leg_len = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+    leg_dur = np.diff(wt)
+    leg_speed = leg_len / leg_dur
+    peak = np.array([speed[i : j + 1].max() for i, j in zip(sel[:-1], sel[1:], strict=True)])
+    corner = None if max_accel_m_s2 is None else CORNER_ACCEL_FRACTION * float(max_accel_m_s2)
+    return _Legs(
+        sample=sel,
+        bound_m=bound,
+        enu_m=wp,
+        times_s=wt,
+        deviation_m=dev,
+        schedule_error_m=float(np.max(schedule_deviation(pos, t, sel))),
+        length_m=leg_len,
+        duration_s=leg_dur,
+        speed_m_s=leg_speed,
+        flown_m_s=np.where(leg_len < MIN_LEG_M, 0.0, np.maximum(peak, leg_speed)),
+        radius_m=acceptance_radii(wp, speed[sel], bound if bound is not None else dev, corner),
+    )
+
+
+class _Row(NamedTuple):
+    """A mission item before numbering, with the time it completes."""
+
+    frame: int
+    """MAV_FRAME."""
+    command: int
+    """MAV_CMD."""
+    params: tuple[float, float, float, float]
+    """param1..param4."""
+    x: int
+    """Latitude [1e-7 deg] (0 for DO commands)."""
+    y: int
+    """Longitude [1e-7 deg]."""
+    z: float
+    """Altitude [m] (relative to the vehicle's home, absolute for ArduPilot's home item)."""
+    t_s: float
+    """Planned completion time [s, stream time]; NaN where there is none."""
+
+
+def _rows(
+    legs: _Legs, home: GeoPoint, v_home: GeoPoint, autopilot: Autopilot, end: EndAction, vid: str
+) -> list[_Row]:
+    """The mission's items in order: [ArduPilot home], takeoff, speed changes and waypoints, end."""
+    lat, lon, alt = enu_to_geodetic(legs.enu_m, home)
+    rel_alt = alt - v_home.alt_m
+    xs = np.round(lat * 1e7).astype(np.int64)
+    ys = np.round(lon * 1e7).astype(np.int64)
+    check_takeoff_altitude(vid, float(rel_alt[0]))
+    nan = float("nan")
+    rel = int(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+    wt = legs.times_s
+    rows: list[_Row] = []
+
+    def nav(
+        cmd: int, params: tuple[float, float, float, float], w: int, z: float, t: float
+    ) -> None:
+        rows.append(_Row(rel, cmd, params, int(xs[w]), int(ys[w]), float(z), t))
+
+    if autopilot is Autopilot.ARDUPILOT:  # ArduPilot: seq 0 is home, absolute altitude
+        rows.append(
+            _Row(
+                int(mavlink.MAV_FRAME_GLOBAL),
+                int(mavlink.MAV_CMD_NAV_WAYPOINT),
+                (0.0, 0.0, 0.0, 0.0),
+                round(v_home.lat_deg * 1e7),
+                round(v_home.lon_deg * 1e7),
+                v_home.alt_m,
+                nan,
+            )
+        )
+    nav(int(mavlink.MAV_CMD_NAV_TAKEOFF), (0.0, 0.0, 0.0, nan), 0, rel_alt[0], float(wt[0]))
+    commanded: float | None = None
+    for k in range(len(legs.length_m)):
+        w = k + 1
+        hold = 0.0
+        if legs.length_m[k] < MIN_LEG_M:
+            hold = float(legs.duration_s[k])  # standing still: wait at the (same) point instead
+        elif commanded is None or abs(legs.flown_m_s[k] - commanded) > SPEED_CHANGE_TOL_M_S:
+            commanded = float(legs.flown_m_s[k])
+            rows.append(
+                _Row(
+                    int(mavlink.MAV_FRAME_MISSION),
+                    int(mavlink.MAV_CMD_DO_CHANGE_SPEED),
+                    (float(mavlink.SPEED_TYPE_GROUNDSPEED), commanded, -1.0, 0.0),
+                    0,
+                    0,
+                    0.0,
+                    float(wt[k]),
+                )
+            )
+        radius = float(legs.radius_m[w])
+        nav(
+            int(mavlink.MAV_CMD_NAV_WAYPOINT), (hold, radius, 0.0, nan), w, rel_alt[w], float(wt[w])
+        )
+    goal = len(legs.enu_m) - 1
+    if end is EndAction.HOLD:
+        # The one item that differs between firmwares besides the home: ArduPilot rejects NaN
+        # in LOITER_UNLIM's param4 (AP_Mission::sanity_check_params allows NaN only in param4
+        # of NAV_WAYPOINT/LAND/TAKEOFF); PX4 reads NaN as "keep the current yaw mode".
+        yaw = 0.0 if autopilot is Autopilot.ARDUPILOT else nan
+        loiter = int(mavlink.MAV_CMD_NAV_LOITER_UNLIM)
+        nav(loiter, (0.0, 0.0, 0.0, yaw), goal, rel_alt[goal], float(wt[goal]))
+    else:
+        nav(int(mavlink.MAV_CMD_NAV_LAND), (0.0, 0.0, 0.0, nan), goal, 0.0, nan)
+    return rows
+
+
 def build_mission(
     stream: SetpointStream,
     home: GeoPoint | Any,
@@ -376,93 +524,12 @@ def build_mission(
     _check_stream(stream)
     if max_accel_m_s2 is not None and not (math.isfinite(max_accel_m_s2) and max_accel_m_s2 > 0):
         raise MissionBuildError(vid, f"max_accel_m_s2 {max_accel_m_s2!r} must be > 0")
-    sel, bound = _choose(stream, waypoint_every_s, max_deviation_m)
-    t = np.asarray(stream.t_s, dtype=float)
-    pos = np.asarray(stream.position_m, dtype=float)
-    speed = np.linalg.norm(np.asarray(stream.velocity_m_s, dtype=float), axis=1)
-    wp, wt = pos[sel], t[sel]
-    dev = float(np.max(path_deviation(pos, sel)))
-    sched = float(np.max(schedule_deviation(pos, t, sel)))
-    leg_len = np.linalg.norm(np.diff(wp, axis=0), axis=1)
-    leg_dur = np.diff(wt)
-    leg_speed = leg_len / leg_dur
-    peak = np.array([speed[i : j + 1].max() for i, j in zip(sel[:-1], sel[1:], strict=True)])
-    flown = np.where(leg_len < MIN_LEG_M, 0.0, np.maximum(peak, leg_speed))
-    corner = None if max_accel_m_s2 is None else CORNER_ACCEL_FRACTION * float(max_accel_m_s2)
-    radius = acceptance_radii(wp, speed[sel], bound if bound is not None else dev, corner)
-
+    legs = _plan_legs(stream, waypoint_every_s, max_deviation_m, max_accel_m_s2)
     v_home = vehicle_home(origin, home)
-    lat, lon, alt = enu_to_geodetic(wp, home)
-    rel_alt = alt - v_home.alt_m
-    xs = np.round(lat * 1e7).astype(np.int64)
-    ys = np.round(lon * 1e7).astype(np.int64)
-    check_takeoff_altitude(vid, float(rel_alt[0]))
-
-    rows: list[tuple[int, int, tuple[float, float, float, float], int, int, float, float]] = []
-    nan = float("nan")
-    rel = int(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-
-    def nav(cmd: int, params: tuple[float, ...], w: int, z: float, when: float) -> None:
-        rows.append((rel, cmd, params, int(xs[w]), int(ys[w]), float(z), when))  # type: ignore
-
-    if autopilot is Autopilot.ARDUPILOT:  # ArduPilot: seq 0 is home, absolute altitude
-        rows.append(
-            (
-                int(mavlink.MAV_FRAME_GLOBAL),
-                int(mavlink.MAV_CMD_NAV_WAYPOINT),
-                (0.0, 0.0, 0.0, 0.0),
-                round(v_home.lat_deg * 1e7),
-                round(v_home.lon_deg * 1e7),
-                v_home.alt_m,
-                nan,
-            )
-        )
-    nav(int(mavlink.MAV_CMD_NAV_TAKEOFF), (0.0, 0.0, 0.0, nan), 0, rel_alt[0], float(wt[0]))
-    commanded: float | None = None
-    for k in range(len(leg_len)):
-        w = k + 1
-        hold = 0.0
-        if leg_len[k] < MIN_LEG_M:
-            hold = float(leg_dur[k])  # standing still: wait at the (same) point instead
-        elif commanded is None or abs(flown[k] - commanded) > SPEED_CHANGE_TOL_M_S:
-            commanded = float(flown[k])
-            rows.append(
-                (
-                    int(mavlink.MAV_FRAME_MISSION),
-                    int(mavlink.MAV_CMD_DO_CHANGE_SPEED),
-                    (float(mavlink.SPEED_TYPE_GROUNDSPEED), commanded, -1.0, 0.0),
-                    0,
-                    0,
-                    0.0,
-                    float(wt[k]),
-                )
-            )
-        nav(
-            int(mavlink.MAV_CMD_NAV_WAYPOINT),
-            (hold, float(radius[w]), 0.0, nan),
-            w,
-            rel_alt[w],
-            float(wt[w]),
-        )
-    goal = len(wp) - 1
-    if end is EndAction.HOLD:
-        # The one item that differs between firmwares besides the home: ArduPilot rejects NaN
-        # in LOITER_UNLIM's param4 (AP_Mission::sanity_check_params allows NaN only in param4
-        # of NAV_WAYPOINT/LAND/TAKEOFF); PX4 reads NaN as "keep the current yaw mode".
-        yaw = 0.0 if autopilot is Autopilot.ARDUPILOT else nan
-        nav(
-            int(mavlink.MAV_CMD_NAV_LOITER_UNLIM),
-            (0.0, 0.0, 0.0, yaw),
-            goal,
-            rel_alt[goal],
-            float(wt[goal]),
-        )
-    else:
-        nav(int(mavlink.MAV_CMD_NAV_LAND), (0.0, 0.0, 0.0, nan), goal, 0.0, nan)
-
+    rows = _rows(legs, home, v_home, autopilot, end, vid)
     items = tuple(
-        MissionItem(seq, frame, cmd, int(seq == 0), 1, *params, x, y, z)
-        for seq, (frame, cmd, params, x, y, z, _) in enumerate(rows)
+        MissionItem(seq, r.frame, r.command, int(seq == 0), 1, *r.params, r.x, r.y, r.z)
+        for seq, r in enumerate(rows)
     )
     return Mission(
         vehicle_id=vid,
@@ -472,15 +539,15 @@ def build_mission(
         vehicle_home=v_home,
         origin=origin,
         items=items,
-        item_times_s=np.array([r[-1] for r in rows], dtype=float),
-        waypoint_enu_m=wp,
-        waypoint_sample=sel,
-        arrival_times_s=wt,
-        leg_speeds_m_s=leg_speed,
-        commanded_speeds_m_s=flown,
-        max_deviation_m=dev,
-        max_schedule_error_m=sched,
-        deviation_bound_m=bound,
+        item_times_s=np.array([r.t_s for r in rows], dtype=float),
+        waypoint_enu_m=legs.enu_m,
+        waypoint_sample=legs.sample,
+        arrival_times_s=legs.times_s,
+        leg_speeds_m_s=legs.speed_m_s,
+        commanded_speeds_m_s=legs.flown_m_s,
+        max_deviation_m=legs.deviation_m,
+        max_schedule_error_m=legs.schedule_error_m,
+        deviation_bound_m=legs.bound_m,
     )
 
 
