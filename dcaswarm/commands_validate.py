@@ -109,12 +109,11 @@ def print_report(report: ValidationReport, path: Path) -> None:
     for col in ("check", "result", "value", "limit"):
         table.add_column(col)
     for check in report.checks:
-        ok = check["passed"]
         table.add_row(
-            check["name"],
-            "[green]pass[/]" if ok else "[bold red]FAIL[/]",
-            _fmt(check.get("value")),
-            _fmt(check.get("limit")),
+            check.name,
+            "[green]pass[/]" if check.passed else "[bold red]FAIL[/]",
+            _fmt(check.value),
+            _fmt(check.limit),
         )
     console.print(table)
     worst = report.worst_pair

@@ -77,7 +77,7 @@ from sim.replay import (
     check_streams,
     measure_separation,
 )
-from sim.validate import ValidationReport, _num, evaluate
+from sim.validate import Check, ValidationReport, _num, evaluate
 from sim.world import World
 
 log = logging.getLogger(__name__)
@@ -393,21 +393,16 @@ def _mission_report(
     ]
     delays = [None if x[-1] is None else x[-1] - duration_s for x in reached_s]
     known = [x for x in delays if x is not None]
-    checks = []
+    checks: list[Check] = []
     for c in base.checks:
-        c = dict(c)
-        if c["name"] == "max_force":
-            c["basis"] = "produced force"
-        elif c["name"] == "goal_error":
-            c["passed"] = bool(c["passed"] and not unreached)
-            c["unreached"] = unreached
-        elif c["name"] == "tracking_error":
-            c.update(
-                passed=True,
-                informational=True,
-                basis="schedule lag",
-                max_arrival_delay_s=_num(max(known)) if known else None,
-            )
+        if c.name == "max_force":
+            c = c.with_changes(details={"basis": "produced force"})
+        elif c.name == "goal_error":
+            c = c.with_changes(passed=c.passed and not unreached, details={"unreached": unreached})
+        elif c.name == "tracking_error":
+            delay = _num(max(known)) if known else None
+            details = {"basis": "schedule lag", "max_arrival_delay_s": delay}
+            c = c.with_changes(passed=True, informational=True, details=details)
         checks.append(c)
     per_vehicle = [
         {
@@ -421,5 +416,5 @@ def _mission_report(
         for pv, times, delay in zip(base.per_vehicle, reached_s, delays, strict=True)
     ]
     doc = {f.name: getattr(base, f.name) for f in fields(ValidationReport)}
-    doc.update(checks=checks, per_vehicle=per_vehicle, passed=all(c["passed"] for c in checks))
+    doc.update(checks=checks, per_vehicle=per_vehicle, passed=all(c.passed for c in checks))
     return MissionValidationReport(**doc, routes_sha256=routes_sha256(routes))

@@ -32,8 +32,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any, NamedTuple
 
@@ -79,20 +79,76 @@ def _num(x: Any) -> float | int | None:
     return x if math.isfinite(x) else None
 
 
-def _check(name: str, passed: bool, value: Any, limit: Any, upper: bool, **extra: Any) -> dict:
-    """One check; ``upper`` means value must stay below limit (margin = limit − value)."""
-    v, lim = _num(value), _num(limit)
-    margin = None
-    if v is not None and lim is not None:
-        margin = lim - v if upper else v - lim
-    return {
-        "name": name,
-        "passed": bool(passed),
-        "value": v,
-        "limit": lim,
-        "margin": margin,
-        **extra,
-    }
+class CheckUnit(str, Enum):
+    """What a check's value, limit and margin count."""
+
+    #: Metres.
+    METRES = "m"
+    #: A ratio to the vehicle's limit (1 = at the limit).
+    RATIO = "ratio"
+    #: A number of samples, queries or runs.
+    COUNT = "count"
+
+
+@dataclass(frozen=True)
+class Check:
+    """One check of a validation (an element of ``validation.json``'s ``checks``)."""
+
+    name: str
+    """``separation``, ``max_force``, ``max_speed``, ``geofence``, ``goal_error``,
+    ``tracking_error``, ``pybullet_crosscheck`` or ``monte_carlo``."""
+    passed: bool
+    """The check's verdict (always true for an informational check)."""
+    value: float | int | None
+    """The measured value, in :attr:`unit` (None where none exists, e.g. one vehicle)."""
+    limit: float | int | None
+    """What it is compared with, in :attr:`unit`."""
+    margin: float | int | None
+    """How far inside the limit the value is (negative: violated), in :attr:`unit`."""
+    unit: CheckUnit
+    """Unit of value, limit and margin."""
+    informational: bool = False
+    """Reported, not a pass condition (tracking error in forces and mission mode)."""
+    details: Mapping[str, Any] = field(default_factory=dict)
+    """Further facts of this check (``basis``, ``max_excursion_m``, ``queries``, …; JSON)."""
+
+    @classmethod
+    def of(
+        cls,
+        name: str,
+        passed: bool,
+        value: Any,
+        limit: Any,
+        unit: CheckUnit,
+        *,
+        upper: bool,
+        informational: bool = False,
+        **details: Any,
+    ) -> Check:
+        """``upper``: the value must stay below the limit (margin = limit − value)."""
+        v, lim = _num(value), _num(limit)
+        margin = None
+        if v is not None and lim is not None:
+            margin = lim - v if upper else v - lim
+        return cls(name, bool(passed), v, lim, margin, unit, informational, dict(details))
+
+    def with_changes(self, **changes: Any) -> Check:
+        """A copy with fields replaced; ``details`` given here are merged into the old ones."""
+        details = {**self.details, **changes.pop("details", {})}
+        return replace(self, details=details, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON form: the fields, then the details."""
+        return {
+            "name": self.name,
+            "passed": self.passed,
+            "value": self.value,
+            "limit": self.limit,
+            "margin": self.margin,
+            "unit": self.unit.value,
+            "informational": self.informational,
+            **self.details,
+        }
 
 
 class WorstPair(NamedTuple):
@@ -127,7 +183,7 @@ class ValidationReport:
     max_goal_error_m: float
     pybullet_agrees: bool
     pybullet_queries: int
-    checks: list[dict[str, Any]]
+    checks: list[Check]
     stream_sha256: str
     per_vehicle: list[dict[str, Any]]
     disturbances: Disturbances
@@ -148,7 +204,7 @@ class ValidationReport:
     @property
     def failed_checks(self) -> list[str]:
         """Names of the checks that failed."""
-        return [c["name"] for c in self.checks if not c["passed"]]
+        return [c.name for c in self.checks if not c.passed]
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON document (no NaN or inf; ``None`` where a value does not exist)."""
@@ -165,7 +221,7 @@ class ValidationReport:
             "max_speed_ratio": _num(self.max_speed_ratio),
             "geofence_violations": int(self.geofence_violations),
             "max_tracking_error_m": _num(self.max_tracking_error_m),
-            "checks": [dict(c) for c in self.checks],
+            "checks": [c.to_dict() for c in self.checks],
             "stream_sha256": self.stream_sha256,
             "gravity": bool(self.gravity),
             "max_demand_ratio": _num(self.max_demand_ratio),
@@ -248,38 +304,62 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
         at_points = pos[:, run.plan_point_steps]
         drift = float(np.linalg.norm(at_points - plan.positions_m, axis=-1).max())
     limits = CheckLimits.of(sc)
+    metres = CheckUnit.METRES
     goal_limit = limits.goal_error_m
     forces_mode = run.mode is ReplayMode.FORCES
     checks = [
-        _check("separation", min_sep >= d - SEPARATION_TOL_M, min_sep, d, upper=False),
-        _check(
+        Check.of("separation", min_sep >= d - SEPARATION_TOL_M, min_sep, d, metres, upper=False),
+        Check.of(
             "max_force",
             ff.max() <= 1.0 + FORCE_RTOL,
             ff.max(),
             1.0,
+            CheckUnit.RATIO,
             upper=True,
             basis="plan force" if forces_mode else "setpoint feed-forward",
         ),
-        _check("max_speed", speed.max() <= 1.0 + SPEED_RTOL, speed.max(), 1.0, upper=True),
-        _check(
+        Check.of(
+            "max_speed",
+            speed.max() <= 1.0 + SPEED_RTOL,
+            speed.max(),
+            1.0,
+            CheckUnit.RATIO,
+            upper=True,
+        ),
+        Check.of(
             "geofence",
             int(outside.sum()) == 0,
             int(outside.sum()),
             0,
+            CheckUnit.COUNT,
             upper=True,
             max_excursion_m=_num(excursion.max()),
         ),
-        _check("goal_error", goal_err.max() <= goal_limit, goal_err.max(), goal_limit, upper=True),
-        _check(
+        Check.of(
+            "goal_error",
+            goal_err.max() <= goal_limit,
+            goal_err.max(),
+            goal_limit,
+            metres,
+            upper=True,
+        ),
+        Check.of(
             "tracking_error",
             forces_mode or track.max() <= limits.tracking_error_m,
             track.max(),
             limits.tracking_error_m,
+            metres,
             upper=True,
             informational=forces_mode,
         ),
-        _check(
-            "pybullet_crosscheck", agree, disagreements, 0, upper=True, queries=len(run.queries)
+        Check.of(
+            "pybullet_crosscheck",
+            agree,
+            disagreements,
+            0,
+            CheckUnit.COUNT,
+            upper=True,
+            queries=len(run.queries),
         ),
     ]
     per_vehicle = [
@@ -295,7 +375,7 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
         for i in range(n)
     ]
     return ValidationReport(
-        passed=all(c["passed"] for c in checks),
+        passed=all(c.passed for c in checks),
         mode=run.mode,
         rate_hz=run.rate_hz,
         physics_hz=run.physics_hz,
@@ -423,7 +503,7 @@ def monte_carlo(
     }
     worst.checks = [
         *worst.checks,
-        _check("monte_carlo", failed == 0, failed, 0, upper=True, runs=runs),
+        Check.of("monte_carlo", failed == 0, failed, 0, CheckUnit.COUNT, upper=True, runs=runs),
     ]
     worst.passed = failed == 0
     return worst

@@ -76,6 +76,6 @@ def test_every_arc_stays_inside_the_box(options: dict[str, object]) -> None:
 def test_pybullet_replay_of_a_wall_hugging_plan_passes_the_geofence() -> None:
     res = plan(slab_swap())
     report = validate(res, SwarmTrajectory.from_plan(res).sample(20.0))
-    fence = next(c for c in report.checks if c["name"] == "geofence")
-    assert fence["passed"], fence
+    fence = next(c for c in report.checks if c.name == "geofence")
+    assert fence.passed, fence
     assert report.passed, report.failed_checks

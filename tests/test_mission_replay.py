@@ -51,7 +51,7 @@ def streams_of(plan, rate=20.0):
 
 
 def check(report, name):
-    return next(c for c in report.checks if c["name"] == name)
+    return next(c for c in report.checks if c.name == name)
 
 
 def crossing(hold0=0.0):
@@ -93,7 +93,7 @@ def test_straight_route_reaches_goal_within_speed_and_force():
     assert np.abs(run.positions_m[0, :, 1:] - [0.0, Z]).max() < 1e-9
     # Schedule lag is informational in mission mode.
     track = check(report, "tracking_error")
-    assert track["informational"] is True and track["passed"] is True
+    assert track.informational is True and track.passed is True
     assert report.max_tracking_error_m == pytest.approx(pv["max_tracking_error_m"])
     assert report.max_tracking_error_m > 0.0
 
@@ -102,10 +102,10 @@ def test_crossing_routes_fail_separation_and_pybullet_agrees():
     plan, streams, routes = crossing()
     report = validate_missions(plan, streams, routes)
     sep = check(report, "separation")
-    assert not sep["passed"] and sep["margin"] < 0
+    assert not sep.passed and sep.margin < 0
     assert report.min_separation_m < 0.1  # identical timing: they meet at the origin
     assert report.worst_pair is not None and list(report.worst_pair[:2]) == ["u0", "u1"]
-    assert report.pybullet_agrees and check(report, "pybullet_crosscheck")["passed"]
+    assert report.pybullet_agrees and check(report, "pybullet_crosscheck").passed
     contacts = [q for q in report.run.queries if q.pybullet_m is not None and q.pybullet_m < 1.0]
     assert contacts, "pybullet saw the overlap"
     assert not report.passed and "separation" in report.failed_checks
@@ -144,8 +144,8 @@ def test_corner_cutting_conflict(radius):
     report = validate_missions(plan, streams_of(plan), [corner, holder])
     run = report.run
     assert run.speeds_m_s.max() <= 2.0 * 1.01 and run.force_ratio.max() <= 1.0 + 1e-9
-    assert report.pybullet_agrees and check(report, "pybullet_crosscheck")["passed"]
-    assert check(report, "goal_error")["passed"]
+    assert report.pybullet_agrees and check(report, "pybullet_crosscheck").passed
+    assert check(report, "goal_error").passed
     cut = np.linalg.norm(run.positions_m[0, :, :2] - [10.0, 0.0], axis=-1).min()
     if radius == 0.5:
         assert cut < 0.3 and report.passed, report.failed_checks
@@ -208,7 +208,7 @@ def test_unreached_final_waypoint_fails_goal_error():
     )  # speed 0 on the last leg
     report = validate_missions(plan, streams_of(plan), [route])
     goal = check(report, "goal_error")
-    assert not goal["passed"] and goal["unreached"] == ["u0"]
+    assert not goal.passed and goal.details["unreached"] == ["u0"]
     assert report.per_vehicle[0]["reached_final_waypoint"] is False
     assert report.per_vehicle[0]["waypoint_reached_s"][2] is None
     assert report.run.t_s[-1] == pytest.approx(2 * 12.0 + 30.0)  # stopped by the time cap

@@ -89,7 +89,7 @@ def streams_of(plan, rate=20.0):
 
 
 def check(report, name):
-    return next(c for c in report.checks if c["name"] == name)
+    return next(c for c in report.checks if c.name == name)
 
 
 @pytest.mark.parametrize("dt", [1.0, 0.5])
@@ -116,8 +116,8 @@ def test_forces_replay_of_euler_plan_shows_model_drift():
         np.abs(report.run.positions_m[:, report.run.plan_point_steps] - zoh.positions_m).max()
         < 1e-6
     )
-    assert check(report, "tracking_error")["informational"] is True
-    assert check(report, "tracking_error")["passed"] is True
+    assert check(report, "tracking_error").informational is True
+    assert check(report, "tracking_error").passed is True
 
 
 @pytest.mark.parametrize("mode", ["track", "forces"])
@@ -134,12 +134,12 @@ def test_conflict_between_plan_points_fails_separation(mode):
     assert plan.feasible  # the plan points alone look fine
     report = validate(plan, streams_of(plan), mode=mode)
     sep = check(report, "separation")
-    assert not sep["passed"] and sep["margin"] < 0
+    assert not sep.passed and sep.margin < 0
     assert report.min_separation_m < 0.05
     worst = report.worst_pair
     assert worst is not None and (worst.vehicle_a, worst.vehicle_b) == ("u0", "u1")
     assert abs(worst.t_s - 0.5) < 0.01
-    assert report.pybullet_agrees and check(report, "pybullet_crosscheck")["passed"]
+    assert report.pybullet_agrees and check(report, "pybullet_crosscheck").passed
     contacts = [q for q in report.run.queries if q.pybullet_m is not None and q.pybullet_m < d]
     assert contacts, "pybullet saw the overlap"
     # Collision response is off: the spheres passed through each other undisturbed.
@@ -153,12 +153,12 @@ def test_force_limit_too_low_fails_max_force_and_tracking():
     weak_doc["vehicle_defaults"]["max_force_n"] = 0.75  # the plan needs 1.5 N
     weak = dataclasses.replace(plan, scenario=scenario_from_dict(weak_doc))
     report = validate(weak, streams_of(weak), mode="track")
-    assert not check(report, "max_force")["passed"]
+    assert not check(report, "max_force").passed
     assert report.max_force_ratio == pytest.approx(2.0)
     # The controller saturates: the produced force never exceeds the limit ...
     assert report.run.force_ratio.max() <= 1.0 + 1e-9
     # ... so the vehicle falls behind its setpoints.
-    assert not check(report, "tracking_error")["passed"]
+    assert not check(report, "tracking_error").passed
     assert report.max_demand_ratio > 1.0
     # The same plan with its true limit passes.
     assert validate(plan, streams_of(plan)).passed
@@ -170,9 +170,9 @@ def test_geofence_excursion_fails():
     plan = make_plan(forces, [[0.0, 0.0, 10.0]], bounds=((-5, -5, 0), (5, 5, 30)))
     report = validate(plan, streams_of(plan))
     geo = check(report, "geofence")
-    assert not geo["passed"] and geo["value"] > 0
-    assert geo["max_excursion_m"] == pytest.approx(1.0, abs=1e-6)
-    assert report.geofence_violations == geo["value"]
+    assert not geo.passed and geo.value > 0
+    assert geo.details["max_excursion_m"] == pytest.approx(1.0, abs=1e-6)
+    assert report.geofence_violations == geo.value
     assert report.min_separation_m == float("inf")  # one vehicle
     json.dumps(report.to_dict(), allow_nan=False)
 
@@ -247,8 +247,13 @@ def test_report_document_and_stream_hash(tmp_path):
         "tracking_error",
         "pybullet_crosscheck",
     }
+    units = {"separation": "m", "max_force": "ratio", "geofence": "count", "goal_error": "m"}
     for c in doc["checks"]:
-        assert {"name", "passed", "value", "limit", "margin"} <= set(c)
+        assert {"name", "passed", "value", "limit", "margin", "unit", "informational"} <= set(c)
+        assert c["unit"] == units.get(c["name"], c["unit"])
+        assert c["margin"] == pytest.approx(
+            c["limit"] - c["value"] if c["name"] != "separation" else c["value"] - c["limit"]
+        )
     assert doc["passed"] == all(c["passed"] for c in doc["checks"])
     assert [v["id"] for v in doc["per_vehicle"]] == ["u0", "u1"]
     path = write_report(report, tmp_path)
@@ -270,7 +275,7 @@ def test_gravity_needs_hover_thrust_from_the_same_limit():
     assert report.max_force_ratio == pytest.approx(np.hypot(1.5, 9.80665) / 12.0)
     weak = make_plan(bang_bang(), STARTS, fmax=2.0)  # cannot even hover
     bad = validate(weak, streams_of(weak), gravity=True)
-    assert not check(bad, "max_force")["passed"] and not bad.passed
+    assert not check(bad, "max_force").passed and not bad.passed
 
 
 def test_bad_inputs_are_refused():
