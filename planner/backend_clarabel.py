@@ -143,6 +143,32 @@ class CutSlots:
         data[self.ids] = _scatter(self.inverse, values, len(self.ids))
 
 
+class _Rows:
+    """COO entries and right-hand sides of consecutive row blocks, as they are written."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+        self.b: list[np.ndarray] = []
+        self.blocks: dict[str, tuple[int, int]] = {}
+        """Row range of each named block (the last one of a repeated name)."""
+        self.top = 0
+        """First row of the block being written."""
+
+    def add(self, r: np.ndarray, c: np.ndarray, v: np.ndarray | float) -> None:
+        """Entries ``v`` at rows ``top + r``, columns ``c`` of the block being written."""
+        self.rows.append(self.top + r)
+        self.cols.append(c)
+        self.vals.append(np.broadcast_to(np.asarray(v, dtype=float), r.shape))
+
+    def close(self, name: str, rhs: np.ndarray) -> None:
+        """End the block being written: its right-hand side ``rhs`` sets its row count."""
+        self.b.append(rhs)
+        self.blocks[name] = (self.top, self.top + len(rhs))
+        self.top += len(rhs)
+
+
 class ConicLayout:
     """Index arrays of the fixed part of the conic problem for one scenario and cut set.
 
@@ -160,135 +186,32 @@ class ConicLayout:
 
     def __init__(self, scenario: Scenario, cuts: CutSet) -> None:
         n, k = scenario.n_vehicles, scenario.horizon.steps
-        dt = scenario.horizon.dt_s
         r3 = 3 * n * k
         nr = n * k
         self.m = m = len(cuts)
         self.off_p, self.off_v, self.off_f = 0, r3, 2 * r3
         self.off_tf, self.off_tg, self.off_s = 3 * r3, 3 * r3 + nr, 3 * r3 + 2 * nr
         self.scenario, self.cuts = scenario, cuts
-        ax = np.arange(3)
-
-        def xyz(off: int, plan_rows: np.ndarray) -> np.ndarray:
-            """(len(plan_rows)·3,) column indices of a 3-vector variable block."""
-            return (off + 3 * plan_rows[:, None] + ax[None, :]).ravel()
-
-        rows: list[np.ndarray] = []
-        cols: list[np.ndarray] = []
-        vals: list[np.ndarray] = []
-        b: list[np.ndarray] = []
-        top = 0
-
-        def add(r: np.ndarray, c: np.ndarray, v: np.ndarray | float) -> None:
-            rows.append(top + r)
-            cols.append(c)
-            vals.append(np.broadcast_to(np.asarray(v, dtype=float), r.shape))
-
-        # Zero cone: boundary states and f[K-1] = 0.
-        first = np.arange(n) * k
-        last = first + k - 1
-        fixed = [
-            ("start_p", self.off_p, first, scenario.starts_m),
-            ("start_v", self.off_v, first, scenario.start_velocities_m_s),
-            ("goal_p", self.off_p, last, scenario.goals_m),
-            ("goal_v", self.off_v, last, scenario.goal_velocities_m_s),
-            ("f_last", self.off_f, last, np.zeros((n, 3))),
-        ]
-        blocks: dict[str, tuple[int, int]] = {}
-        for name, off, plan_rows, value in fixed:
-            idx = np.arange(3 * n)
-            add(idx, xyz(off, plan_rows), 1.0)
-            b.append(np.asarray(value, dtype=float).ravel())
-            blocks[name] = (top, top + 3 * n)
-            top += 3 * n
-        # Zero cone: dynamics, one row per (vehicle, step < K-1, axis).
-        cur = (first[:, None] + np.arange(k - 1)[None, :]).ravel()
-        nxt = cur + 1
-        pos_gain, vel_gain = force_gains(scenario)
-        n_dyn = 3 * len(cur)
-        idx = np.arange(n_dyn)
-        vg = np.repeat(np.repeat(vel_gain, k - 1), 3)
-        pg = np.repeat(np.repeat(pos_gain, k - 1), 3)
-        for c, v in (
-            (xyz(self.off_v, nxt), 1.0),
-            (xyz(self.off_v, cur), -1.0),
-            (xyz(self.off_f, cur), -vg),
-        ):
-            add(idx, c, v)
-        blocks["dyn_v"] = (top, top + n_dyn)
-        top += n_dyn
-        b.append(np.zeros(n_dyn))
-        terms: list[tuple[np.ndarray, np.ndarray | float]] = [
-            (xyz(self.off_p, nxt), 1.0),
-            (xyz(self.off_p, cur), -1.0),
-            (xyz(self.off_v, cur), -dt),
-        ]
-        if np.any(pos_gain):
-            terms.append((xyz(self.off_f, cur), -pg))
-        for c, v in terms:
-            add(idx, c, v)
-        blocks["dyn_p"] = (top, top + n_dyn)
-        top += n_dyn
-        b.append(np.zeros(n_dyn))
-        n_zero = top
-        # Nonnegative cone: lo ≤ P ≤ hi (and, with zoh, lo ≤ P + ΔT/2·V ≤ hi) and s ≥ 0.
-        all_rows = np.arange(nr)
-        lo_m = np.asarray(scenario.bounds_m.min, dtype=float)
-        hi_m = np.asarray(scenario.bounds_m.max, dtype=float)
-        hull_s = hull_velocity_coefficient_s(scenario)
-        boxes = [(all_rows, None)] if hull_s is None else [(all_rows, None), (cur, hull_s)]
-        for plan_rows, v_coef in boxes:
-            idx = np.arange(3 * len(plan_rows))
-            for sign, bound in ((-1.0, -lo_m), (1.0, hi_m)):
-                add(idx, xyz(self.off_p, plan_rows), sign)
-                if v_coef is not None:
-                    add(idx, xyz(self.off_v, plan_rows), sign * v_coef)
-                b.append(np.tile(bound, len(plan_rows)))
-                top += len(idx)
-        # t_f ≤ F_max: with ‖f‖ ≤ t_f (the objective's epigraph cone below) this is exactly
-        # ‖f‖ ≤ F_max (some t_f fits between them iff it holds), one nonnegative row instead
-        # of a second SOC(4) on the same force. On the 15-UAV circle swap's first subproblem
-        # an IPM iteration is 1.2–1.7× cheaper for ~10 % more of them (16–20 → 17–22).
-        add(all_rows, self.off_tf + all_rows, 1.0)
-        b.append(np.repeat(np.asarray(scenario.max_force_n, dtype=float), k))
-        top += nr
-        add(np.arange(m), self.off_s + np.arange(m), -1.0)
-        b.append(np.zeros(m))
-        top += m
-        n_nonneg = top - n_zero
-        # SOC(4) cones [t; x]: s_c = b − A x, so t enters as −t_col or as a constant in b.
-        goal_rows = np.repeat(scenario.goals_m, k, axis=0)
-        socs = [
-            (self.off_v, None, np.repeat(scenario.max_speed_m_s, k), None),
-            (self.off_f, self.off_tf, np.zeros(nr), None),
-            (self.off_p, self.off_tg, np.zeros(nr), goal_rows),
-        ]
-        head = 4 * all_rows
-        for off, t_off, t_const, centre in socs:
-            if t_off is not None:
-                add(head, t_off + all_rows, -1.0)
-            tail = (head[:, None] + 1 + ax[None, :]).ravel()
-            add(tail, xyz(off, all_rows), -1.0)
-            rhs = np.zeros((nr, 4))
-            rhs[:, 0] = t_const
-            if centre is not None:
-                rhs[:, 1:] = -centre
-            b.append(rhs.ravel())
-            top += 4 * nr
+        rows = _Rows()
+        self._zero_rows(rows)
+        n_zero = rows.top
+        self._nonnegative_rows(rows)
+        n_nonneg = rows.top - n_zero
+        self._soc_rows(rows)
         # Hand the solver y with x = T y (planner.elimination): drop the defining rows and
         # map every remaining entry through T.
         self.sub = substitution(scenario, m)
-        keep = np.ones(top, dtype=bool)
+        keep = np.ones(rows.top, dtype=bool)
         for name in self.sub.dropped_rows:
-            keep[slice(*blocks[name])] = False
+            keep[slice(*rows.blocks[name])] = False
         n_zero -= int((~keep).sum())
         new_row = np.cumsum(keep) - 1
-        rows_x, cols_x = np.concatenate(rows), np.concatenate(cols)
-        vals_x = np.concatenate(vals)
+        rows_x, cols_x = np.concatenate(rows.rows), np.concatenate(rows.cols)
+        vals_x = np.concatenate(rows.vals)
         kept = keep[rows_x]
         r_y, c_y, factor, src = expand(new_row[rows_x[kept]], cols_x[kept], self.sub.t)
         self.rows, self.cols, self.vals = r_y, c_y, factor * vals_x[kept][src]
-        self.b = np.concatenate(b)[keep]
+        self.b = np.concatenate(rows.b)[keep]
         self.n_fixed = len(self.b)
         self.n_x = self.sub.n_y
         self.cones: list[Any] = [clarabel.ZeroConeT(n_zero), clarabel.NonnegativeConeT(n_nonneg)]
@@ -298,6 +221,107 @@ class ConicLayout:
         q_full[self.off_tg : self.off_s] = np.tile(goal_weights(scenario), n)
         self.q_base = self.sub.t.T @ q_full
         self._cut_pattern()
+
+    def _xyz(self, off: int, plan_rows: np.ndarray) -> np.ndarray:
+        """(len(plan_rows)·3,) column indices of a 3-vector variable block."""
+        return (off + 3 * plan_rows[:, None] + np.arange(3)[None, :]).ravel()
+
+    def _steps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Plan rows of each vehicle's first step, last step, and every step before the last."""
+        n, k = self.scenario.n_vehicles, self.scenario.horizon.steps
+        first = np.arange(n) * k
+        cur = (first[:, None] + np.arange(k - 1)[None, :]).ravel()
+        return first, first + k - 1, cur
+
+    def _zero_rows(self, rows: _Rows) -> None:
+        """Zero cone: boundary states, ``f[K−1] = 0`` and the dynamics."""
+        sc, xyz = self.scenario, self._xyz
+        n, k, dt = sc.n_vehicles, sc.horizon.steps, sc.horizon.dt_s
+        first, last, cur = self._steps()
+        fixed = [
+            ("start_p", self.off_p, first, sc.starts_m),
+            ("start_v", self.off_v, first, sc.start_velocities_m_s),
+            ("goal_p", self.off_p, last, sc.goals_m),
+            ("goal_v", self.off_v, last, sc.goal_velocities_m_s),
+            ("f_last", self.off_f, last, np.zeros((n, 3))),
+        ]
+        for name, off, plan_rows, value in fixed:
+            rows.add(np.arange(3 * n), xyz(off, plan_rows), 1.0)
+            rows.close(name, np.asarray(value, dtype=float).ravel())
+        # One row per (vehicle, step < K-1, axis) for the velocity, then the position update.
+        nxt = cur + 1
+        pos_gain, vel_gain = force_gains(sc)
+        idx = np.arange(3 * len(cur))
+        vg = np.repeat(np.repeat(vel_gain, k - 1), 3)
+        pg = np.repeat(np.repeat(pos_gain, k - 1), 3)
+        for c, v in (
+            (xyz(self.off_v, nxt), 1.0),
+            (xyz(self.off_v, cur), -1.0),
+            (xyz(self.off_f, cur), -vg),
+        ):
+            rows.add(idx, c, v)
+        rows.close("dyn_v", np.zeros(len(idx)))
+        terms: list[tuple[np.ndarray, np.ndarray | float]] = [
+            (xyz(self.off_p, nxt), 1.0),
+            (xyz(self.off_p, cur), -1.0),
+            (xyz(self.off_v, cur), -dt),
+        ]
+        if np.any(pos_gain):
+            terms.append((xyz(self.off_f, cur), -pg))
+        for c, v in terms:
+            rows.add(idx, c, v)
+        rows.close("dyn_p", np.zeros(len(idx)))
+
+    def _nonnegative_rows(self, rows: _Rows) -> None:
+        """Nonnegative cone: the box (with zoh also on each arc's middle Bézier point),
+        ``t_f ≤ F_max`` and ``s ≥ 0``."""
+        sc, xyz = self.scenario, self._xyz
+        k, nr, m = sc.horizon.steps, sc.n_vehicles * sc.horizon.steps, self.m
+        all_rows = np.arange(nr)
+        _, _, cur = self._steps()
+        lo_m = np.asarray(sc.bounds_m.min, dtype=float)
+        hi_m = np.asarray(sc.bounds_m.max, dtype=float)
+        hull_s = hull_velocity_coefficient_s(sc)
+        boxes = [(all_rows, None)] if hull_s is None else [(all_rows, None), (cur, hull_s)]
+        for plan_rows, v_coef in boxes:
+            idx = np.arange(3 * len(plan_rows))
+            for sign, bound in ((-1.0, -lo_m), (1.0, hi_m)):
+                rows.add(idx, xyz(self.off_p, plan_rows), sign)
+                if v_coef is not None:
+                    rows.add(idx, xyz(self.off_v, plan_rows), sign * v_coef)
+                rows.close("box", np.tile(bound, len(plan_rows)))
+        # t_f ≤ F_max: with ‖f‖ ≤ t_f (the objective's epigraph cone below) this is exactly
+        # ‖f‖ ≤ F_max (some t_f fits between them iff it holds), one nonnegative row instead
+        # of a second SOC(4) on the same force. On the 15-UAV circle swap's first subproblem
+        # an IPM iteration is 1.2–1.7× cheaper for ~10 % more of them (16–20 → 17–22).
+        rows.add(all_rows, self.off_tf + all_rows, 1.0)
+        rows.close("fmax", np.repeat(np.asarray(sc.max_force_n, dtype=float), k))
+        rows.add(np.arange(m), self.off_s + np.arange(m), -1.0)
+        rows.close("slack", np.zeros(m))
+
+    def _soc_rows(self, rows: _Rows) -> None:
+        """SOC(4) cones ``[t; x]``: ``‖v‖ ≤ vmax``, ``‖f‖ ≤ t_f``, ``‖p − goal‖ ≤ t_g``."""
+        sc, xyz = self.scenario, self._xyz
+        k, nr = sc.horizon.steps, sc.n_vehicles * sc.horizon.steps
+        all_rows = np.arange(nr)
+        # s_c = b − A x, so t enters as −t_col or as a constant in b.
+        goal_rows = np.repeat(sc.goals_m, k, axis=0)
+        socs = [
+            (self.off_v, None, np.repeat(sc.max_speed_m_s, k), None),
+            (self.off_f, self.off_tf, np.zeros(nr), None),
+            (self.off_p, self.off_tg, np.zeros(nr), goal_rows),
+        ]
+        head = 4 * all_rows
+        for off, t_off, t_const, centre in socs:
+            if t_off is not None:
+                rows.add(head, t_off + all_rows, -1.0)
+            tail = (head[:, None] + 1 + np.arange(3)[None, :]).ravel()
+            rows.add(tail, xyz(off, all_rows), -1.0)
+            rhs = np.zeros((nr, 4))
+            rhs[:, 0] = t_const
+            if centre is not None:
+                rhs[:, 1:] = -centre
+            rows.close("soc", rhs.ravel())
 
     def _cut_pattern(self) -> None:
         """COO pattern of one cut block: ``(M, ·)`` entries per difference term and axis."""
