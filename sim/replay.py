@@ -34,6 +34,7 @@ import numpy as np
 
 from planner.dynamics import pair_indices
 from planner.plan import PlanResult
+from planner.scenario import Scenario
 from planner.trajectory import SetpointStream, SwarmTrajectory
 from sim.controller import (
     GRAVITY_M_S2,
@@ -228,6 +229,106 @@ def measure_separation(
     return best
 
 
+def _checked_mode(mode: ReplayMode | str, physics_hz: float, settle_s: float) -> ReplayMode:
+    """The replay mode, after checking it and the physics rate and settle time."""
+    try:
+        mode = ReplayMode(mode)
+    except ValueError:
+        raise ReplayInputError(
+            "mode", f"{mode!r} is not one of {', '.join(m.value for m in ReplayMode)}"
+        ) from None
+    if mode is ReplayMode.MISSION:
+        raise ReplayInputError(
+            "mode",
+            "mission mode flies waypoint routes, not streams: use "
+            "sim.mission_replay.validate_missions",
+        )
+    if not (math.isfinite(physics_hz) and MIN_PHYSICS_HZ <= physics_hz <= MAX_PHYSICS_HZ):
+        raise ReplayInputError(
+            "physics_hz", f"{physics_hz:g} outside {MIN_PHYSICS_HZ:g}–{MAX_PHYSICS_HZ:g} Hz"
+        )
+    if not (math.isfinite(settle_s) and settle_s >= 0.0):
+        raise ReplayInputError("settle_s", f"{settle_s!r} must be finite and ≥ 0")
+    return mode
+
+
+@dataclass
+class _Schedule:
+    """What a replay flies at each physics step, before any step is taken."""
+
+    n_steps: int
+    """Physics steps."""
+    plan_steps: np.ndarray | None
+    """(K,) physics step of each plan point (``forces`` only)."""
+    p0_m: np.ndarray
+    """(N, 3) initial positions [m]."""
+    v0_m_s: np.ndarray
+    """(N, 3) initial velocities [m/s]."""
+    command_n: np.ndarray
+    """(N, S, 3) commanded forces (``track``: filled in by the loop) [N]."""
+    demand_ratio: np.ndarray
+    """(N, S) demanded force / max force (``track``: filled in by the loop)."""
+    feedforward_ratio: np.ndarray
+    """(N, S) feed-forward (or plan) force / max force."""
+    references: tuple[np.ndarray, np.ndarray, np.ndarray] | None
+    """``track``: (N, S, 3) reference position, velocity and acceleration of the controller."""
+
+
+def _schedule(
+    plan: PlanResult,
+    streams: Sequence[SetpointStream],
+    mode: ReplayMode,
+    physics_hz: float,
+    settle_s: float,
+    dist: Disturbances,
+    gains: ControllerGains,
+    hover: np.ndarray,
+) -> tuple[_Schedule, np.ndarray | None]:
+    """The replay's schedule and its disturbance draws' noise forces (or None)."""
+    sc = plan.scenario
+    n, m, fmax = sc.n_vehicles, sc.mass_kg, sc.max_force_n
+    t_samples = np.asarray(streams[0].t_s, dtype=float)
+    sp_p = np.stack([np.asarray(s.position_m, dtype=float) for s in streams])
+    sp_v = np.stack([np.asarray(s.velocity_m_s, dtype=float) for s in streams])
+    sp_a = np.stack([np.asarray(s.acceleration_m_s2, dtype=float) for s in streams])
+    if mode is ReplayMode.FORCES:
+        per = steps_per_plan_step(sc.horizon.dt_s, physics_hz)
+        n_steps = (sc.horizon.steps - 1) * per
+        if dist.latency_s > 0.0 or dist.drop_probability > 0.0:
+            log.warning("forces mode flies no setpoints: latency and drops are ignored")
+        draws = draw(dist, n, len(t_samples), n_steps)
+        command = plan.forces_n[:, np.arange(n_steps) // per] + hover[:, None, :]  # (N, S, 3)
+        demand = np.linalg.norm(command, axis=-1) / fmax[:, None]
+        sched = _Schedule(
+            n_steps,
+            np.arange(sc.horizon.steps) * per,
+            plan.positions_m[:, 0],
+            plan.velocities_m_s[:, 0],
+            command,
+            demand,
+            demand.copy(),
+            None,
+        )
+        return sched, draws.noise_n
+    n_steps = int(math.ceil((sc.horizon.duration_s + settle_s) * physics_hz - 1e-9))
+    draws = draw(dist, n, len(t_samples), n_steps)
+    t = np.arange(n_steps) * (1.0 / physics_hz)
+    index, age = held_samples(t, t_samples, draws.received, dist.latency_s)
+    p_ref, v_ref, a_ref = references(sp_p, sp_v, sp_a, index, age, gains)
+    ff = m[:, None, None] * a_ref + hover[:, None, :]
+    sched = _Schedule(
+        n_steps,
+        None,
+        sp_p[:, 0],
+        sp_v[:, 0],
+        np.zeros((n, n_steps, 3)),
+        np.zeros((n, n_steps)),
+        np.linalg.norm(ff, axis=-1) / fmax[:, None],
+        (p_ref, v_ref, a_ref),
+    )
+    return sched, draws.noise_n
+
+
 def replay(
     plan: PlanResult,
     streams: Sequence[SetpointStream],
@@ -248,102 +349,20 @@ def replay(
             not a whole number of physics steps.
         PhysicsBackendError: pybullet failed.
     """
-    try:
-        mode = ReplayMode(mode)
-    except ValueError:
-        raise ReplayInputError(
-            "mode", f"{mode!r} is not one of {', '.join(m.value for m in ReplayMode)}"
-        ) from None
-    if mode is ReplayMode.MISSION:
-        raise ReplayInputError(
-            "mode",
-            "mission mode flies waypoint routes, not streams: use "
-            "sim.mission_replay.validate_missions",
-        )
     physics_hz = float(physics_hz)
-    if not (math.isfinite(physics_hz) and MIN_PHYSICS_HZ <= physics_hz <= MAX_PHYSICS_HZ):
-        raise ReplayInputError(
-            "physics_hz", f"{physics_hz:g} outside {MIN_PHYSICS_HZ:g}–{MAX_PHYSICS_HZ:g} Hz"
-        )
-    if not (math.isfinite(settle_s) and settle_s >= 0.0):
-        raise ReplayInputError("settle_s", f"{settle_s!r} must be finite and ≥ 0")
+    mode = _checked_mode(mode, physics_hz, settle_s)
     dist = disturbances or Disturbances()
     gains = gains or ControllerGains()
     check_streams(plan, streams)
     sc = plan.scenario
-    n = sc.n_vehicles
-    h = 1.0 / physics_hz
-    m = sc.mass_kg
-    fmax = sc.max_force_n
-    t_samples = np.asarray(streams[0].t_s, dtype=float)
-    sp_p = np.stack([np.asarray(s.position_m, dtype=float) for s in streams])
-    sp_v = np.stack([np.asarray(s.velocity_m_s, dtype=float) for s in streams])
-    sp_a = np.stack([np.asarray(s.acceleration_m_s2, dtype=float) for s in streams])
-    hover = np.zeros((n, 3))
+    hover = np.zeros((sc.n_vehicles, 3))
     if gravity:
-        hover[:, 2] = m * GRAVITY_M_S2
-    g_force = -hover  # gravity on each body [N] (bullet applies it itself)
-
-    plan_steps = None
-    if mode is ReplayMode.FORCES:
-        per = steps_per_plan_step(sc.horizon.dt_s, physics_hz)
-        n_steps = (sc.horizon.steps - 1) * per
-        plan_steps = np.arange(sc.horizon.steps) * per
-        if dist.latency_s > 0.0 or dist.drop_probability > 0.0:
-            log.warning("forces mode flies no setpoints: latency and drops are ignored")
-        p0, v0 = plan.positions_m[:, 0], plan.velocities_m_s[:, 0]
-    else:
-        n_steps = int(math.ceil((sc.horizon.duration_s + settle_s) * physics_hz - 1e-9))
-        p0, v0 = sp_p[:, 0], sp_v[:, 0]
-    t = np.arange(n_steps + 1) * h
-    draws = draw(dist, n, len(t_samples), n_steps)
-    wind = np.asarray(dist.wind_n, dtype=float)[None, :]
-
-    if mode is ReplayMode.FORCES:
-        k = np.arange(n_steps) // per
-        command = plan.forces_n[:, k] + hover[:, None, :]  # (N, S, 3)
-        demand_ratio = np.linalg.norm(command, axis=-1) / fmax[:, None]
-        ff_ratio = demand_ratio.copy()
-    else:
-        index, age = held_samples(t[:-1], t_samples, draws.received, dist.latency_s)
-        p_ref, v_ref, a_ref = references(sp_p, sp_v, sp_a, index, age, gains)
-        ff = m[:, None, None] * a_ref + hover[:, None, :]
-        ff_ratio = np.linalg.norm(ff, axis=-1) / fmax[:, None]
-        command = np.zeros((n, n_steps, 3))
-        demand_ratio = np.zeros((n, n_steps))
-
-    ii, jj = pair_indices(n)
-    d = sc.separation_m
-    radius = d / 2.0
-    positions = np.zeros((n, n_steps + 1, 3))
-    velocities = np.zeros((n, n_steps + 1, 3))
-    queries: list[ClosestPointQuery] = []
-    best = math.inf
-    f_prev = np.zeros((n, 3))  # physical force of the previous step (0 before t = 0)
-    half = (h / (2.0 * m))[:, None]
-    world = World(m, radius, p0, v0, physics_hz, gravity)
-    try:
-        for s in range(n_steps + 1):
-            pos, vel_b = world.state()
-            vel = vel_b + half * f_prev
-            positions[:, s], velocities[:, s] = pos, vel
-            best = measure_separation(world, pos, (ii, jj), d, s, best, queries)
-            if s == n_steps:
-                break
-            if mode is ReplayMode.TRACK:
-                want = demanded_force(
-                    m, pos, vel, p_ref[:, s], v_ref[:, s], a_ref[:, s], gains, hover
-                )
-                demand_ratio[:, s] = np.linalg.norm(want, axis=1) / fmax
-                command[:, s] = saturate(want, fmax)
-            f_now = command[:, s] + wind + g_force
-            if draws.noise_n is not None:
-                f_now = f_now + draws.noise_n[:, s]
-            world.step(0.5 * (f_now + f_prev) - g_force, pos)
-            f_prev = f_now
-    finally:
-        world.close()
-
+        hover[:, 2] = sc.mass_kg * GRAVITY_M_S2
+    sched, noise = _schedule(plan, streams, mode, physics_hz, settle_s, dist, gains, hover)
+    t = np.arange(sched.n_steps + 1) * (1.0 / physics_hz)
+    positions, velocities, queries = _fly(
+        sc, sched, noise, physics_hz, gravity, gains, hover, np.asarray(dist.wind_n, dtype=float)
+    )
     reference, _, _ = SwarmTrajectory.from_plan(plan).state_at(t)
     return SimRun(
         mode=mode,
@@ -357,16 +376,69 @@ def replay(
         positions_m=positions,
         velocities_m_s=velocities,
         reference_m=reference,
-        command_n=command,
-        demand_ratio=demand_ratio,
-        feedforward_ratio=ff_ratio,
-        max_force_n=fmax,
+        command_n=sched.command_n,
+        demand_ratio=sched.demand_ratio,
+        feedforward_ratio=sched.feedforward_ratio,
+        max_force_n=sc.max_force_n,
         max_speed_m_s=sc.max_speed_m_s,
-        separation_m=d,
+        separation_m=sc.separation_m,
         bounds_m=(
             np.asarray(sc.bounds_m.min, dtype=float),
             np.asarray(sc.bounds_m.max, dtype=float),
         ),
         queries=queries,
-        plan_point_steps=plan_steps,
+        plan_point_steps=sched.plan_steps,
     )
+
+
+def _fly(
+    sc: Scenario,
+    sched: _Schedule,
+    noise_n: np.ndarray | None,
+    physics_hz: float,
+    gravity: bool,
+    gains: ControllerGains,
+    hover: np.ndarray,
+    wind_n: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, list[ClosestPointQuery]]:
+    """Step the pybullet world through ``sched``; positions, velocities and contact queries.
+
+    ``track`` fills in ``sched.command_n`` and ``sched.demand_ratio`` as it goes.
+    """
+    n, n_steps = sc.n_vehicles, sched.n_steps
+    m, fmax = sc.mass_kg, sc.max_force_n
+    h = 1.0 / physics_hz
+    g_force = -hover  # gravity on each body [N] (bullet applies it itself)
+    ii, jj = pair_indices(n)
+    d = sc.separation_m
+    positions = np.zeros((n, n_steps + 1, 3))
+    velocities = np.zeros((n, n_steps + 1, 3))
+    queries: list[ClosestPointQuery] = []
+    best = math.inf
+    f_prev = np.zeros((n, 3))  # physical force of the previous step (0 before t = 0)
+    half = (h / (2.0 * m))[:, None]
+    wind = wind_n[None, :]
+    world = World(m, d / 2.0, sched.p0_m, sched.v0_m_s, physics_hz, gravity)
+    try:
+        for s in range(n_steps + 1):
+            pos, vel_b = world.state()
+            vel = vel_b + half * f_prev
+            positions[:, s], velocities[:, s] = pos, vel
+            best = measure_separation(world, pos, (ii, jj), d, s, best, queries)
+            if s == n_steps:
+                break
+            if sched.references is not None:
+                p_ref, v_ref, a_ref = sched.references
+                want = demanded_force(
+                    m, pos, vel, p_ref[:, s], v_ref[:, s], a_ref[:, s], gains, hover
+                )
+                sched.demand_ratio[:, s] = np.linalg.norm(want, axis=1) / fmax
+                sched.command_n[:, s] = saturate(want, fmax)
+            f_now = sched.command_n[:, s] + wind + g_force
+            if noise_n is not None:
+                f_now = f_now + noise_n[:, s]
+            world.step(0.5 * (f_now + f_prev) - g_force, pos)
+            f_prev = f_now
+    finally:
+        world.close()
+    return positions, velocities, queries
