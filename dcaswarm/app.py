@@ -20,9 +20,9 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from dcaswarm.errors import InputError, JobFailedError
-from mavlink_bridge.errors import BridgeError, ExportWriteError
-from planner.errors import PlannerError
+from dcaswarm.errors import DcaswarmError
+from mavlink_bridge.errors import BridgeError
+from planner.errors import InputError, PlannerError
 from sim.errors import SimError, ValidationEngineError
 
 # click's exceptions, from wherever this typer takes click (vendored in typer ≥ 0.26).
@@ -31,10 +31,17 @@ ClickException: type[Exception] = _click_errors.ClickException
 #: click < 8.2 has no NoArgsIsHelpError (it printed help itself); then nothing matches it.
 NoArgsIsHelpError: type[Exception] | tuple[()] = getattr(_click_errors, "NoArgsIsHelpError", ())
 
-#: Library errors that mean "bad input": reported in one line with exit code 2.
-USER_ERRORS: tuple[type[Exception], ...] = (PlannerError, SimError, BridgeError, InputError)
-#: Errors of a job that ran and failed (its result is written): one line, exit code 1.
-JOB_ERRORS: tuple[type[Exception], ...] = (JobFailedError, ValidationEngineError, ExportWriteError)
+#: The input-error family of every package: reported in one line with exit code 2.
+USER_ERRORS: tuple[type[Exception], ...] = (InputError,)
+#: Every other deliberate error — a job that ran and failed (a solver, the physics engine, a
+#: link, a vehicle, the disk): one line, exit code 1.
+JOB_ERRORS: tuple[type[Exception], ...] = (
+    DcaswarmError,
+    PlannerError,
+    SimError,
+    BridgeError,
+    ValidationEngineError,
+)
 
 app = typer.Typer(
     add_completion=False,
@@ -66,13 +73,13 @@ def user_errors(func: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
+        except USER_ERRORS as err:  # first: input errors also derive from their package's base
+            raise fail_bad_input(str(err)) from None
         except JOB_ERRORS as err:
             err_console.print(
                 f"[bold red]error:[/] {escape(str(err))}", highlight=False, soft_wrap=True
             )
             raise typer.Exit(EXIT_FAILED) from None
-        except USER_ERRORS as err:
-            raise fail_bad_input(str(err)) from None
 
     return wrapper  # type: ignore[return-value]
 

@@ -9,8 +9,8 @@ import typer
 
 from dcaswarm.app import EXIT_FAILED, app, console, err_console, user_errors
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
+from dcaswarm.errors import InputError
 from dcaswarm.inputs import check_number, check_out_dir
-from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.export import ExportFormat, ExportResult
 from mavlink_bridge.missions import Autopilot, EndAction
 from mavlink_bridge.records import MANIFEST_FILE, MISSION_VALIDATION_FILE
@@ -48,9 +48,9 @@ def parse_formats(text: str) -> list[ExportFormat]:
             out.append(ExportFormat(name))
         except ValueError:
             choices = ",".join(f.value for f in ExportFormat)
-            raise BridgeError(f"--formats: unknown format {name!r} (choose {choices})") from None
+            raise InputError("--formats", f"unknown format {name!r} (choose {choices})") from None
     if not out:
-        raise BridgeError("--formats: no format given")
+        raise InputError("--formats", "no format given")
     return out
 
 
@@ -62,7 +62,7 @@ def load_origins_file(path: Path | None) -> dict | None:
 
     doc = read_document(path)
     if not isinstance(doc, dict):
-        raise BridgeError(f"{path}: expected a mapping of vehicle id → origin")
+        raise InputError(str(path), "expected a mapping of vehicle id → origin")
     return doc
 
 
@@ -151,7 +151,7 @@ def upload_command(
     missions = missions_for_upload(out, autopilot)
     unknown = sorted(set(endpoints) - set(missions))
     if unknown:
-        raise BridgeError(f"--vehicle {unknown[0]}: not a vehicle of this plan")
+        raise InputError(f"--vehicle {unknown[0]}", "not a vehicle of this plan")
     chosen = {vid: missions[vid] for vid in endpoints}
     fw = autopilot or next(iter(chosen.values())).autopilot
     if key is not None:

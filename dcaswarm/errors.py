@@ -1,17 +1,21 @@
 """Errors of the command line and pipeline layer (``dcaswarm``).
 
-:class:`DcaswarmError` is the base; an :class:`InputError` is bad input (exit code 2, one line),
-a :class:`JobFailedError` a job that ran and failed (exit code 1, its result written).
+:class:`DcaswarmError` is the base; an :class:`InputError` is a bad command-line input (the
+command line's member of the input-error family :class:`planner.errors.InputError`: exit code
+2, one line), a :class:`JobFailedError` a job that ran and failed (exit code 1, its result
+written).
 """
 
 from __future__ import annotations
+
+from planner import errors as planner_errors
 
 
 class DcaswarmError(Exception):
     """Base class of every deliberate error of the ``dcaswarm`` package."""
 
 
-class InputError(DcaswarmError):
+class InputError(DcaswarmError, planner_errors.InputError):
     """A command-line input is unusable; found before the command's first stage.
 
     Attributes:

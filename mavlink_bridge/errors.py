@@ -10,6 +10,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from planner.errors import InputError
+
 
 class BridgeError(Exception):
     """Base class of every deliberate mavlink_bridge error."""
@@ -24,7 +26,7 @@ def _about(subject: str, reason: str) -> str:
     return _one_line(f"{subject}: {reason}" if subject else reason)
 
 
-class OriginConfigError(BridgeError):
+class OriginConfigError(BridgeError, InputError):
     """A per-vehicle origin (delivery config) entry is malformed.
 
     Attributes:
@@ -38,7 +40,7 @@ class OriginConfigError(BridgeError):
         super().__init__(_one_line(f"{field}: {reason}"))
 
 
-class MissingHomeError(BridgeError):
+class MissingHomeError(BridgeError, InputError):
     """Mission files need a geodetic home, and the scenario has none.
 
     Attributes:
@@ -53,7 +55,7 @@ class MissingHomeError(BridgeError):
         )
 
 
-class MissionBuildError(BridgeError):
+class MissionBuildError(BridgeError, InputError):
     """A mission cannot be built from a setpoint stream with the options given.
 
     Attributes:
@@ -81,6 +83,10 @@ class ExportError(BridgeError):
         super().__init__(_about(path, reason))
 
 
+class ExportOptionError(ExportError, InputError):
+    """An export option (formats, origins) is unusable."""
+
+
 class ExportWriteError(ExportError):
     """The export could not be written (disk full, I/O error): not bad input, the job failed;
     the previous export is unchanged.
@@ -94,7 +100,7 @@ class ExportWriteError(ExportError):
         super().__init__(path, reason)
 
 
-class ValidationGateError(BridgeError):
+class ValidationGateError(BridgeError, InputError):
     """The send/export gate refused: no passed validation matches these setpoint streams.
 
     Attributes:
@@ -325,7 +331,7 @@ class UploadError(BridgeError):
         super().__init__(_one_line(f"{vehicle_id}: {reason}"))
 
 
-class EndpointError(UploadError):
+class EndpointError(UploadError, InputError):
     """A vehicle's connection endpoint is malformed, duplicated, or cannot be opened.
 
     Attributes:
@@ -346,7 +352,7 @@ class DiscoveryTimeoutError(NoHeartbeatError, UploadError):
     """
 
 
-class AutopilotMismatchError(UploadError):
+class AutopilotMismatchError(UploadError, InputError):
     """The vehicle reports a different flight stack than the missions were built for.
 
     Attributes:
@@ -436,6 +442,25 @@ class StreamError(BridgeError):
         self.vehicle_id = vehicle_id
         self.reason = reason
         super().__init__(_about(vehicle_id, reason))
+
+
+class StreamInputError(StreamError, InputError):
+    """A stream input is unusable: streams, endpoints, rate, signing key, separation, or the
+    vehicle's flight stack against ``--autopilot``."""
+
+
+class KeyFileError(BridgeError, InputError):
+    """A signing-key file cannot be used.
+
+    Attributes:
+        path: the file as given.
+        reason: what is wrong with it.
+    """
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path = path
+        self.reason = reason
+        super().__init__(_about(f"--signing-key-file {path}", reason))
 
 
 class VehicleNotFoundError(NoHeartbeatError, StreamError):
@@ -564,7 +589,7 @@ class IdentityTimeoutError(VehicleIdentityError):
         )
 
 
-class OutputNotWritableError(StreamError):
+class OutputNotWritableError(StreamError, InputError):
     """The flight report could not be written where asked; refused before any connection.
 
     Attributes:

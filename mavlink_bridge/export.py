@@ -17,7 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from mavlink_bridge.errors import ExportError, ExportWriteError, MissingHomeError
+from mavlink_bridge.errors import (
+    ExportError,
+    ExportOptionError,
+    ExportWriteError,
+    MissingHomeError,
+)
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_validated
 from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_plan_missions
@@ -70,7 +75,7 @@ def _resolve_origins(origins: Any, scenario: Scenario, home: GeoPoint) -> dict[s
         if all(isinstance(v, VehicleOrigin) for v in origins.values()):
             unknown = sorted(set(origins) - set(ids))
             if unknown:
-                raise ExportError("", f"origins: no vehicle {unknown[0]!r} in the scenario")
+                raise ExportOptionError("", f"origins: no vehicle {unknown[0]!r} in the scenario")
             return {vid: origins.get(vid, defaults[vid]) for vid in ids}
     return load_origins(origins, ids, home, defaults=defaults)
 
@@ -79,7 +84,7 @@ def _formats(formats: Iterable[Any]) -> frozenset[ExportFormat]:
     try:
         return frozenset(ExportFormat(f) for f in formats)
     except ValueError as err:
-        raise ExportError("", f"formats: {err}") from None
+        raise ExportOptionError("", f"formats: {err}") from None
 
 
 def export_missions(

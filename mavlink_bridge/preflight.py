@@ -41,7 +41,7 @@ from mavlink_bridge.endpoints import VehicleEndpoint, check_distinct, vehicle_en
 from mavlink_bridge.errors import (
     IdentityTimeoutError,
     OutputNotWritableError,
-    StreamError,
+    StreamInputError,
     VehicleNotFoundError,
     WrongStartPositionError,
 )
@@ -115,23 +115,27 @@ def check_inputs(
     """Every stream's endpoint with its expected system id (see the module docstring).
 
     Raises:
-        StreamError: no streams, duplicate ids, a stream without endpoint or of another rate or
+        StreamInputError: no streams, duplicate ids, a stream without endpoint or of another rate or
             length, an endpoint for an unknown vehicle.
         EndpointError: a malformed endpoint, one without a known system id, one link twice.
     """
     ids = [s.vehicle_id for s in streams]
     if not streams or len(set(ids)) != len(ids):
-        raise StreamError("", "need at least one stream and unique vehicle ids")
+        raise StreamInputError("", "need at least one stream and unique vehicle ids")
     for s in streams:
         if (
             s.vehicle_id not in endpoints
             or s.rate_hz != streams[0].rate_hz
             or len(s.t_s) != len(streams[0].t_s)
         ):
-            raise StreamError(s.vehicle_id, "no endpoint, or another rate/length than the first")
+            raise StreamInputError(
+                s.vehicle_id, "no endpoint, or another rate/length than the first"
+            )
     unknown = sorted(set(endpoints) - set(ids))
     if unknown:
-        raise StreamError(unknown[0], f"no such vehicle in the plan (vehicles: {', '.join(ids)})")
+        raise StreamInputError(
+            unknown[0], f"no such vehicle in the plan (vehicles: {', '.join(ids)})"
+        )
     typed = {vid: vehicle_endpoint(vid, endpoints[vid]) for vid in ids}
     check_distinct(typed)
     return typed
@@ -163,11 +167,11 @@ def check_separation(record: Any, separation_m: float) -> None:
     """Refuse abort thresholds below the separation the validation required.
 
     Raises:
-        StreamError: ``separation_m`` < ``record.required_separation_m``.
+        StreamInputError: ``separation_m`` < ``record.required_separation_m``.
     """
     required = getattr(record, "required_separation_m", None)
     if required is not None and float(separation_m) < float(required):
-        raise StreamError(
+        raise StreamInputError(
             "",
             f"separation d = {separation_m:g} m is below the validated "
             f"plan's {float(required):g} m; refusing to fly with weaker "

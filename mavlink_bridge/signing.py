@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from mavlink_bridge.errors import BridgeError
+from mavlink_bridge.errors import KeyFileError
 
 #: Length of a MAVLink 2 signing secret [bytes].
 KEY_BYTES = 32
@@ -21,7 +21,7 @@ def load_signing_key_file(path: str | os.PathLike[str]) -> bytes:
     try:
         raw = Path(path).read_bytes()
     except OSError as err:
-        raise BridgeError(f"--signing-key-file {path}: cannot read ({err.strerror})") from None
+        raise KeyFileError(str(path), f"cannot read ({err.strerror})") from None
     text = raw.strip()
     if len(text) == 2 * KEY_BYTES:
         try:
@@ -30,4 +30,4 @@ def load_signing_key_file(path: str | os.PathLike[str]) -> bytes:
             pass
     if len(raw) == KEY_BYTES:
         return raw
-    raise BridgeError(f"--signing-key-file {path}: need 64 hex characters or exactly 32 bytes")
+    raise KeyFileError(str(path), "need 64 hex characters or exactly 32 bytes")

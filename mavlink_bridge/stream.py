@@ -56,6 +56,7 @@ from mavlink_bridge.errors import (
     BridgeError,
     StartHoldTimeoutError,
     StreamError,
+    StreamInputError,
     WrongSystemIdError,
 )
 from mavlink_bridge.flight_log import (
@@ -250,7 +251,7 @@ class _Swarm:
         ln.log.source_address = "" if addr is None else f"{addr[0]}:{addr[1]}"
         ln.log.autopilot = modes.mav_autopilot_name(msg.autopilot)
         if msg.autopilot != self.ap.mav_autopilot:
-            raise StreamError(
+            raise StreamInputError(
                 ln.vid, f"streaming for {self.ap.value} but the vehicle reports {ln.log.autopilot}"
             )
         log.info(
@@ -447,12 +448,12 @@ def stream_swarm(
         preflight.check_out_dir(out_dir)
         preflight.check_separation(require_validated(out_dir, list(streams)), options.separation_m)
     if signing_key is not None and len(signing_key) != 32:
-        raise StreamError("", "signing_key must be 32 bytes")
+        raise StreamInputError("", "signing_key must be 32 bytes")
     typed = preflight.check_inputs(streams, endpoints)
     sha = stream_sha256(list(streams))
     rate = float(streams[0].rate_hz)
     if rate_hz is not None and float(rate_hz) != rate:
-        raise StreamError(
+        raise StreamInputError(
             "",
             f"rate {rate_hz:g} Hz differs from the validated streams' "
             f"{rate:g} Hz; sample and validate at that rate",

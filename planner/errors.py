@@ -1,17 +1,26 @@
-"""Errors raised by the planning layer.
+"""Errors raised by the planning layer, and the root of every package's input errors.
 
 Every error the planner raises on purpose derives from :class:`PlannerError`, so callers (the CLI)
-can turn them into one clear line and exit code 2 without catching unrelated bugs.
+can turn them into one clear line without catching unrelated bugs. The ones that mean "the
+input is unusable" also derive from :class:`InputError`, the family every package (``sim``,
+``mavlink_bridge``, ``dcaswarm``) extends: it is the only thing the CLI reports as bad input
+(exit code 2); every other deliberate error is a job that failed (exit code 1).
 """
 
 from __future__ import annotations
+
+
+class InputError(Exception):
+    """An input (scenario, option, origin, key file, replay input, a record read back) is
+    unusable; raised before anything is done with it. The family of every package's input
+    errors (each also derives from its package's base)."""
 
 
 class PlannerError(Exception):
     """Base class of every deliberate planner error."""
 
 
-class ScenarioError(PlannerError):
+class ScenarioError(PlannerError, InputError):
     """A scenario document is malformed or physically impossible.
 
     Attributes:
@@ -37,7 +46,7 @@ class ScenarioError(PlannerError):
         return ScenarioError(self.field, self.reason, source)
 
 
-class DocumentError(PlannerError):
+class DocumentError(PlannerError, InputError):
     """A file (or text) is not a readable document: missing, not YAML/JSON, a duplicate key,
     nested too deeply, an unconvertible number.
 
@@ -52,7 +61,7 @@ class DocumentError(PlannerError):
         super().__init__(f"{source}: {reason}" if source else reason)
 
 
-class OptionError(PlannerError):
+class OptionError(PlannerError, InputError):
     """An unknown or invalid planner option (method, solver setting)."""
 
     def __init__(self, option: str, reason: str) -> None:
@@ -75,7 +84,7 @@ class WorkLimitError(OptionError):
         self.estimate = estimate
 
 
-class PlanFileError(PlannerError):
+class PlanFileError(PlannerError, InputError):
     """A ``plan.json`` file is missing, unreadable or not a dcaswarm plan.
 
     Attributes:

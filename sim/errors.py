@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from planner.errors import InputError
+
 
 class SimError(Exception):
     """Base class of every deliberate simulation error."""
@@ -23,7 +25,7 @@ class _FieldError(SimError):
         super().__init__(f"{field}: {reason}")
 
 
-class ReplayInputError(_FieldError):
+class ReplayInputError(_FieldError, InputError):
     """The plan, the setpoint streams or a replay option cannot be simulated as given.
 
     Attributes:
@@ -33,7 +35,7 @@ class ReplayInputError(_FieldError):
     """
 
 
-class UnflyablePlanError(_FieldError):
+class UnflyablePlanError(_FieldError, InputError):
     """The plan is not one planning stands behind (status ``infeasible`` / ``solver_error``, or
     not collision-free at its plan points), so it is not validated.
 
@@ -54,7 +56,7 @@ class UnflyablePlanError(_FieldError):
         SimError.__init__(self, f"{path}: status: {self.reason}")
 
 
-class SwarmConfigError(_FieldError):
+class SwarmConfigError(_FieldError, InputError):
     """A SimSwarm option cannot be used (bad value, port in use, unreadable key file).
 
     Attributes:
