@@ -47,8 +47,9 @@ import numpy as np
 import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavlink_bridge.missions import MissionItem
 from sim.controller import ControllerGains, saturate
-from sim.mission_server import GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer, StoredMissionItem
+from sim.mission_server import GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer
 from sim.px4_modes import (
     MAIN_AUTO,
     MAIN_OFFBOARD,
@@ -195,7 +196,7 @@ class Vehicle:
                 self.mission_server.handle(m, now_s)
 
     @property
-    def missions(self) -> dict[int, list[StoredMissionItem]]:
+    def missions(self) -> dict[int, list[MissionItem]]:
         """The stored mission (0), fence (1) and rally (2) items (:mod:`sim.mission_server`)."""
         return self.mission_server.missions
 
@@ -370,7 +371,7 @@ class Vehicle:
         return M.MAV_RESULT_ACCEPTED
 
     # -------------------------------------------------------------- missions
-    def _item_target(self, item: StoredMissionItem) -> np.ndarray | None:
+    def _item_target(self, item: MissionItem) -> np.ndarray | None:
         frame, x, y, z = item.frame, item.x, item.y, item.z
         if frame not in GLOBAL_FRAMES:
             return None

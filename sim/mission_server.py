@@ -7,7 +7,8 @@ protocol recommends), download (MISSION_REQUEST_LIST → MISSION_COUNT, MISSION_
 MISSION_ITEM_INT) and MISSION_CLEAR_ALL. The deprecated float MISSION_ITEM is accepted (global
 coordinates scaled to 1e-7 degrees) and MISSION_REQUEST is answered with MISSION_ITEM_INT.
 
-Items are stored as :class:`StoredMissionItem` (MISSION_ITEM_INT's fields and semantics).
+Items are stored as :class:`mavlink_bridge.missions.MissionItem` (MISSION_ITEM_INT's fields and
+semantics: what the uploader sends is what is stored).
 Flying the stored mission (AUTO.MISSION) is the vehicle's business (:mod:`sim.mavlink_vehicle`);
 this module only transfers the lists.
 """
@@ -17,9 +18,10 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from mavlink_bridge.missions import MissionItem
 
 log = logging.getLogger(__name__)
 
@@ -40,41 +42,11 @@ GLOBAL_FRAMES = frozenset(
 RELATIVE_FRAMES = frozenset({M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 
 
-class StoredMissionItem(NamedTuple):
-    """One stored item, in MISSION_ITEM_INT's order and semantics (x, y in 1e-7 degrees in the
-    ``_INT`` global frames; z in metres, relative to home in the relative frames)."""
-
-    seq: int
-    """Index in its list."""
-    frame: int
-    """MAV_FRAME."""
-    command: int
-    """MAV_CMD."""
-    current: int
-    """1 for the current item."""
-    autocontinue: int
-    """1: go on to the next item when this one completes."""
-    param1: float
-    """MAV_CMD param1 (NAV_WAYPOINT: hold time [s])."""
-    param2: float
-    """MAV_CMD param2 (NAV_WAYPOINT: acceptance radius [m])."""
-    param3: float
-    """MAV_CMD param3 (NAV_WAYPOINT: pass radius [m])."""
-    param4: float
-    """MAV_CMD param4 (NAV_WAYPOINT: yaw [deg])."""
-    x: int
-    """Latitude [1e-7 deg] in the global frames, else local x."""
-    y: int
-    """Longitude [1e-7 deg] in the global frames, else local y."""
-    z: float
-    """Altitude [m] (AMSL, or above home in the relative frames)."""
-
-
 @dataclass
 class _Upload:
     mission_type: int
     count: int
-    items: list[StoredMissionItem] = field(default_factory=list)
+    items: list[MissionItem] = field(default_factory=list)
     peer: tuple[int, int] = (0, 0)
     last_request_s: float = 0.0
     retries: int = 0
@@ -93,7 +65,7 @@ class MissionServer:
         self.mav = mav
         self.sysid = sysid
         self._for_me = for_me
-        self.missions: dict[int, list[StoredMissionItem]] = {0: [], 1: [], 2: []}
+        self.missions: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
         self._upload: _Upload | None = None
 
     def handle(self, m, now_s: float) -> bool:
@@ -131,7 +103,7 @@ class MissionServer:
         if scale != 1.0 and m.frame in GLOBAL_FRAMES:
             x, y = int(round(x * scale)), int(round(y * scale))
         up.items.append(
-            StoredMissionItem(
+            MissionItem(
                 m.seq,
                 m.frame,
                 m.command,
@@ -179,7 +151,20 @@ class MissionServer:
         if not 0 <= m.seq < len(items):
             self.mav.mission_ack_send(*peer, M.MAV_MISSION_INVALID_SEQUENCE, mt)
             return
-        self.mav.mission_item_int_send(*peer, *items[m.seq], mt)
+        it = items[m.seq]
+        self.mav.mission_item_int_send(
+            *peer,
+            it.seq,
+            it.frame,
+            it.command,
+            it.current,
+            it.autocontinue,
+            *it.params,
+            it.x,
+            it.y,
+            it.z,
+            mt,
+        )
 
     _on_mission_request = _on_mission_request_int  # deprecated: answer with MISSION_ITEM_INT
 

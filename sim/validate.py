@@ -43,6 +43,7 @@ from planner.check_limits import CheckLimits
 from planner.digest import plan_sha256, scenario_sha256
 from planner.dynamics import closest_approach
 from planner.plan import SEPARATION_TOL_M, PlanResult
+from planner.scenario import Scenario
 from planner.trajectory import SetpointStream, stream_sha256
 from sim.controller import ControllerGains
 from sim.disturbances import Disturbances
@@ -268,85 +269,114 @@ def time_series(run: SimRun) -> dict[str, np.ndarray]:
     }
 
 
-def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -> ValidationReport:
-    """Turn a replay into a report (all checks)."""
-    sc = plan.scenario
-    ids = sc.ids
-    n = sc.n_vehicles
-    d = sc.separation_m
-    pos = run.positions_m
-    # -- separation over every physics sample (pairs in chunks: bounded memory) ----------------
-    min_sep, worst, worst_key = math.inf, None, None
-    closest = closest_approach(pos)
-    if closest.pair is not None and closest.sample is not None:
-        (i, j), s = closest.pair, closest.sample
-        min_sep = closest.distance_m
-        worst = WorstPair(ids[i], ids[j], float(run.t_s[s]))
-        worst_key = (s, i, j)
+@dataclass(frozen=True)
+class _Separation:
+    """The closest approach over every physics sample, and pybullet's agreement."""
+
+    min_m: float
+    """Smallest centre distance [m] (inf with one vehicle)."""
+    worst: WorstPair | None
+    """Where it happened."""
+    agree: bool
+    """pybullet's contact queries agree with the distances, and covered the closest one."""
+    disagreements: int
+    """Queries that disagree (plus 1 if the closest sample was never queried)."""
+
+
+def _separation(run: SimRun, ids: Sequence[str], d: float) -> _Separation:
+    """Separation over every physics sample (pairs in chunks: bounded memory)."""
+    closest = closest_approach(run.positions_m)
     agree = all(qr.agrees(d) for qr in run.queries)
     disagreements = sum(not qr.agrees(d) for qr in run.queries)
-    if worst_key is not None:
-        queried = {(qr.step, qr.i, qr.j) for qr in run.queries}
-        if worst_key not in queried:
-            agree = False
-            disagreements += 1
-    # -- limits ---------------------------------------------------------------------------------
-    ff = run.feedforward_ratio.max(axis=1) if run.feedforward_ratio.size else np.zeros(n)
-    demand = run.demand_ratio.max(axis=1) if run.demand_ratio.size else np.zeros(n)
-    speed = run.speed_ratio.max(axis=1)
+    if closest.pair is None or closest.sample is None:
+        return _Separation(math.inf, None, agree, disagreements)
+    (i, j), s = closest.pair, closest.sample
+    if (s, i, j) not in {(qr.step, qr.i, qr.j) for qr in run.queries}:
+        agree, disagreements = False, disagreements + 1
+    worst = WorstPair(ids[i], ids[j], float(run.t_s[s]))
+    return _Separation(closest.distance_m, worst, agree, disagreements)
+
+
+@dataclass(frozen=True)
+class _Extremes:
+    """Each vehicle's worst value of every limit over the replay, ``(N,)`` unless noted."""
+
+    feedforward: np.ndarray
+    """Largest feed-forward (or plan) force / max force."""
+    demand: np.ndarray
+    """Largest demanded force / max force."""
+    speed: np.ndarray
+    """Largest speed / max speed."""
+    excursion_m: np.ndarray
+    """(N, S+1) distance outside the box at each sample [m] (0 inside)."""
+    outside: np.ndarray
+    """Samples outside the box by more than :data:`GEOFENCE_TOL_M`."""
+    goal_error_m: np.ndarray
+    """Final distance to the goal [m]."""
+    tracking_m: np.ndarray
+    """Largest distance to the reference [m]."""
+
+
+def _extremes(sc: Scenario, run: SimRun) -> _Extremes:
+    n, pos = sc.n_vehicles, run.positions_m
     lo, hi = np.asarray(sc.bounds_m.min), np.asarray(sc.bounds_m.max)
-    excursion = np.maximum(np.maximum(lo - pos, pos - hi), 0.0).max(axis=-1)  # (N, S+1)
-    outside = (excursion > GEOFENCE_TOL_M).sum(axis=1)
-    goal_err = np.linalg.norm(pos[:, -1] - sc.goals_m, axis=-1)
-    track = run.tracking_error_m.max(axis=1)
-    drift = None
-    if run.plan_point_steps is not None:
-        at_points = pos[:, run.plan_point_steps]
-        drift = float(np.linalg.norm(at_points - plan.positions_m, axis=-1).max())
-    limits = CheckLimits.of(sc)
+    excursion = np.maximum(np.maximum(lo - pos, pos - hi), 0.0).max(axis=-1)
+    return _Extremes(
+        feedforward=run.feedforward_ratio.max(axis=1)
+        if run.feedforward_ratio.size
+        else np.zeros(n),
+        demand=run.demand_ratio.max(axis=1) if run.demand_ratio.size else np.zeros(n),
+        speed=run.speed_ratio.max(axis=1),
+        excursion_m=excursion,
+        outside=(excursion > GEOFENCE_TOL_M).sum(axis=1),
+        goal_error_m=np.linalg.norm(pos[:, -1] - sc.goals_m, axis=-1),
+        tracking_m=run.tracking_error_m.max(axis=1),
+    )
+
+
+def _checks(
+    sep: _Separation, ext: _Extremes, limits: CheckLimits, d: float, run: SimRun
+) -> list[Check]:
+    """The pass/fail checks of one replay."""
     metres = CheckUnit.METRES
-    goal_limit = limits.goal_error_m
     forces_mode = run.mode is ReplayMode.FORCES
-    checks = [
-        Check.of("separation", min_sep >= d - SEPARATION_TOL_M, min_sep, d, metres, upper=False),
+    ff, speed, track = ext.feedforward.max(), ext.speed.max(), ext.tracking_m.max()
+    outside, goal_err = int(ext.outside.sum()), ext.goal_error_m.max()
+    return [
+        Check.of(
+            "separation", sep.min_m >= d - SEPARATION_TOL_M, sep.min_m, d, metres, upper=False
+        ),
         Check.of(
             "max_force",
-            ff.max() <= 1.0 + FORCE_RTOL,
-            ff.max(),
+            ff <= 1.0 + FORCE_RTOL,
+            ff,
             1.0,
             CheckUnit.RATIO,
             upper=True,
             basis="plan force" if forces_mode else "setpoint feed-forward",
         ),
-        Check.of(
-            "max_speed",
-            speed.max() <= 1.0 + SPEED_RTOL,
-            speed.max(),
-            1.0,
-            CheckUnit.RATIO,
-            upper=True,
-        ),
+        Check.of("max_speed", speed <= 1.0 + SPEED_RTOL, speed, 1.0, CheckUnit.RATIO, upper=True),
         Check.of(
             "geofence",
-            int(outside.sum()) == 0,
-            int(outside.sum()),
+            outside == 0,
+            outside,
             0,
             CheckUnit.COUNT,
             upper=True,
-            max_excursion_m=_num(excursion.max()),
+            max_excursion_m=_num(ext.excursion_m.max()),
         ),
         Check.of(
             "goal_error",
-            goal_err.max() <= goal_limit,
-            goal_err.max(),
-            goal_limit,
+            goal_err <= limits.goal_error_m,
+            goal_err,
+            limits.goal_error_m,
             metres,
             upper=True,
         ),
         Check.of(
             "tracking_error",
-            forces_mode or track.max() <= limits.tracking_error_m,
-            track.max(),
+            forces_mode or track <= limits.tracking_error_m,
+            track,
             limits.tracking_error_m,
             metres,
             upper=True,
@@ -354,23 +384,37 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
         ),
         Check.of(
             "pybullet_crosscheck",
-            agree,
-            disagreements,
+            sep.agree,
+            sep.disagreements,
             0,
             CheckUnit.COUNT,
             upper=True,
             queries=len(run.queries),
         ),
     ]
+
+
+def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -> ValidationReport:
+    """Turn a replay into a report (all checks)."""
+    sc = plan.scenario
+    ids, n, d = sc.ids, sc.n_vehicles, sc.separation_m
+    sep = _separation(run, ids, d)
+    ext = _extremes(sc, run)
+    drift = None
+    if run.plan_point_steps is not None:
+        at_points = run.positions_m[:, run.plan_point_steps]
+        drift = float(np.linalg.norm(at_points - plan.positions_m, axis=-1).max())
+    limits = CheckLimits.of(sc)
+    checks = _checks(sep, ext, limits, d, run)
     per_vehicle = [
         {
             "id": ids[i],
-            "max_force_ratio": _num(ff[i]),
-            "max_demand_ratio": _num(demand[i]),
-            "max_speed_ratio": _num(speed[i]),
-            "goal_error_m": _num(goal_err[i]),
-            "max_tracking_error_m": _num(track[i]),
-            "geofence_violations": int(outside[i]),
+            "max_force_ratio": _num(ext.feedforward[i]),
+            "max_demand_ratio": _num(ext.demand[i]),
+            "max_speed_ratio": _num(ext.speed[i]),
+            "goal_error_m": _num(ext.goal_error_m[i]),
+            "max_tracking_error_m": _num(ext.tracking_m[i]),
+            "geofence_violations": int(ext.outside[i]),
         }
         for i in range(n)
     ]
@@ -380,17 +424,17 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
         rate_hz=run.rate_hz,
         physics_hz=run.physics_hz,
         gravity=run.gravity,
-        min_separation_m=min_sep,
+        min_separation_m=sep.min_m,
         required_separation_m=d,
-        worst_pair=worst,
-        max_force_ratio=float(ff.max()),
-        max_demand_ratio=float(demand.max()),
-        max_speed_ratio=float(speed.max()),
-        geofence_violations=int(outside.sum()),
-        max_geofence_excursion_m=float(excursion.max()),
-        max_tracking_error_m=float(track.max()),
-        max_goal_error_m=float(goal_err.max()),
-        pybullet_agrees=agree,
+        worst_pair=sep.worst,
+        max_force_ratio=float(ext.feedforward.max()),
+        max_demand_ratio=float(ext.demand.max()),
+        max_speed_ratio=float(ext.speed.max()),
+        geofence_violations=int(ext.outside.sum()),
+        max_geofence_excursion_m=float(ext.excursion_m.max()),
+        max_tracking_error_m=float(ext.tracking_m.max()),
+        max_goal_error_m=float(ext.goal_error_m.max()),
+        pybullet_agrees=sep.agree,
         pybullet_queries=len(run.queries),
         checks=checks,
         stream_sha256=stream_sha256(tuple(streams)),

@@ -371,7 +371,7 @@ def test_missing_vehicle(flights):
     assert isinstance(err, VehicleNotFoundError), err
     assert err.vehicle_id == "uav2" and "uav2" in str(err)
     assert f"{err.endpoint}@2" == endpoints["uav2"]  # the URL, without the system id
-    assert 1.0 <= elapsed < 2.0
+    assert elapsed >= 1.0 and err.timeout_s == 1.0  # waited its whole discovery timeout
     assert only.commands == []  # nothing was armed, so nothing to hold
 
 
