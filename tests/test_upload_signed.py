@@ -47,7 +47,7 @@ def test_signed_upload_to_two_vehicles_downloads_back_equal():
         assert r.error is None and r.elapsed_s < 20
     assert all(good >= 8 and bad == 0 for good, bad in sigs), sigs  # what we sent was signed
     assert [len(s) for s in stored] == [3, 3]  # what the vehicles hold, too
-    assert stored[0][1][9] == 473977418 + 900 and stored[1][1][9] == 473978000 + 900
+    assert stored[0][1].x == 473977418 + 900 and stored[1][1].x == 473978000 + 900
 
 
 def test_wrong_key_fails_cleanly_naming_the_vehicle():
