@@ -31,7 +31,7 @@ from planner import Method, PlanResult, PlanStatus, VehicleTrajectory  # noqa: E
 from planner.plan import write_text_atomic  # noqa: E402
 from planner.scenario import scenario_from_dict  # noqa: E402
 from planner.trajectory import SwarmTrajectory  # noqa: E402
-from sim.replay import ReplayMode  # noqa: E402
+from sim.replay import ReplayMode, ReplayOptions  # noqa: E402
 from sim.validate import validate  # noqa: E402
 
 log = logging.getLogger("sim_speed")
@@ -74,7 +74,7 @@ def measure(n: int, mode: ReplayMode) -> dict[str, float]:
     streams = SwarmTrajectory.from_plan(plan).sample(20.0)
     t0 = time.perf_counter()
     cpu0 = time.process_time()
-    report = validate(plan, streams, mode=mode)
+    report = validate(plan, streams, ReplayOptions(mode=mode))
     wall = time.perf_counter() - t0
     sim_s = (STEPS - 1) * DT_S
     return {

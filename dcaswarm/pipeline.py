@@ -21,7 +21,7 @@ from planner.plan import write_json_atomic
 from planner.trajectory import DEFAULT_RATE_HZ, SetpointStream, SwarmTrajectory
 from sim.disturbances import Disturbances
 from sim.errors import PhysicsBackendError, UnflyablePlanError, ValidationEngineError
-from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode
+from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode, ReplayOptions
 from sim.report import write_figures
 from sim.validate import (
     VALIDATION_FORMAT,
@@ -54,6 +54,15 @@ class ValidateOptions:
     """0: one replay; N ≥ 1: N seeded disturbed replays, the worst one reported."""
     figures: bool = True
     """Write ``OUT/figures/``."""
+
+    def replay_options(self) -> ReplayOptions:
+        """The pybullet replay these options ask for (checked when made: ReplayInputError)."""
+        return ReplayOptions(
+            mode=self.mode,
+            physics_hz=self.physics_hz,
+            disturbances=self.disturbances,
+            gravity=self.gravity,
+        )
 
 
 def plan_streams(result: PlanResult, rate_hz: float) -> tuple[SetpointStream, ...]:
@@ -106,8 +115,10 @@ def check_validation_work(scenario: Scenario, options: ValidateOptions) -> WorkE
     :mod:`planner.limits` (before anything is planned or replayed).
 
     Raises:
+        ReplayInputError: a replay option is unusable (mode, physics rate).
         WorkLimitError: naming the option, with the estimate and the limit.
     """
+    options.replay_options()
     return estimate_work(
         scenario, options.rate_hz, options.physics_hz, replays=max(1, options.monte_carlo_runs)
     )
@@ -127,7 +138,7 @@ def validate_plan(result: PlanResult, out_dir: Path, options: ValidateOptions) -
         raise UnflyablePlanError(str(out_dir / "plan.json"), result.status.value)
     check_validation_work(result.scenario, options)
     streams = plan_streams(result, options.rate_hz)
-    replay = {"mode": options.mode, "physics_hz": options.physics_hz, "gravity": options.gravity}
+    replay = options.replay_options()
     try:
         if options.monte_carlo_runs > 0:
             report = monte_carlo(
@@ -135,18 +146,10 @@ def validate_plan(result: PlanResult, out_dir: Path, options: ValidateOptions) -
                 streams,
                 runs=options.monte_carlo_runs,
                 seed=options.disturbances.seed,
-                disturbances=options.disturbances,
-                **replay,
+                options=replay,
             )
         else:
-            report = validate(
-                result,
-                streams,
-                mode=options.mode,
-                physics_hz=options.physics_hz,
-                gravity=options.gravity,
-                disturbances=options.disturbances,
-            )
+            report = validate(result, streams, replay)
     except engine_errors() as err:
         raise _record_engine_error(result, out_dir, options, err) from err
     if options.figures:

@@ -1,14 +1,15 @@
 """dcaswarm sim package: headless pybullet validation of setpoint streams (see README).
 
-``validate(plan, streams)`` replays the streams in a point-mass swarm and returns a
-:class:`~sim.validate.ValidationReport`; ``monte_carlo`` repeats it under seeded disturbances.
+``validate(plan, streams, ReplayOptions(...))`` replays the streams in a point-mass swarm and
+returns a :class:`~sim.validate.ValidationReport`; ``monte_carlo`` repeats it under seeded
+disturbances.
 pybullet and matplotlib are imported only when a replay runs or figures are drawn.
 """
 
 from sim.controller import ControllerGains
 from sim.disturbances import Disturbances
 from sim.errors import PhysicsBackendError, ReplayInputError, SimError
-from sim.replay import ReplayMode, SimRun, replay
+from sim.replay import ReplayMode, ReplayOptions, SimRun, replay
 from sim.validate import ValidationReport, monte_carlo, validate
 
 __all__ = [
@@ -17,6 +18,7 @@ __all__ = [
     "PhysicsBackendError",
     "ReplayInputError",
     "ReplayMode",
+    "ReplayOptions",
     "SimError",
     "SimRun",
     "ValidationReport",

@@ -27,7 +27,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
@@ -252,6 +252,38 @@ def _checked_mode(mode: ReplayMode | str, physics_hz: float, settle_s: float) ->
     return mode
 
 
+@dataclass(frozen=True)
+class ReplayOptions:
+    """How a plan is replayed in pybullet (``track`` or ``forces``); checked once, when made.
+
+    Raises:
+        ReplayInputError: an unknown or ``mission`` mode, a physics rate outside
+            :data:`MIN_PHYSICS_HZ`–:data:`MAX_PHYSICS_HZ`, a negative or non-finite settle time.
+    """
+
+    mode: ReplayMode = ReplayMode.TRACK
+    """``track``: fly the setpoint streams; ``forces``: apply the plan's forces."""
+    physics_hz: float = DEFAULT_PHYSICS_HZ
+    """pybullet step rate [Hz]."""
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    """Wind, force noise, latency and drops (seeded)."""
+    gravity: bool = False
+    """Simulate gravity (the controller then adds the hover force)."""
+    gains: ControllerGains = field(default_factory=ControllerGains)
+    """The tracking controller's gains (``track``)."""
+    settle_s: float = 0.0
+    """Extra time after the stream ends, holding the last setpoint (``track``) [s]."""
+
+    def __post_init__(self) -> None:
+        physics_hz = float(self.physics_hz)
+        object.__setattr__(self, "mode", _checked_mode(self.mode, physics_hz, self.settle_s))
+        object.__setattr__(self, "physics_hz", physics_hz)
+
+    def with_disturbances(self, disturbances: Disturbances) -> ReplayOptions:
+        """The same options with other disturbances (e.g. another Monte Carlo seed)."""
+        return replace(self, disturbances=disturbances)
+
+
 @dataclass
 class _Schedule:
     """What a replay flies at each physics step, before any step is taken."""
@@ -332,27 +364,18 @@ def _schedule(
 def replay(
     plan: PlanResult,
     streams: Sequence[SetpointStream],
-    mode: ReplayMode | str = ReplayMode.TRACK,
-    physics_hz: float = DEFAULT_PHYSICS_HZ,
-    disturbances: Disturbances | None = None,
-    gravity: bool = False,
-    gains: ControllerGains | None = None,
-    settle_s: float = 0.0,
+    options: ReplayOptions | None = None,
 ) -> SimRun:
     """Fly ``streams`` (``track``) or the plan's forces (``forces``) in pybullet.
 
-    Args:
-        settle_s: extra time after the stream ends (``track`` only), holding the last setpoint.
-
     Raises:
-        ReplayInputError: inconsistent streams, a bad option, or (``forces``) a plan step that is
-            not a whole number of physics steps.
+        ReplayInputError: inconsistent streams, or (``forces``) a plan step that is not a whole
+            number of physics steps (the options themselves are checked when made).
         PhysicsBackendError: pybullet failed.
     """
-    physics_hz = float(physics_hz)
-    mode = _checked_mode(mode, physics_hz, settle_s)
-    dist = disturbances or Disturbances()
-    gains = gains or ControllerGains()
+    opts = options or ReplayOptions()
+    mode, physics_hz, gravity, gains = opts.mode, opts.physics_hz, opts.gravity, opts.gains
+    dist, settle_s = opts.disturbances, opts.settle_s
     check_streams(plan, streams)
     sc = plan.scenario
     hover = np.zeros((sc.n_vehicles, 3))

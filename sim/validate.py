@@ -45,10 +45,9 @@ from planner.dynamics import closest_approach
 from planner.plan import SEPARATION_TOL_M, PlanResult
 from planner.scenario import Scenario
 from planner.trajectory import SetpointStream, stream_sha256
-from sim.controller import ControllerGains
 from sim.disturbances import Disturbances
 from sim.errors import ReplayInputError
-from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode, SimRun, replay
+from sim.replay import ReplayMode, ReplayOptions, SimRun, replay
 
 log = logging.getLogger(__name__)
 
@@ -452,12 +451,7 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
 def validate(
     plan: PlanResult,
     streams: Sequence[SetpointStream],
-    mode: ReplayMode | str = ReplayMode.TRACK,
-    physics_hz: float = DEFAULT_PHYSICS_HZ,
-    disturbances: Disturbances | None = None,
-    gravity: bool = False,
-    gains: ControllerGains | None = None,
-    settle_s: float = 0.0,
+    options: ReplayOptions | None = None,
 ) -> ValidationReport:
     """Replay ``streams`` (or the plan's forces) in pybullet and check the result.
 
@@ -465,16 +459,7 @@ def validate(
         ReplayInputError, PhysicsBackendError: see :func:`sim.replay.replay`.
     """
     start = time.perf_counter()
-    run = replay(
-        plan,
-        streams,
-        mode=mode,
-        physics_hz=physics_hz,
-        disturbances=disturbances,
-        gravity=gravity,
-        gains=gains,
-        settle_s=settle_s,
-    )
+    run = replay(plan, streams, options)
     report = evaluate(plan, streams, run)
     log.info(
         "validated %s mode, %d vehicles, %d physics steps in %.2f s: %s",
@@ -507,29 +492,26 @@ def monte_carlo(
     streams: Sequence[SetpointStream],
     runs: int = 10,
     seed: int = 0,
-    disturbances: Disturbances | None = None,
-    **kwargs: Any,
+    options: ReplayOptions | None = None,
 ) -> ValidationReport:
     """``runs`` disturbed validations (run r uses seed ``seed + r``); the worst one, annotated.
 
     The worst run is the one with the smallest separation margin (the first on ties). Its
     report gains a ``monte_carlo`` summary (every run) and a ``monte_carlo`` check that passes
     only if every run passed; ``passed`` is that verdict. Same inputs and seed give the same
-    document bit for bit.
-
-    Args:
-        kwargs: passed on to :func:`validate` (mode, physics_hz, gravity, gains, settle_s).
+    document bit for bit. ``options.disturbances`` is the model every run draws from.
     """
     if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
         raise ReplayInputError("runs", f"{runs!r} must be an integer ≥ 1")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ReplayInputError("seed", f"{seed!r} must be an integer ≥ 0")
-    base = disturbances or Disturbances()
+    opts = options or ReplayOptions()
+    base = opts.disturbances
     worst: ValidationReport | None = None
     worst_run = 0
     per_run = []
     for r in range(runs):
-        rep = validate(plan, streams, disturbances=base.with_seed(seed + r), **kwargs)
+        rep = validate(plan, streams, opts.with_disturbances(base.with_seed(seed + r)))
         per_run.append(_summary(r, seed + r, rep))
         margin = rep.min_separation_m - rep.required_separation_m
         if worst is None or margin < worst.min_separation_m - worst.required_separation_m:

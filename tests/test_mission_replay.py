@@ -19,7 +19,7 @@ from sim.mission_replay import (
     routes_sha256,
     validate_missions,
 )
-from sim.replay import ReplayMode, replay
+from sim.replay import ReplayMode, ReplayOptions
 
 Z = 10.0
 R = 0.5  # acceptance radius [m]
@@ -252,7 +252,7 @@ def test_routes_hash_and_input_errors():
     with pytest.raises(ReplayInputError, match="physics_hz"):
         validate_missions(plan, streams, routes, physics_hz=1.0)
     with pytest.raises(ReplayInputError, match="mode"):
-        replay(plan, streams, mode="mission")
+        ReplayOptions(mode=ReplayMode.MISSION)
 
 
 def test_mission_builder_and_replay_assume_the_same_cornering_share() -> None:

@@ -14,7 +14,7 @@ from planner.trajectory import SwarmTrajectory, stream_sha256
 from sim.controller import ControllerGains, held_samples, saturate
 from sim.disturbances import Disturbances
 from sim.errors import ReplayInputError, SimError
-from sim.replay import ReplayMode, replay
+from sim.replay import ReplayMode, ReplayOptions, replay
 from sim.report import subsample, write_figures, write_report
 from sim.validate import monte_carlo, validate
 
@@ -95,13 +95,13 @@ def check(report, name):
 @pytest.mark.parametrize("dt", [1.0, 0.5])
 def test_forces_replay_of_zoh_plan_matches_plan_points(dt):
     plan = make_plan(bang_bang(), STARTS, dt=dt)
-    run = replay(plan, streams_of(plan), mode=ReplayMode.FORCES, physics_hz=240)
+    run = replay(plan, streams_of(plan), ReplayOptions(mode=ReplayMode.FORCES, physics_hz=240))
     at_points = run.positions_m[:, run.plan_point_steps]
     assert np.abs(at_points - plan.positions_m).max() < 1e-6
     assert np.abs(run.velocities_m_s[:, run.plan_point_steps] - plan.velocities_m_s).max() < 1e-6
     # ... and in between, the exact zoh motion (not the O(h) semi-implicit Euler drift).
     assert run.tracking_error_m.max() < 1e-6
-    report = validate(plan, streams_of(plan), mode="forces")
+    report = validate(plan, streams_of(plan), ReplayOptions(mode=ReplayMode.FORCES))
     assert report.passed and report.max_model_drift_m < 1e-6
 
 
@@ -109,7 +109,7 @@ def test_forces_replay_of_euler_plan_shows_model_drift():
     forces = bang_bang()
     zoh, euler = make_plan(forces, STARTS), make_plan(forces, STARTS, disc="euler")
     assert np.abs(zoh.positions_m - euler.positions_m).max() > 0.1
-    report = validate(euler, streams_of(euler), mode="forces")
+    report = validate(euler, streams_of(euler), ReplayOptions(mode=ReplayMode.FORCES))
     assert report.max_model_drift_m > 0.1
     # Physics under the held forces is the zoh motion, whatever the plan's model said.
     assert (
@@ -132,7 +132,7 @@ def test_conflict_between_plan_points_fails_separation(mode):
         d=d,
     )
     assert plan.feasible  # the plan points alone look fine
-    report = validate(plan, streams_of(plan), mode=mode)
+    report = validate(plan, streams_of(plan), ReplayOptions(mode=mode))
     sep = check(report, "separation")
     assert not sep.passed and sep.margin < 0
     assert report.min_separation_m < 0.05
@@ -152,7 +152,7 @@ def test_force_limit_too_low_fails_max_force_and_tracking():
     weak_doc = plan.scenario.model_dump(mode="json")
     weak_doc["vehicle_defaults"]["max_force_n"] = 0.75  # the plan needs 1.5 N
     weak = dataclasses.replace(plan, scenario=scenario_from_dict(weak_doc))
-    report = validate(weak, streams_of(weak), mode="track")
+    report = validate(weak, streams_of(weak), ReplayOptions(mode=ReplayMode.TRACK))
     assert not check(report, "max_force").passed
     assert report.max_force_ratio == pytest.approx(2.0)
     # The controller saturates: the produced force never exceeds the limit ...
@@ -185,7 +185,7 @@ def test_track_mode_passes_feasible_plan(rate):
     forces[:, 7:11] += rng.uniform(-0.3, 0.3, size=(2, 4, 3))
     forces[:, 11:13] = 0.0
     plan = make_plan(forces, STARTS, dt=0.75)
-    report = validate(plan, streams_of(plan, rate), mode="track")
+    report = validate(plan, streams_of(plan, rate), ReplayOptions(mode=ReplayMode.TRACK))
     assert report.passed, report.failed_checks
     assert report.max_tracking_error_m < 0.1
     assert report.rate_hz == rate and report.physics_hz == 240.0
@@ -197,9 +197,15 @@ def test_monte_carlo_is_reproducible():
     dist = Disturbances(
         wind_n=(0.1, -0.05, 0.0), force_noise_std_n=0.2, latency_s=0.05, drop_probability=0.2
     )
-    a = monte_carlo(plan, streams, runs=3, seed=7, disturbances=dist).to_dict()
-    b = monte_carlo(plan, streams, runs=3, seed=7, disturbances=dist).to_dict()
-    c = monte_carlo(plan, streams, runs=3, seed=8, disturbances=dist).to_dict()
+    a = monte_carlo(
+        plan, streams, runs=3, seed=7, options=ReplayOptions(disturbances=dist)
+    ).to_dict()
+    b = monte_carlo(
+        plan, streams, runs=3, seed=7, options=ReplayOptions(disturbances=dist)
+    ).to_dict()
+    c = monte_carlo(
+        plan, streams, runs=3, seed=8, options=ReplayOptions(disturbances=dist)
+    ).to_dict()
     assert json.dumps(a, allow_nan=False) == json.dumps(b, allow_nan=False)
     assert a != c
     mc = a["monte_carlo"]
@@ -270,11 +276,11 @@ def test_report_document_and_stream_hash(tmp_path):
 
 def test_gravity_needs_hover_thrust_from_the_same_limit():
     plan = make_plan(bang_bang(), STARTS, fmax=12.0)
-    report = validate(plan, streams_of(plan), gravity=True)
+    report = validate(plan, streams_of(plan), ReplayOptions(gravity=True))
     assert report.passed and report.gravity and report.max_tracking_error_m < 1e-6
     assert report.max_force_ratio == pytest.approx(np.hypot(1.5, 9.80665) / 12.0)
     weak = make_plan(bang_bang(), STARTS, fmax=2.0)  # cannot even hover
-    bad = validate(weak, streams_of(weak), gravity=True)
+    bad = validate(weak, streams_of(weak), ReplayOptions(gravity=True))
     assert not check(bad, "max_force").passed and not bad.passed
 
 
@@ -282,13 +288,23 @@ def test_bad_inputs_are_refused():
     plan = make_plan(bang_bang(), STARTS, dt=1.0)
     streams = streams_of(plan)
     with pytest.raises(ReplayInputError) as err:
-        replay(plan, streams, mode="forces", physics_hz=250.7)
+        replay(plan, streams, ReplayOptions(mode=ReplayMode.FORCES, physics_hz=250.7))
     assert err.value.field == "physics_hz" and isinstance(err.value, SimError)
     with pytest.raises(ReplayInputError) as err:
         replay(plan, streams[::-1])
     assert err.value.field == "streams[0].vehicle_id"
     with pytest.raises(ReplayInputError):
-        replay(plan, streams, mode="fly")
+        ReplayOptions(mode="fly")  # type: ignore[arg-type]
+    # the options are checked once, when made: nothing is replayed with bad ones
+    for bad, field in (
+        ({"physics_hz": 5.0}, "physics_hz"),
+        ({"physics_hz": float("nan")}, "physics_hz"),
+        ({"settle_s": -1.0}, "settle_s"),
+    ):
+        with pytest.raises(ReplayInputError) as err:
+            ReplayOptions(**bad)  # type: ignore[arg-type]
+        assert err.value.field == field
+    assert ReplayOptions(mode="forces").mode is ReplayMode.FORCES  # type: ignore[arg-type]
     with pytest.raises(ReplayInputError) as err:
         Disturbances(drop_probability=1.5)
     assert err.value.field == "disturbances.drop_probability"
