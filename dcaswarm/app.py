@@ -3,8 +3,10 @@
 The commands live in ``dcaswarm/commands_*.py`` and register themselves on :data:`app`;
 :mod:`dcaswarm.cli` imports them all, so ``dcaswarm.cli.app`` is the complete command line.
 
-Exit codes: 0 success, 1 the job ran but its result fails (no collision-free plan, a failed
-check), 2 bad input (one line on stderr naming the file and field, no traceback).
+Exit codes: 0 success; 1 the job ran but its result fails (no collision-free plan, a failed
+check) or something it depends on failed (solver, physics engine, link, vehicle, disk); 2 bad
+input (:class:`planner.errors.InputError`: one line on stderr naming the file and field, no
+traceback).
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
 """The ``dcaswarm`` command line: the application with every command registered.
 
-Exit codes: 0 success, 1 the job ran but its result fails (no collision-free plan, a failed
-check), 2 bad input (one line on stderr naming the file and field, no traceback).
+Exit codes: 0 success; 1 the job ran but its result fails (no collision-free plan, a failed
+check) or something it depends on failed (solver, physics engine, link, vehicle, disk); 2 bad
+input (:class:`planner.errors.InputError`: one line on stderr naming the file and field, no
+traceback).
 """
 
 from __future__ import annotations
