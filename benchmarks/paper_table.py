@@ -28,6 +28,7 @@ from planner import PlanResult, Scenario, load_scenario, plan  # noqa: E402
 from planner.figures import plot_plan  # noqa: E402
 from planner.plan import IterationRecord, write_text_atomic  # noqa: E402
 from planner.scenario import CutPolicy, InitialPoint, Intersample, Schedule  # noqa: E402
+from planner.solver_info import MicpInfo  # noqa: E402
 
 log = logging.getLogger("paper_table")
 
@@ -154,16 +155,13 @@ def _num(x: float | None, fmt: str = ".2f") -> str:
 def _gap(result: PlanResult | None) -> float | None:
     if result is None:
         return None
-    for key in ("gap", "mip_gap", "relative_gap"):
-        value = result.solver_info.get(key)
-        if isinstance(value, (int, float)):
-            return float(value)
-    return None
+    info = result.solver_info
+    return info.mip_gap if isinstance(info, MicpInfo) else None
 
 
 def _bound(result: PlanResult | None) -> float | None:
-    value = None if result is None else result.solver_info.get("dual_bound")
-    return float(value) if isinstance(value, (int, float)) else None
+    info = None if result is None else result.solver_info
+    return info.dual_bound if isinstance(info, MicpInfo) else None
 
 
 def _status(run: Run) -> str:

@@ -152,7 +152,7 @@ def _run_dcaswarm(sc, cap_s: float, validate: bool = False) -> dict[str, Any]:
     from planner import plan
 
     res = plan(sc, time_limit_s=cap_s)
-    info = res.solver_info
+    info = res.solver_info.to_dict()
     obj = res.objective
     extra = _validate_split(res) if validate and res.trajectories else {}
     return {

@@ -32,8 +32,9 @@ def print_plan_summary(result: PlanResult, path: Path) -> None:
         d = result.scenario.separation_m
         table.add_row("min separation", f"{sep:.4f} m  (required {d:g} m, at plan points)")
     for key in ("solver", "mip_gap", "reason", "max_slack_m", "time_limit_phase"):
-        if result.solver_info.get(key) is not None:
-            table.add_row(key.replace("_", " "), str(result.solver_info[key]))
+        value = getattr(result.solver_info, key, None)
+        if value is not None:
+            table.add_row(key.replace("_", " "), str(value))
     table.add_row("wall time", f"{result.wall_time_s:.2f} s")
     table.add_row("plan", str(path))
     console.print(table)

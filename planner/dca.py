@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -324,9 +325,9 @@ def solve_dca(
 
     Returns:
         The plan. ``converged`` only when the stopping rule held with all slack ≤ 1e-6 m;
-        positive final slack gives ``infeasible`` with ``solver_info["max_slack_m"]``. A
+        positive final slack gives ``infeasible`` with ``solver_info.max_slack_m``. A
         solver failure (see :func:`planner.subproblem.solver_failure`) gives
-        ``solver_error`` with ``solver_info["solver"]`` and ``["reason"]`` — never an
+        ``solver_error`` with ``solver_info.solver`` and ``.reason`` — never an
         exception.
     """
     t0 = time.perf_counter()
@@ -341,15 +342,18 @@ def solve_dca(
         if failure is None:
             raise
         run.status = PlanStatus.SOLVER_ERROR
-        run.info["solver"] = failure[0] or solver_name(scenario)
-        run.info["reason"] = failure[1]
-        run.info["failed_iteration"] = len(run.history) + 1
+        run.info = replace(
+            run.info,
+            solver=failure[0] or solver_name(scenario),
+            reason=failure[1],
+            failed_iteration=len(run.history) + 1,
+        )
         log.warning("DCA stopped by a solver failure: %s", failure[1])
     finally:
         if isinstance(manager, SplitPairs):
             manager.close()
     if time_limit_s is not None:
-        run.info["time_limit_s"] = float(time_limit_s)
+        run.info = replace(run.info, time_limit_s=float(time_limit_s))
     return plan_of(scenario, manager, run, time.perf_counter() - t0)
 
 
@@ -362,23 +366,22 @@ def _manager(scenario: Scenario, run: Run) -> _Manager:
     intersample = opts.intersample is Intersample.ON
     lazy = opts.pairs is PairSelection.LAZY and opts.cuts is CutPolicy.LATEST
     coupling = coupling_of(scenario)
-    run.info.update(
-        {
-            "cuts_policy": opts.cuts.value,
-            "intersample": opts.intersample.value,
-            "pairs": "lazy" if lazy else "all",
-            "pair_steps": len(CutSet.full_rows(scenario, intersample)),
-            "schedule": opts.schedule.value,
-            "initial": opts.initial.value,
-            "coupling": coupling.value,
-            "epsilon_rel": epsilon_rel_of(scenario),
-        }
+    run.info = replace(
+        run.info,
+        cuts_policy=opts.cuts,
+        intersample=opts.intersample,
+        pairs=PairSelection.LAZY if lazy else PairSelection.ALL,
+        pair_steps=len(CutSet.full_rows(scenario, intersample)),
+        schedule=opts.schedule,
+        initial=opts.initial,
+        coupling=coupling,
+        epsilon_rel=epsilon_rel_of(scenario),
     )
     if opts.cuts is CutPolicy.ACCUMULATE:
         return _AllPairs(scenario, intersample)
     if coupling is Coupling.SPLIT:
         workers = workers_of(scenario)
-        run.info["workers"] = workers
+        run.info = replace(run.info, workers=workers)
         return SplitPairs(scenario, intersample, lazy, workers)
     return _ScreenedPairs(scenario, intersample, lazy)
 
@@ -406,7 +409,7 @@ def _iterate(
     t_start = time.perf_counter()
     p = initial_point(scenario, deadline)
     v, f = straight_line_state(p, scenario.horizon.dt_s)
-    run.info["initial_point_s"] = time.perf_counter() - t_start
+    run.info = replace(run.info, initial_point_s=time.perf_counter() - t_start)
     if deadline.expired():
         timed_out(run, "warm start")
         return
@@ -436,14 +439,15 @@ def _iterate(
         if not sol.usable:
             first = m == 0 and sol.status is SubproblemStatus.INFEASIBLE
             run.status = PlanStatus.INFEASIBLE if first else PlanStatus.SOLVER_ERROR
-            run.info["reason"] = (
+            reason = (
                 "the dynamics, speed/force limits and geofence admit no trajectory"
                 if first
                 else f"subproblem {m + 1}: solver status {sol.solver_status}"
             )
-            if not first:
-                run.info["solver"] = solver_name(scenario)
-            log.warning("DCA stopped: %s", run.info["reason"])
+            run.info = replace(
+                run.info, reason=reason, solver=None if first else solver_name(scenario)
+            )
+            log.warning("DCA stopped: %s", reason)
             break
         if sol.status is SubproblemStatus.INACCURATE:
             log.warning("iteration %d: the solver reports an inaccurate solution", m + 1)

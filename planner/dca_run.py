@@ -8,13 +8,14 @@ it has into the :class:`~planner.plan.PlanResult`.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from planner.plan import IterationRecord, Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import Scenario
+from planner.solver_info import DcaInfo
 
 log = logging.getLogger("planner.dca")
 
@@ -55,14 +56,14 @@ class Run:
     """Subproblems solved again with τ_max after τ' left slack."""
     extrapolation_rollbacks: int = 0
     """Split subproblems solved again at the iterate after the extrapolated point left slack."""
-    info: dict[str, object] = field(default_factory=dict)
-    """``solver_info`` under construction."""
+    info: DcaInfo = field(default_factory=DcaInfo)
+    """``solver_info`` so far (replaced, never mutated, as facts arrive)."""
 
 
 def timed_out(run: Run, phase: str) -> None:
     """End ``run`` at the time limit, in ``phase``."""
     run.status = PlanStatus.TIME_LIMIT
-    run.info["time_limit_phase"] = phase
+    run.info = replace(run.info, time_limit_phase=phase)
     log.warning("DCA stopped at the time limit (%s)", phase)
 
 
@@ -73,21 +74,26 @@ def plan_of(
     wall_time_s: float,
 ) -> PlanResult:
     """The plan of a finished (or stopped) run."""
-    info = run.info
     if manager is not None:
-        info["resolves"] = manager.resolves
-        info["penalty_resolves"] = run.penalty_resolves
-        if run.extrapolation_rollbacks:
-            info["extrapolation_rollbacks"] = run.extrapolation_rollbacks
+        run.info = replace(
+            run.info,
+            resolves=manager.resolves,
+            penalty_resolves=run.penalty_resolves,
+            extrapolation_rollbacks=run.extrapolation_rollbacks or None,
+        )
         if isinstance(manager, _ScreenedManager):  # the screened (lazy or all-pairs) rows
-            info["max_cut_rows"] = manager.max_active  # rows: a pair-step may have several
-            info["max_active_pair_steps"] = manager.max_pair_steps
+            run.info = replace(
+                run.info,
+                max_cut_rows=manager.max_active,  # rows: a pair-step may have several
+                max_active_pair_steps=manager.max_pair_steps,
+            )
     status = run.status
     if run.solution is not None and run.max_slack > SLACK_TOL_M:
-        info["max_slack_m"] = run.max_slack
+        run.info = replace(run.info, max_slack_m=run.max_slack)
         if status is PlanStatus.CONVERGED or status is PlanStatus.MAX_ITERATIONS:
             status = PlanStatus.INFEASIBLE
-            info["reason"] = f"final slack {run.max_slack:.3g} m > {SLACK_TOL_M:g} m: paths collide"
+            reason = f"final slack {run.max_slack:.3g} m > {SLACK_TOL_M:g} m: paths collide"
+            run.info = replace(run.info, reason=reason)
     trajectories: tuple[VehicleTrajectory, ...] = ()
     if run.solution is not None:
         p, v, f = run.solution
@@ -105,5 +111,5 @@ def plan_of(
         iterations=len(run.history),
         wall_time_s=wall_time_s,
         history=tuple(run.history),
-        solver_info=info,
+        solver_info=run.info,
     )

@@ -22,6 +22,7 @@ import tempfile
 import time
 import traceback
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,7 @@ from planner.dynamics import (
 from planner.errors import OptionError
 from planner.plan import Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import Scenario
+from planner.solver_info import MicpInfo
 
 logger = logging.getLogger(__name__)
 
@@ -407,69 +409,76 @@ def solve_micp(
     data = _payload(scenario, time_limit_s, int(levels), mip_gap)
     n, k_steps = scenario.n_vehicles, scenario.horizon.steps
     n_pairs = n * (n - 1) // 2
-    info: dict[str, Any] = {
-        "scip_status": "unknown",
-        "primal_bound": None,
-        "dual_bound": None,
-        "mip_gap": None,
-        "nodes": 0,
-        "binaries": n_pairs * max(k_steps - 2, 0) * len(data["normals"]),
-        "levels": int(levels),
-        "time_limit_s": float(time_limit_s),
-        "first_solution_s": None,
-    }
+    info = MicpInfo(
+        binaries=n_pairs * max(k_steps - 2, 0) * len(data["normals"]),
+        levels=int(levels),
+        time_limit_s=float(time_limit_s),
+    )
     deadline = KILL_MARGIN_REL * time_limit_s + KILL_MARGIN_ABS_S + time_limit_s
     logger.info(
         "MICP: %d vehicles, K=%d, L=%d, %d binaries, time limit %.1f s",
         n,
         k_steps,
         levels,
-        info["binaries"],
+        info.binaries,
         time_limit_s,
     )
     try:
         kind, payload = _run_in_child(_solve_in_process, data, deadline)
     except (MemoryError, OSError) as err:  # could not even start the solver process
         kind, payload = "crashed", f"could not run the solver process: {type(err).__name__}: {err}"
-    trajectories: tuple[VehicleTrajectory, ...] = ()
-    if kind == "ok":
-        for key in ("scip_status", "primal_bound", "dual_bound", "mip_gap", "nodes", "binaries"):
-            info[key] = payload[key]
-        if payload.get("reason"):
-            info["reason"] = payload["reason"]
-        info["first_solution_s"] = payload["first_solution_s"]
-        status = SCIP_STATUS_MAP.get(info["scip_status"], PlanStatus.SOLVER_ERROR)
-        if payload["p"] is not None and status is not PlanStatus.INFEASIBLE:
-            trajectories = _trajectories(scenario, payload["p"], payload["v"], payload["f"])
-        elif status is PlanStatus.OPTIMAL:
-            status = PlanStatus.SOLVER_ERROR
-            info["reason"] = "SCIP reported optimal without a solution"
-        if status is PlanStatus.SOLVER_ERROR and "reason" not in info:
-            info["reason"] = f"SCIP ended with status {info['scip_status']!r}"
-    elif kind == "killed":
-        status = PlanStatus.TIME_LIMIT
-        info["scip_status"] = "killed"
-        info["reason"] = payload
-    else:
-        status = PlanStatus.SOLVER_ERROR
-        info["scip_status"] = kind
-        info["reason"] = payload if kind == "crashed" else f"exception in solver process: {payload}"
+    status, info, trajectories = _outcome(scenario, kind, payload, info)
     wall = time.perf_counter() - t0
-    if status is PlanStatus.SOLVER_ERROR:
-        info["solver"] = "SCIP"
-    if "reason" in info:
-        logger.warning("MICP %s: %s", status.value, info["reason"])
-    logger.info("MICP: %s after %.2f s, %d nodes", info["scip_status"], wall, info["nodes"])
+    if info.reason is not None:
+        logger.warning("MICP %s: %s", status.value, info.reason)
+    logger.info("MICP: %s after %.2f s, %d nodes", info.scip_status, wall, info.nodes)
     return PlanResult(
         scenario=scenario,
         method=Method.MICP,
         status=status,
         trajectories=trajectories,
-        iterations=int(info["nodes"]),
+        iterations=info.nodes,
         wall_time_s=wall,
         history=(),
         solver_info=info,
     )
+
+
+def _outcome(
+    scenario: Scenario, kind: str, payload: Any, info: MicpInfo
+) -> tuple[PlanStatus, MicpInfo, tuple[VehicleTrajectory, ...]]:
+    """The plan status, facts and trajectories of the child's answer ``(kind, payload)``."""
+    trajectories: tuple[VehicleTrajectory, ...] = ()
+    if kind == "killed":
+        status = PlanStatus.TIME_LIMIT
+        info = replace(info, scip_status="killed", reason=payload)
+    elif kind != "ok":
+        status = PlanStatus.SOLVER_ERROR
+        reason = payload if kind == "crashed" else f"exception in solver process: {payload}"
+        info = replace(info, scip_status=kind, reason=reason)
+    else:
+        info = replace(
+            info,
+            scip_status=payload["scip_status"],
+            primal_bound=payload["primal_bound"],
+            dual_bound=payload["dual_bound"],
+            mip_gap=payload["mip_gap"],
+            nodes=int(payload["nodes"]),
+            binaries=int(payload["binaries"]) or info.binaries,
+            first_solution_s=payload["first_solution_s"],
+            reason=payload.get("reason") or None,
+        )
+        status = SCIP_STATUS_MAP.get(info.scip_status, PlanStatus.SOLVER_ERROR)
+        if payload["p"] is not None and status is not PlanStatus.INFEASIBLE:
+            trajectories = _trajectories(scenario, payload["p"], payload["v"], payload["f"])
+        elif status is PlanStatus.OPTIMAL:
+            status = PlanStatus.SOLVER_ERROR
+            info = replace(info, reason="SCIP reported optimal without a solution")
+        if status is PlanStatus.SOLVER_ERROR and info.reason is None:
+            info = replace(info, reason=f"SCIP ended with status {info.scip_status!r}")
+    if status is PlanStatus.SOLVER_ERROR:
+        info = replace(info, solver="SCIP")
+    return status, info, trajectories
 
 
 def _trajectories(

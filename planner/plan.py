@@ -22,6 +22,12 @@ from planner.dynamics import ObjectiveTerms, closest_approach, objective_terms
 from planner.errors import DocumentError, PlanFileError, ScenarioError
 from planner.plan_schema import PLAN_FORMAT, PlanDoc
 from planner.scenario import Scenario, describe_validation_error, scenario_from_dict
+from planner.solver_info import (
+    DcaInfo,
+    MicpInfo,
+    SolverInfo,
+    solver_info_from_dict,
+)
 
 #: Separation shortfall [m] still counted as meeting ``separation_m`` (solver accuracy).
 SEPARATION_TOL_M = 1e-6
@@ -109,8 +115,9 @@ class PlanResult:
     """DCA iterations, or branch-and-bound nodes for MICP."""
     wall_time_s: float
     history: tuple[IterationRecord, ...] = ()
-    solver_info: dict[str, Any] = field(default_factory=dict)
-    """Method-specific facts (MICP gap and bound, failure reasons, ...)."""
+    solver_info: SolverInfo = field(default_factory=DcaInfo)
+    """Method-specific facts: :class:`~planner.solver_info.DcaInfo` (options in force, why it
+    stopped) or :class:`~planner.solver_info.MicpInfo` (SCIP's status, bounds, gap)."""
 
     # -- derived ----------------------------------------------------------------------------
     @property
@@ -213,7 +220,7 @@ class PlanResult:
                 for t in self.trajectories
             ],
             "history": [_history_doc(h) for h in self.history],
-            "solver_info": self.solver_info,
+            "solver_info": self.solver_info.to_dict(),
         }
 
     def save(self, path: str | Path) -> Path:
@@ -267,15 +274,21 @@ class PlanResult:
         except ScenarioError as err:
             raise PlanFileError(source, f"scenario.{err.field}: {err.reason}") from None
         trajectories = _trajectories_from(checked, scenario, source)
+        method = Method(checked.method)
+        info: SolverInfo = (
+            solver_info_from_dict(MicpInfo, checked.solver_info, source)
+            if method is Method.MICP
+            else solver_info_from_dict(DcaInfo, checked.solver_info, source)
+        )
         return cls(
             scenario=scenario,
-            method=Method(checked.method),
+            method=method,
             status=PlanStatus(checked.status),
             trajectories=trajectories,
             iterations=checked.iterations,
             wall_time_s=checked.wall_time_s,
             history=tuple(IterationRecord(**h.model_dump()) for h in checked.history),
-            solver_info=dict(checked.solver_info),
+            solver_info=info,
         )
 
 

@@ -407,8 +407,8 @@ def test_time_limit_holds_on_a_60_vehicle_swap() -> None:
     sc = scenario_from_dict(circle_swap(60, model="default"))
     result = plan(sc, time_limit_s=2.0)
     assert result.status is PlanStatus.TIME_LIMIT
-    assert result.solver_info["time_limit_s"] == 2.0
-    assert result.solver_info["time_limit_phase"]
+    assert result.solver_info.time_limit_s == 2.0
+    assert result.solver_info.time_limit_phase
     json.dumps(result.to_dict(), allow_nan=False)
 
 
@@ -416,7 +416,7 @@ def test_time_limit_in_the_warm_start_gives_an_empty_time_limit_plan() -> None:
     sc = scenario_from_dict(circle_swap(60, model="default"))
     result = plan(sc, time_limit_s=1e-6)
     assert result.status is PlanStatus.TIME_LIMIT
-    assert result.solver_info["time_limit_phase"] == "warm start"
+    assert result.solver_info.time_limit_phase == "warm start"
     assert result.trajectories == () and not result.flyable
     assert PlanResult.from_dict(json.loads(json.dumps(result.to_dict()))).status is (
         PlanStatus.TIME_LIMIT
@@ -516,6 +516,21 @@ _PLAN_CASES: list[tuple[str, Any, str]] = [
         "solver-info-int",
         lambda d: d["solver_info"].update(x={"y": 2**64}),
         "solver_info: holds an integer beyond",
+    ),
+    (
+        "solver-info-typed",
+        lambda d: d["solver_info"].update(resolves="3"),
+        "solver_info.resolves: input should be a valid integer",
+    ),
+    (
+        "solver-info-enum",
+        lambda d: d["solver_info"].update(coupling="ring"),
+        "solver_info.coupling: input should be 'joint', 'split' or 'auto'",
+    ),
+    (
+        "solver-info-negative",
+        lambda d: d["solver_info"].update(initial_point_s=-1.0),
+        "solver_info.initial_point_s: input should be greater than or equal to 0",
     ),
     ("vehicles-dict", lambda d: d.update(vehicles={"a": 1}), "vehicles: input should"),
     (

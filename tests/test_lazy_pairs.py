@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import PlanStatus, dca, plan, scenario_from_dict
+from planner import DcaInfo, PlanStatus, dca, plan, scenario_from_dict
 from planner.dynamics import closest_approach
 from planner.lazy import PairScreen
 from planner.scenario import PairSelection
@@ -36,7 +36,9 @@ def test_lazy_plan_is_collision_free_under_all_pairs_check(family: str, n: int) 
     result = plan(sc)
     assert result.status is PlanStatus.CONVERGED
     info = result.solver_info
-    assert info["pairs"] == "lazy" and info["max_active_pair_steps"] < info["pair_steps"]
+    assert isinstance(info, DcaInfo) and info.pairs is PairSelection.LAZY
+    assert info.max_active_pair_steps is not None and info.pair_steps is not None
+    assert info.max_active_pair_steps < info.pair_steps
     d = sc.separation_m
     assert closest_approach(result.positions_m).distance_m >= d - 1e-6  # plan points
     assert dense_min_separation(result) >= d - 1e-6  # and between them
@@ -76,7 +78,7 @@ def test_cut_margin_changes_the_subproblems_not_the_plan(
     monkeypatch.setattr(dca, "CUT_MARGIN_FRACTION", 1.0)
     wide = plan(sc)
     assert lean.status is wide.status is PlanStatus.CONVERGED
-    assert lean.solver_info["max_cut_rows"] < wide.solver_info["max_cut_rows"]
+    assert lean.solver_info.max_cut_rows < wide.solver_info.max_cut_rows
     assert abs(lean.iterations - wide.iterations) <= (1 if model == "default" else 0)
     assert lean.objective.total == pytest.approx(wide.objective.total, rel=1e-6)
     # An iteration apart, positions still agree to centimetres (largest seen: 1.01 cm).

@@ -16,6 +16,7 @@ from planner.errors import OptionError
 from planner.micp import SCIP_STATUS_MAP, facet_normals, solve_micp
 from planner.plan import Method, PlanResult, PlanStatus
 from planner.scenario import Scenario, scenario_from_dict
+from planner.solver_info import MicpInfo
 
 D = 5.0
 
@@ -93,15 +94,21 @@ def _check_convex_part(r: PlanResult) -> None:
     lo, hi = np.array(sc.bounds_m.min), np.array(sc.bounds_m.max)
     assert np.all(p >= lo - 1e-6) and np.all(p <= hi + 1e-6)
     info = r.solver_info
-    json.dumps(info, allow_nan=False)
+    json.dumps(info.to_dict(), allow_nan=False)
     assert r.objective is not None
     # f0 recomputed from the solution against SCIP's own value: SCIP holds the epigraph rows
     # ‖f‖² ≤ t_f² only to its feasibility tolerance (1e-6), so ‖f‖ may exceed t_f by up to
     # ~1e-3 where t_f ≈ 0 (measured: 6.7e-5 relative on the 2-level swap)
-    assert r.objective.total == pytest.approx(info["primal_bound"], rel=1e-4)
-    assert info["dual_bound"] <= info["primal_bound"] * (1 + 1e-4) + 1e-9
-    assert info["nodes"] == r.iterations >= 1
-    assert info["first_solution_s"] is not None
+    assert isinstance(info, MicpInfo)
+    assert info.primal_bound is not None and info.dual_bound is not None
+    assert r.objective.total == pytest.approx(info.primal_bound, rel=1e-4)
+    assert info.dual_bound <= info.primal_bound * (1 + 1e-4) + 1e-9
+    assert info.nodes == r.iterations >= 1
+    assert info.first_solution_s is not None
+    # every SCIP fact is written, even when SCIP has none (null), and read back equal
+    assert set(info.to_dict()) >= {"scip_status", "primal_bound", "dual_bound", "mip_gap"}
+    again = PlanResult.from_dict(json.loads(json.dumps(r.to_dict(), allow_nan=False)))
+    assert again.solver_info == info
 
 
 def _pair_gaps(r: PlanResult) -> tuple[np.ndarray, np.ndarray]:
@@ -123,9 +130,10 @@ def test_cube_optimal_plan_is_feasible_and_consistent(which: str, swap2_l2: Plan
     assert r.feasible
     info = r.solver_info
     n = r.scenario.n_vehicles
-    assert info["binaries"] == n * (n - 1) // 2 * (r.scenario.horizon.steps - 2) * 6
-    assert info["levels"] == 2 and info["time_limit_s"] == 60.0
-    assert "reason" not in info
+    assert isinstance(info, MicpInfo)
+    assert info.binaries == n * (n - 1) // 2 * (r.scenario.horizon.steps - 2) * 6
+    assert info.levels == 2 and info.time_limit_s == 60.0
+    assert info.reason is None and "reason" not in info.to_dict()
 
 
 def test_levels3_is_feasible_and_no_worse(swap2_l2: PlanResult, swap2_l3: PlanResult) -> None:
@@ -134,21 +142,21 @@ def test_levels3_is_feasible_and_no_worse(swap2_l2: PlanResult, swap2_l3: PlanRe
     _check_convex_part(r)
     _, eucl = _pair_gaps(r)
     assert eucl.min() >= D - 1e-6
-    assert r.solver_info["binaries"] == (12 - 2) * 26
+    assert r.solver_info.binaries == (12 - 2) * 26
     assert r.objective.total <= swap2_l2.objective.total + 1e-6
 
 
 def test_tiny_time_limit_gives_status_not_exception() -> None:
     r = solve_micp(_star3(), time_limit_s=0.01)
     assert r.status is PlanStatus.TIME_LIMIT, r.solver_info
-    assert r.solver_info["scip_status"] == "timelimit"
-    json.dumps(r.solver_info, allow_nan=False)
+    assert r.solver_info.scip_status == "timelimit"
+    json.dumps(r.solver_info.to_dict(), allow_nan=False)
     json.dumps(r.to_dict(), allow_nan=False)
     if r.has_trajectories:
-        assert r.solver_info["primal_bound"] is not None
+        assert r.solver_info.primal_bound is not None
     else:
-        assert r.trajectories == () and r.solver_info["primal_bound"] is None
-        assert r.solver_info["mip_gap"] is None
+        assert r.trajectories == () and r.solver_info.primal_bound is None
+        assert r.solver_info.mip_gap is None
 
 
 @pytest.mark.parametrize(
@@ -209,7 +217,7 @@ def test_child_crash_becomes_solver_error(monkeypatch: pytest.MonkeyPatch) -> No
     )
     r = solve_micp(_swap2(), time_limit_s=5.0)
     assert r.status is PlanStatus.SOLVER_ERROR
-    assert "SIGKILL" in r.solver_info["reason"]
+    assert "SIGKILL" in r.solver_info.reason
     assert r.trajectories == ()
     json.dumps(r.to_dict(), allow_nan=False)
 
@@ -220,8 +228,8 @@ def test_child_overrun_is_killed(monkeypatch: pytest.MonkeyPatch) -> None:
     r = solve_micp(_swap2(), time_limit_s=5.0)
     assert time.perf_counter() - t0 < 30.0
     assert r.status is PlanStatus.TIME_LIMIT
-    assert r.solver_info["scip_status"] == "killed"
-    assert "killed" in r.solver_info["reason"]
+    assert r.solver_info.scip_status == "killed"
+    assert "killed" in r.solver_info.reason
     assert r.trajectories == ()
 
 

@@ -11,7 +11,16 @@ from conftest import MISSIONS
 
 from planner import Method, PlanResult, PlanStatus, dca, load_scenario, plan
 from planner.dynamics import boundary_residual, closest_approach, dynamics_residual
-from planner.scenario import CutPolicy, InitialPoint, Intersample, Scenario, Schedule
+from planner.scenario import (
+    Coupling,
+    CutPolicy,
+    InitialPoint,
+    Intersample,
+    PairSelection,
+    Scenario,
+    Schedule,
+)
+from planner.solver_info import DcaInfo
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).parent / "data"
@@ -70,6 +79,22 @@ def test_shipped_mission_plan_is_physical_and_safe(mission_plans, name: str) -> 
     assert len(doc["history"]) == result.iterations
     # Issue 6: the default schedule and warm start need at most 40 iterations on every mission.
     assert result.iterations <= 40
+
+
+def test_solver_info_is_typed_and_round_trips_unknown_keys(mission_plans) -> None:
+    result, saved = mission_plans["demo_3"]
+    info = result.solver_info
+    assert isinstance(info, DcaInfo)
+    assert info.coupling is Coupling.JOINT and info.pairs is PairSelection.LAZY
+    assert info.pair_steps is not None and info.pair_steps > 0 and info.penalty_resolves == 0
+    doc = json.loads(saved.read_text())
+    assert doc["solver_info"] == info.to_dict()
+    assert doc["solver_info"]["coupling"] == "joint"  # enums are written as their values
+    assert "reason" not in doc["solver_info"] and "max_slack_m" not in doc["solver_info"]
+    doc["solver_info"]["written_by_a_newer_version"] = {"a": [1, 2]}
+    again = PlanResult.from_dict(doc)
+    assert again.solver_info.extra == {"written_by_a_newer_version": {"a": [1, 2]}}
+    assert again.to_dict()["solver_info"] == doc["solver_info"]
 
 
 def test_straight_lines_collide_in_every_shipped_mission() -> None:
@@ -164,7 +189,7 @@ def test_accumulate_policy_is_faithful_and_never_labels_collisions_converged() -
     assert cuts == [cuts[0] * (m + 1) for m in range(len(cuts))]  # one set added per iteration
     assert stuck.history[-1].max_slack > 1.0
     assert stuck.status is PlanStatus.INFEASIBLE
-    assert stuck.solver_info["max_slack_m"] == pytest.approx(stuck.history[-1].max_slack)
+    assert stuck.solver_info.max_slack_m == pytest.approx(stuck.history[-1].max_slack)
     assert not stuck.flyable  # whatever the paths look like, planning does not vouch
     freed = plan(sc)
     assert freed.status is PlanStatus.CONVERGED and freed.flyable
@@ -203,7 +228,7 @@ def test_unreachable_goal_under_force_limit_is_infeasible_not_a_crash() -> None:
     }
     result = plan(scenario_from_dict(doc))
     assert result.status is PlanStatus.INFEASIBLE
-    assert "admit no trajectory" in result.solver_info["reason"]
+    assert "admit no trajectory" in result.solver_info.reason
     assert not result.has_trajectories and result.objective is None
 
 
@@ -260,8 +285,8 @@ def test_reduced_tail_penalty_gives_the_iterates_of_tau_max(
     tau_max = sc.planner.tau_max
     monkeypatch.setattr(dca, "solver_tau", lambda s, tau, lam: 1e-6 if tau >= tau_max else tau)
     fallback = plan(sc)
-    assert fallback.solver_info["penalty_resolves"] > 0
-    assert reduced.solver_info["penalty_resolves"] == plain.solver_info["penalty_resolves"] == 0
+    assert fallback.solver_info.penalty_resolves > 0
+    assert reduced.solver_info.penalty_resolves == plain.solver_info.penalty_resolves == 0
     for res in (reduced, fallback):
         assert res.status is plain.status is PlanStatus.CONVERGED
         assert res.iterations == plain.iterations

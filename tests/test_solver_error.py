@@ -55,8 +55,8 @@ def _fail_on_call(
 
 def _assert_solver_error(result: PlanResult, solver: str, *needles: str) -> None:
     assert result.status is PlanStatus.SOLVER_ERROR
-    assert result.solver_info["solver"] == solver
-    reason = result.solver_info["reason"]
+    assert result.solver_info.solver == solver
+    reason = result.solver_info.reason
     assert "\n" not in reason
     for needle in needles:
         assert needle in reason, reason
@@ -85,7 +85,7 @@ def test_clarabel_failure_through_plan(
     result = plan(_demo())
     _assert_solver_error(result, "CLARABEL", *needles)
     assert result.trajectories == () and result.iterations == 0
-    assert result.solver_info["failed_iteration"] == 1
+    assert result.solver_info.failed_iteration == 1
 
 
 def test_failure_later_keeps_the_latest_iterate(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -94,7 +94,7 @@ def test_failure_later_keeps_the_latest_iterate(monkeypatch: pytest.MonkeyPatch)
     failed = result.iterations + 1
     _assert_solver_error(result, "CLARABEL", "late", f"in iteration {failed}")
     assert result.iterations >= 1 and result.has_trajectories
-    assert result.solver_info["failed_iteration"] == failed
+    assert result.solver_info.failed_iteration == failed
 
 
 def test_cvxpy_backend_is_named_as_such(monkeypatch: pytest.MonkeyPatch) -> None:

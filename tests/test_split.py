@@ -90,7 +90,7 @@ def test_split_plans_pass_an_independent_dense_check(n: int, seed: int) -> None:
     sc = split(crossing_scenario(n, seed), workers=2)
     result = plan(sc)
     assert result.status is PlanStatus.CONVERGED
-    assert result.solver_info["coupling"] == "split"
+    assert result.solver_info.coupling == "split"
     check_physics(sc, result)
 
 
@@ -230,4 +230,4 @@ def test_a_dying_worker_is_a_solver_error(monkeypatch: pytest.MonkeyPatch) -> No
     monkeypatch.setattr(vehicle_solve, "_solve_in_worker", _die)
     result = plan(split(crossing_scenario(6, 10), workers=2))
     assert result.status is PlanStatus.SOLVER_ERROR
-    assert "worker process died" in result.solver_info["reason"]
+    assert "worker process died" in result.solver_info.reason
