@@ -24,12 +24,12 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_bridge.clock import SYSTEM_CLOCK, Clock
 from mavlink_bridge.endpoints import open_connection
 from mavlink_bridge.errors import (
     DiscoveryTimeoutError,
@@ -39,7 +39,7 @@ from mavlink_bridge.errors import (
 )
 from mavlink_bridge.mission_compare import first_mismatch, verified_prefix
 from mavlink_bridge.missions import Mission, MissionItem
-from mavlink_bridge.upload import UploadResult
+from mavlink_bridge.upload import DEFAULT_DISCOVERY_TIMEOUT_S, UploadResult
 
 log = logging.getLogger(__name__)
 
@@ -49,8 +49,6 @@ COMPONENT_ID = 190
 ITEM_TIMEOUT_S = 1.5
 #: Resends of one unanswered message before giving up.
 MAX_RETRIES = 5
-#: Default bound on waiting for the first autopilot heartbeat [s].
-DEFAULT_DISCOVERY_TIMEOUT_S = 10.0
 _MISSION = int(mavlink.MAV_MISSION_TYPE_MISSION)
 
 
@@ -65,8 +63,10 @@ class _Session:
         key: bytes,
         deadline: float,
         discovery_timeout_s: float,
+        clock: Clock = SYSTEM_CLOCK,
     ) -> None:
         self.vid, self.endpoint, self.items = vid, endpoint, list(items)
+        self.clock = clock
         self.key, self.deadline = key, deadline
         self.discovery_timeout_s = discovery_timeout_s
         self.conn: Any = None
@@ -79,16 +79,19 @@ class _Session:
 
     # -- plumbing --------------------------------------------------------------------------------
     def _remaining(self) -> float:
-        return self.deadline - time.monotonic()
+        return self.deadline - self.clock.monotonic()
 
     def _recv(self, types: set[str], until: float) -> Any:
         """The next message of ``types`` from the vehicle before ``until`` (monotonic), or None."""
         while True:
-            left = min(until, self.deadline) - time.monotonic()
+            left = min(until, self.deadline) - self.clock.monotonic()
             if left <= 0:
                 return None
-            m = self.conn.recv_match(blocking=True, timeout=min(left, 0.2))
-            if m is None or m.get_type() not in types:
+            m = self.conn.recv_match(blocking=False)
+            if m is None:
+                self.clock.wait([] if self.conn.fd is None else [self.conn.fd], min(left, 0.2))
+                continue
+            if m.get_type() not in types:
                 continue
             if self.sysid is not None and m.get_srcSystem() != self.sysid:
                 continue
@@ -99,7 +102,9 @@ class _Session:
             return m
 
     def _stage_timeout(self, stage: str, started: float, last: str = "") -> UploadTimeoutError:
-        return UploadTimeoutError(self.vid, stage, time.monotonic() - started, self.attempts, last)
+        return UploadTimeoutError(
+            self.vid, stage, self.clock.monotonic() - started, self.attempts, last
+        )
 
     # -- stages ----------------------------------------------------------------------------------
     def run(self) -> None:
@@ -121,7 +126,7 @@ class _Session:
 
     def _discover(self) -> None:
         timeout = max(0.0, min(self.discovery_timeout_s, self._remaining()))
-        until = time.monotonic() + timeout
+        until = self.clock.monotonic() + timeout
         while True:
             m = self._recv({"HEARTBEAT"}, until)
             if m is None:
@@ -156,7 +161,7 @@ class _Session:
 
     def _upload(self) -> None:
         n = len(self.items)
-        started = time.monotonic()
+        started = self.clock.monotonic()
         last_sent: int | None = None  # None: MISSION_COUNT is the message awaiting an answer
 
         def resend() -> None:
@@ -170,7 +175,7 @@ class _Session:
         retries = 0
         types = {"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"}
         while True:
-            m = self._recv(types, time.monotonic() + ITEM_TIMEOUT_S)
+            m = self._recv(types, self.clock.monotonic() + ITEM_TIMEOUT_S)
             if m is None:
                 if self._remaining() <= 0 or retries >= MAX_RETRIES:
                     raise self._stage_timeout("upload", started)
@@ -191,7 +196,7 @@ class _Session:
             self._send_item(last_sent)
 
     def _download(self) -> list[MissionItem]:
-        started = time.monotonic()
+        started = self.clock.monotonic()
         count = self._exchange(
             "download",
             lambda: self.conn.mav.mission_request_list_send(self.sysid, self.compid, _MISSION),
@@ -235,7 +240,7 @@ class _Session:
         for _ in range(MAX_RETRIES + 1):
             self.attempts += 1
             send()
-            until = time.monotonic() + ITEM_TIMEOUT_S
+            until = self.clock.monotonic() + ITEM_TIMEOUT_S
             while True:
                 m = self._recv(types, until)
                 if m is None:
@@ -263,7 +268,7 @@ def _ack_name(value: int) -> str:
 
 
 def _run_one(session: _Session, out: dict[str, UploadResult]) -> None:
-    t0 = time.monotonic()
+    t0 = session.clock.monotonic()
     error: UploadError | None = None
     try:
         session.run()
@@ -282,7 +287,7 @@ def _run_one(session: _Session, out: dict[str, UploadResult]) -> None:
         items_sent=session.items_sent,
         items_verified=session.items_verified,
         error=None if error is None else str(error),
-        elapsed_s=time.monotonic() - t0,
+        elapsed_s=session.clock.monotonic() - t0,
         system_id=session.sysid,
         attempts=session.attempts,
         exception=error,
@@ -296,6 +301,7 @@ def upload_missions_signed(
     timeout_s: float = 30.0,
     *,
     discovery_timeout_s: float = DEFAULT_DISCOVERY_TIMEOUT_S,
+    clock: Clock = SYSTEM_CLOCK,
 ) -> dict[str, UploadResult]:
     """Upload and verify every vehicle's mission over signed MAVLink 2, one thread per vehicle.
 
@@ -307,6 +313,7 @@ def upload_missions_signed(
         timeout_s: bound on each vehicle's discovery + upload + download-back [s]; the call
             returns within about this (+ 1 s).
         discovery_timeout_s: bound on waiting for the first autopilot heartbeat [s].
+        clock: the time source of every timeout and resend (:mod:`mavlink_bridge.clock`).
 
     Returns:
         ``{vehicle_id: UploadResult}`` in the order of ``missions``.
@@ -320,7 +327,7 @@ def upload_missions_signed(
     for name, v in (("timeout_s", timeout_s), ("discovery_timeout_s", discovery_timeout_s)):
         if not (math.isfinite(float(v)) and float(v) > 0):
             raise ValueError(f"{name} must be a positive number of seconds, got {v!r}")
-    deadline = time.monotonic() + float(timeout_s)
+    deadline = clock.monotonic() + float(timeout_s)
     out: dict[str, UploadResult] = {}
     threads = []
     for vid, mission in missions.items():
@@ -329,14 +336,16 @@ def upload_missions_signed(
             out[vid] = UploadResult(vid, False, 0, 0, str(err), 0.0, exception=err)
             continue
         items = mission.items if isinstance(mission, Mission) else mission
-        session = _Session(vid, endpoints[vid], items, key, deadline, float(discovery_timeout_s))
+        session = _Session(
+            vid, endpoints[vid], items, key, deadline, float(discovery_timeout_s), clock
+        )
         t = threading.Thread(
             target=_run_one, args=(session, out), name=f"upload:{vid}", daemon=True
         )
         t.start()
         threads.append((vid, t))
     for vid, t in threads:
-        t.join(max(0.0, deadline - time.monotonic()) + 2.0)
+        t.join(max(0.0, deadline - clock.monotonic()) + 2.0)
         if vid not in out:  # cannot happen: every wait inside is bounded by the deadline
             err = UploadTimeoutError(vid, "upload", float(timeout_s), 0)
             out[vid] = UploadResult(vid, False, 0, 0, str(err), float(timeout_s), exception=err)

@@ -1,9 +1,10 @@
 """Fly validated setpoint streams on N vehicles over MAVLink (pymavlink), all in step.
 
 One pymavlink connection per vehicle (MAVLink 2; system 255, component 190 MISSIONPLANNER or 191
-ONBOARD_COMPUTER), all driven by ONE scheduler on the monotonic clock: tick ``n`` is due at
-``t0 + n/rate`` (absolute: no drift accumulates) and between deadlines the loop waits in
-``select()`` on every socket, handling telemetry as it arrives. Our HEARTBEAT goes out at 1 Hz.
+ONBOARD_COMPUTER), all driven by ONE scheduler on a monotonic clock (injectable:
+:mod:`mavlink_bridge.clock`): tick ``n`` is due at ``t0 + n/rate`` (absolute: no drift
+accumulates) and between deadlines the loop waits in ``select()`` on every socket, handling
+telemetry as it arrives. Our HEARTBEAT goes out at 1 Hz.
 
 Before any connection: the inputs, each vehicle's expected system id and the output folder
 (:mod:`mavlink_bridge.preflight`). Sequence: every autopilot's HEARTBEAT, which must come from
@@ -38,8 +39,6 @@ from __future__ import annotations
 
 import logging
 import math
-import select
-import time
 from collections.abc import Callable, Mapping, Sequence
 from datetime import datetime, timezone
 from pathlib import Path
@@ -50,6 +49,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge import preflight
 from mavlink_bridge import px4_modes as modes
+from mavlink_bridge.clock import SYSTEM_CLOCK, Clock
 from mavlink_bridge.datagram_filter import LinkReceiver
 from mavlink_bridge.endpoints import VehicleEndpoint, open_connection, pymavlink_url
 from mavlink_bridge.errors import (
@@ -162,14 +162,15 @@ class _Swarm:
         report: FlightReport,
         stop: StopSignals | None = None,
         home: GeoPoint | None = None,
+        clock: Clock = SYSTEM_CLOCK,
     ) -> None:
-        self.home = home
+        self.home, self.clock = home, clock
         self.links, self.ap, self.rate, self.opts, self.stop = links, autopilot, rate_hz, opts, stop
         self.monitor, self.report = monitor, report
         self.ids = [ln.vid for ln in links]
         self.index = {vid: i for i, vid in enumerate(self.ids)}
         self.enu = np.full((len(links), 3), np.nan)  # latest telemetry, common ENU frame [m]
-        self.t0 = self.tick_origin = self.hb_next = self.mon_next = time.monotonic()
+        self.t0 = self.tick_origin = self.hb_next = self.mon_next = clock.monotonic()
         self.n = self.k = 0  # scheduler tick, stream sample
         self.phase: StreamPhase = StreamPhase.DISCOVER
         self.sender: Callable[[_Link], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
@@ -178,7 +179,8 @@ class _Swarm:
         self.commanded = False  # arm/mode commands have been sent: hold on abort
 
     def now(self) -> float:
-        return time.monotonic() - self.t0
+        """Seconds since the links opened (the stream clock)."""
+        return self.clock.monotonic() - self.t0
 
     # -- sending ---------------------------------------------------------------------------
     def _heartbeats(self, mono: float) -> None:
@@ -198,7 +200,7 @@ class _Swarm:
             streaming = self.phase is StreamPhase.STREAM
             for ln in self.links:
                 pos, vel, acc = self.sender(ln)
-                ms = int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
+                ms = int(self.now() * 1000) & 0xFFFFFFFF
                 ln.conn.mav.set_position_target_local_ned_send(
                     ms,
                     *ln.ids,
@@ -211,7 +213,7 @@ class _Swarm:
                     0.0,
                 )
                 ln.last_sp = pos
-                sent = time.monotonic()
+                sent = self.clock.monotonic()
                 if streaming:
                     self.jitter.append(sent - due)
                     ln.log.setpoints_sent += 1
@@ -222,7 +224,7 @@ class _Swarm:
             self.n += 1
             due = self.tick_origin + self.n / self.rate
             if streaming:
-                self.stream_ticks.append(time.monotonic())
+                self.stream_ticks.append(self.clock.monotonic())
                 self.k += 1
                 if self.k >= len(self.links[0].pos):
                     break
@@ -354,7 +356,7 @@ class _Swarm:
         while True:
             if self.stop is not None:
                 self.stop.check()  # the first stop signal, unless the hold has begun
-            mono = time.monotonic()
+            mono = self.clock.monotonic()
             self._heartbeats(mono)
             self._tick(mono)
             self._poll()
@@ -369,12 +371,12 @@ class _Swarm:
                 self.hb_next,
                 self.mon_next if self.monitor else math.inf,
                 self.tick_origin + self.n / self.rate if self.sender else math.inf,
-                time.monotonic() + 0.05,
+                self.clock.monotonic() + 0.05,
             )
-            wait = max(0.0, nxt - time.monotonic())
+            wait = max(0.0, nxt - self.clock.monotonic())
             fds = [ln.conn.fd for ln in self.links if ln.conn.fd is not None]
-            if wait > 0:  # sleep until the next deadline or a datagram, whichever comes first
-                select.select(fds, [], [], wait) if fds else time.sleep(min(wait, 0.001))
+            # sleep until the next deadline or a datagram, whichever comes first
+            self.clock.wait(fds, wait)
 
     def _notify(self) -> None:
         monitor = self.monitor
@@ -427,12 +429,14 @@ def stream_swarm(
     signing_key: bytes | None = None,
     out_dir: str | Path | None = None,
     home: GeoPoint | None = None,
+    clock: Clock = SYSTEM_CLOCK,
 ) -> FlightReport:
     """Fly ``streams`` on the vehicles at ``endpoints`` (see the module docstring).
 
     ``endpoints``: per vehicle a URL, ``URL@SYSID`` or :class:`VehicleEndpoint` (without a
     system id the PX4 SITL layout must apply). ``home``: the plan origin's WGS-84 position, to
     check GLOBAL_POSITION_INT against the plan start too (:mod:`~mavlink_bridge.preflight`).
+    ``clock``: the time source of every rate, timeout and wait (:mod:`mavlink_bridge.clock`).
     Returns the :class:`FlightReport` (also ``out_dir/flight.json``); an abort or a stop signal
     (SIGINT, SIGTERM, SIGHUP) returns it with ``aborted`` and ``abort_reason`` set, once every
     commanded vehicle confirmed its hold.
@@ -475,7 +479,9 @@ def stream_swarm(
         identity_tolerance_m=options.identity_tol_m,
     )
     with StopSignals() as stop:
-        sw, failure = _run(links, report, autopilot, options, monitor, signing_key, stop, home)
+        sw, failure = _run(
+            links, report, autopilot, options, monitor, signing_key, stop, home, clock
+        )
         report.signals_received = list(stop.received)
         _finish_report(report, links, sw, out_dir)
     if failure is not None:
@@ -492,6 +498,7 @@ def _run(
     signing_key: bytes | None,
     stop: StopSignals,
     home: GeoPoint | None,
+    clock: Clock,
 ) -> tuple[_Swarm | None, Exception | None]:
     """Connect and fly; on any stop or error, hold every commanded vehicle. Returns the swarm
     and the error to raise once the report is written (None: completed or aborted)."""
@@ -501,7 +508,7 @@ def _run(
         for ln in links:
             ln.conn = open_connection(ln.vid, ln.endpoint.url, o.source_component, signing_key)
             ln.rx = LinkReceiver(ln.conn, require_signed=signing_key is not None)
-        sw = _Swarm(links, autopilot, report.rate_hz, o, monitor, report, stop, home)
+        sw = _Swarm(links, autopilot, report.rate_hz, o, monitor, report, stop, home, clock)
         _fly(sw, links, autopilot, o)
         report.completed = True
         stop.begin_hold()
@@ -552,7 +559,7 @@ def _reason(exc: BaseException, sw: _Swarm | None) -> AbortReason:
 
 def _fly(sw: _Swarm, links: list[_Link], autopilot: Autopilot, o: StreamOptions) -> None:
     preflight.identify(sw, links, o)  # nothing that moves a vehicle is sent before it passes
-    sw.phase, sw.tick_origin, sw.n = StreamPhase.START, time.monotonic(), 0
+    sw.phase, sw.tick_origin, sw.n = StreamPhase.START, sw.clock.monotonic(), 0
     sw.sender = lambda ln: (ln.pos[0], np.zeros(3), np.zeros(3))
     t_cmd = sw.now() + o.start_stream_s
     arm, set_mode = modes.arm_command(), modes.set_mode_command(modes.offboard_mode(autopilot))

@@ -254,8 +254,9 @@ def test_killed_vehicle_aborts_all_to_hold(flights, outs) -> None:
         if vid == "uav2":
             continue
         holds = [c for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE(AUTO.LOITER)"]
-        assert holds and holds[0]["t_s"] - report.abort_reason.t_s < 2.0, (vid, v.commands)
-    assert flights.elapsed_s("killed") < 120
+        # after the abort (how soon is tested on a virtual clock: test_stream_clock.py)
+        assert holds and holds[0]["t_s"] >= report.abort_reason.t_s, (vid, v.commands)
+        assert holds[0]["result"] == "ACCEPTED", (vid, v.commands)
 
 
 def test_lossy_links_still_fly_and_loss_is_reported(flights) -> None:

@@ -7,11 +7,14 @@ with one line naming the field, raised before any solve, sample or replay.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import subprocess
 import sys
 import time
+import tracemalloc
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +57,27 @@ def _set(doc: dict[str, Any], path: tuple[str | int, ...], value: Any) -> dict[s
         node = node[part]
     node[path[-1]] = value
     return doc
+
+
+#: Most memory a refused document may allocate while being refused [bytes]: far below what
+#: building any swarm it describes would take (measured: ≤ 0.2 MB for every case here).
+REFUSAL_MEMORY_BYTES = 16 * 2**20
+
+
+class _Peak:
+    bytes = 0
+
+
+@contextlib.contextmanager
+def peak_allocation() -> Iterator[_Peak]:
+    """The peak Python allocation [bytes] inside the block (tracemalloc)."""
+    peak = _Peak()
+    tracemalloc.start()
+    try:
+        yield peak
+    finally:
+        peak.bytes = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
 
 
 def _refused(doc: Any) -> ScenarioError:
@@ -149,9 +173,11 @@ def test_cli_dot_dot_name_writes_nothing(tmp_path: Path) -> None:
     ],
 )
 def test_size_limits(doc: Any, field: str, reason: str) -> None:
-    t0 = time.perf_counter()
-    err = _refused(doc())
-    assert time.perf_counter() - t0 < 5.0  # refused up front, not after a long setup
+    document = doc()
+    with peak_allocation() as peak:
+        err = _refused(document)
+    # refused up front, before anything of the swarm's size is allocated (measured: ≤ 0.2 MB)
+    assert peak.bytes < REFUSAL_MEMORY_BYTES
     assert err.field == field
     assert reason in err.reason
 
@@ -176,7 +202,6 @@ def test_cli_huge_swarm_is_refused_fast(tmp_path: Path) -> None:
     path = tmp_path / "big.json"
     path.write_text(json.dumps(_swarm(2000)), encoding="utf-8")
     out = tmp_path / "out"
-    t0 = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, "-m", "dcaswarm", "plan", str(path), "-o", str(out), "--time-limit", "5"],
         cwd=tmp_path,
@@ -184,8 +209,8 @@ def test_cli_huge_swarm_is_refused_fast(tmp_path: Path) -> None:
         text=True,
         timeout=120,
     )
-    assert time.perf_counter() - t0 < 60.0
     assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert not out.exists()  # refused before the first stage: nothing written
     assert proc.stderr.splitlines() == [proc.stderr.strip()]
     assert f"{path}: vehicles: " in proc.stderr and "at most 200" in proc.stderr
     assert not out.exists()
@@ -294,10 +319,9 @@ def test_yaml_alias_bomb_is_refused(tmp_path: Path) -> None:
     lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 10)]
     file = tmp_path / "laughs.yaml"
     file.write_text("\n".join(lines) + "\n" + yaml.safe_dump(good()), encoding="utf-8")
-    t0 = time.perf_counter()
-    with pytest.raises(ScenarioError) as info:
+    with peak_allocation() as peak, pytest.raises(ScenarioError) as info:
         load_scenario(file)
-    assert time.perf_counter() - t0 < 30.0
+    assert peak.bytes < REFUSAL_MEMORY_BYTES  # 10^10 values were never built
     assert "more than 5,000,000 values" in info.value.reason
 
 
@@ -471,12 +495,16 @@ def test_planning_options_are_bounded(kwargs: dict[str, Any], option: str, needl
     assert info.value.option == option and needle in info.value.reason
 
 
-def test_micp_size_is_estimated_and_refused() -> None:
+def test_micp_size_is_estimated_and_refused(monkeypatch: pytest.MonkeyPatch) -> None:
+    import planner.micp as micp
+
+    def never(*_args: object) -> None:
+        raise AssertionError("the model was built: the size check came too late")
+
+    monkeypatch.setattr(micp, "_payload", never)  # refused before building anything
     sc = scenario_from_dict(circle_swap(60, model="paper"))  # 1,770 pairs × 28 steps × 6
-    t0 = time.perf_counter()
     with pytest.raises(WorkLimitError) as info:
         plan(sc, Method.MICP, time_limit_s=5.0)
-    assert time.perf_counter() - t0 < 5.0
     assert info.value.option == "method"
     assert "297,360 binaries, above the limit 200,000" in info.value.reason
     assert limits.check_micp_size(15, 30, 2) == 17_640  # paper_15's cube MICP fits

@@ -224,9 +224,8 @@ def test_child_crash_becomes_solver_error(monkeypatch: pytest.MonkeyPatch) -> No
 
 def test_child_overrun_is_killed(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(micp, "_run_in_child", _patched_child(time.sleep, 60.0, 1.0))
-    t0 = time.perf_counter()
     r = solve_micp(_swap2(), time_limit_s=5.0)
-    assert time.perf_counter() - t0 < 30.0
+    # a child left to run would have answered after its 60 s sleep, with no result
     assert r.status is PlanStatus.TIME_LIMIT
     assert r.solver_info.scip_status == "killed"
     assert "killed" in r.solver_info.reason

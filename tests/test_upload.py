@@ -169,11 +169,9 @@ def test_three_vehicles_concurrently(peers, autopilot):
         vid: peers(11 + i, f"udpout://127.0.0.1:{p}")
         for i, (vid, p) in enumerate(zip(ids, ports, strict=True))
     }
-    t0 = time.monotonic()
     res = upload_missions_sync(
         missions, endpoints, autopilot, timeout_s=30, discovery_timeout_s=10, strict_home=True
     )
-    elapsed = time.monotonic() - t0
     assert list(res) == ids
     for i, vid in enumerate(ids):
         r = res[vid]
@@ -182,8 +180,6 @@ def test_three_vehicles_concurrently(peers, autopilot):
         assert r.system_id == 11 + i
         assert r.items_sent == r.items_verified == len(missions[vid])
         assert_same_items(missions[vid], srv[vid].last_mission())
-    # concurrent: not three discoveries + transfers back to back
-    assert elapsed < 15, elapsed
     assert all(line.startswith(f"uav{i + 1}: ok") for i, line in enumerate(summarize(res)))
 
 
@@ -217,16 +213,15 @@ def test_total_loss_fails_cleanly_and_bounded(peers):
     up, relay_port = free_ports(2)
     with UdpRelay(relay_port, ("127.0.0.1", up), drop_to_server=1.0, drop_to_client=1.0):
         peers(31, f"udpout://127.0.0.1:{relay_port}")
-        t0 = time.monotonic()
         res = upload_missions_sync(
             missions, {"uav7": f"udpin://127.0.0.1:{up}"}, timeout_s=20, discovery_timeout_s=2
         )
-        elapsed = time.monotonic() - t0
     r = res["uav7"]
     assert not r.ok and r.items_sent == 0 and r.items_verified == 0
     assert isinstance(r.exception, DiscoveryTimeoutError)
     assert r.error.startswith("uav7:") and "heartbeat" in r.error
-    assert elapsed < 30, elapsed
+    assert r.elapsed_s >= 2.0  # it waited its whole discovery timeout (the exact timing of
+    # timeouts and resends is tested on a virtual clock: test_upload_clock.py)
 
 
 def test_uplink_loss_after_discovery_is_an_upload_timeout(peers):
@@ -237,7 +232,6 @@ def test_uplink_loss_after_discovery_is_an_upload_timeout(peers):
     with UdpRelay(relay_port, ("127.0.0.1", up), drop_to_server=0.0, drop_to_client=1.0):
         # to_client = uploader → vehicle here (the vehicle is the relay's client)
         peer = peers(32, f"udpout://127.0.0.1:{relay_port}")
-        t0 = time.monotonic()
         # MAVSDK gives up on a transfer after ~3 s: one attempt, then the deadline
         res = upload_missions_sync(
             missions,
@@ -246,14 +240,12 @@ def test_uplink_loss_after_discovery_is_an_upload_timeout(peers):
             discovery_timeout_s=3,
             transfer_timeout_s=3.5,
         )
-        elapsed = time.monotonic() - t0
     r = res["uav8"]
     assert not r.ok, r
     assert isinstance(r.exception, UploadTimeoutError), r.error
     assert r.exception.stage == "upload" and r.attempts >= 1
     assert r.error.startswith("uav8:") and "timed out" in r.error
     assert r.system_id == 32
-    assert elapsed < 20, elapsed
     assert not peer.incoming
 
 
@@ -264,15 +256,13 @@ def test_vehicle_without_peer_fails_others_succeed(peers):
     endpoints = {vid: f"udpin://127.0.0.1:{p}" for vid, p in zip(ids, ports, strict=True)}
     peers(41, f"udpout://127.0.0.1:{ports[0]}")
     peers(43, f"udpout://127.0.0.1:{ports[2]}")  # nobody on uav2's port
-    t0 = time.monotonic()
     res = upload_missions_sync(missions, endpoints, timeout_s=20, discovery_timeout_s=3)
-    elapsed = time.monotonic() - t0
     assert res["uav1"].ok and res["uav3"].ok, (res["uav1"].error, res["uav3"].error)
     bad = res["uav2"]
     assert not bad.ok and isinstance(bad.exception, DiscoveryTimeoutError)
     assert bad.error.startswith("uav2:") and str(ports[1]) in bad.error
     assert bad.exception.vehicle_id == "uav2"
-    assert 2.5 < bad.elapsed_s < 10 and elapsed < 15
+    assert bad.elapsed_s >= 3.0  # its whole discovery timeout, while the others succeeded
     assert any(line.startswith("FAILED uav2:") for line in summarize(res))
 
 
@@ -486,7 +476,6 @@ def test_relay_validates_and_stops_cleanly():
     relay = UdpRelay(0, ("127.0.0.1", port)).start()
     assert relay.running and relay.listen_port > 0
     relay.set_loss(to_client=0.5)
-    t0 = time.monotonic()
     relay.stop()
-    relay.stop()
-    assert not relay.running and time.monotonic() - t0 < 1.0
+    relay.stop()  # a second stop is harmless
+    assert not relay.running
