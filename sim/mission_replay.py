@@ -65,14 +65,12 @@ from planner.dynamics import pair_indices
 from planner.plan import PlanResult
 from planner.trajectory import SetpointStream, SwarmTrajectory
 from sim.controller import ControllerGains, saturate
-from sim.disturbances import Disturbances, draw
+from sim.disturbances import draw
 from sim.errors import ReplayInputError
 from sim.replay import (
-    DEFAULT_PHYSICS_HZ,
-    MAX_PHYSICS_HZ,
-    MIN_PHYSICS_HZ,
     ClosestPointQuery,
     ReplayMode,
+    ReplayOptions,
     SimRun,
     check_streams,
     measure_separation,
@@ -265,63 +263,107 @@ def _check_routes(plan: PlanResult, routes: Sequence[WaypointRoute]) -> None:
             raise ReplayInputError(f"routes[{i}].vehicle_id", f"{found!r}, expected {vid!r}")
 
 
+#: The options ``validate_missions`` flies with when given none.
+MISSION_OPTIONS = ReplayOptions(mode=ReplayMode.MISSION, settle_s=DEFAULT_SETTLE_S)
+
+
 def validate_missions(
     plan: PlanResult,
     streams: Sequence[SetpointStream],
     routes: Sequence[WaypointRoute],
-    physics_hz: float = DEFAULT_PHYSICS_HZ,
-    disturbances: Disturbances | None = None,
+    options: ReplayOptions = MISSION_OPTIONS,
     gains: MissionGains | None = None,
-    settle_s: float = DEFAULT_SETTLE_S,
 ) -> MissionValidationReport:
     """Fly ``routes`` in pybullet as missions and check the result (``mode`` ``mission``).
 
     Args:
         streams: the setpoint streams the routes were built from (hashed, and checked against
             the plan like in the other modes).
-        disturbances: wind and force noise apply; latency and drops have no setpoints to act on.
+        options: ``mode`` must be ``mission``; its physics rate, settle time and disturbances
+            apply (wind and force noise; latency and drops have no setpoints to act on).
+        gains: the mission autopilot's gains.
 
     Raises:
-        ReplayInputError: inconsistent plan, streams or routes, or a bad option.
+        ReplayInputError: inconsistent plan, streams or routes, or options of another mode.
         PhysicsBackendError: pybullet failed.
     """
     start = time.perf_counter()
-    physics_hz = float(physics_hz)
-    if not (math.isfinite(physics_hz) and MIN_PHYSICS_HZ <= physics_hz <= MAX_PHYSICS_HZ):
+    if options.mode is not ReplayMode.MISSION:
         raise ReplayInputError(
-            "physics_hz", f"{physics_hz:g} outside {MIN_PHYSICS_HZ:g}–{MAX_PHYSICS_HZ:g} Hz"
+            "mode", f"validate_missions flies mission mode, not {options.mode.value}"
         )
-    if not (math.isfinite(settle_s) and settle_s >= 0.0):
-        raise ReplayInputError("settle_s", f"{settle_s!r} must be finite and ≥ 0")
     check_streams(plan, streams)
     _check_routes(plan, routes)
-    dist, gains = disturbances or Disturbances(), gains or MissionGains()
-    if dist.latency_s > 0.0 or dist.drop_probability > 0.0:
+    gains = gains or MissionGains()
+    if options.disturbances.latency_s > 0.0 or options.disturbances.drop_probability > 0.0:
         log.warning("mission mode flies no setpoints: latency and drops are ignored")
+    flight = _fly_missions(plan, routes, options, gains)
+    run = _sim_run(plan, streams, options, gains, flight)
+    duration = plan.scenario.horizon.duration_s
+    report = _mission_report(evaluate(plan, streams, run), routes, flight.reached_s, duration)
+    log.info(
+        "validated mission mode, %d vehicles, %d physics steps in %.2f s: %s",
+        plan.scenario.n_vehicles,
+        flight.steps,
+        time.perf_counter() - start,
+        "FAILED " * (not report.passed) + (",".join(report.failed_checks) or "passed"),
+    )
+    return report
+
+
+@dataclass(frozen=True)
+class _MissionFlight:
+    """What the mission flight recorded, trimmed to the steps flown."""
+
+    steps: int
+    """Physics steps flown."""
+    positions_m: np.ndarray
+    """(N, steps + 1, 3) positions, ENU [m]."""
+    velocities_m_s: np.ndarray
+    """(N, steps + 1, 3) velocities, ENU [m/s]."""
+    command_n: np.ndarray
+    """(N, steps, 3) commanded (saturated) forces [N]."""
+    demand_ratio: np.ndarray
+    """(N, steps) demanded force / max force."""
+    queries: list[ClosestPointQuery]
+    """The physics engine's closest-point queries (separation evidence)."""
+    reached_s: list[list[float | None]]
+    """Per vehicle, the time each waypoint was reached [s] (None: never)."""
+
+
+def _fly_missions(
+    plan: PlanResult, routes: Sequence[WaypointRoute], options: ReplayOptions, gains: MissionGains
+) -> _MissionFlight:
+    """Fly every route with its autopilot until all are done (+ settle) or the time cap."""
     sc = plan.scenario
-    n, d = sc.n_vehicles, sc.separation_m
+    n, d, physics_hz, dist = (
+        sc.n_vehicles,
+        sc.separation_m,
+        options.physics_hz,
+        options.disturbances,
+    )
     m, fmax = np.asarray(sc.mass_kg, dtype=float), np.asarray(sc.max_force_n, dtype=float)
-    h, duration = 1.0 / physics_hz, sc.horizon.duration_s
-    cap_steps = int(math.ceil((CAP_FACTOR * duration + CAP_EXTRA_S) * physics_hz - 1e-9))
-    settle_steps = int(math.ceil(settle_s * physics_hz - 1e-9))
+    h = 1.0 / physics_hz
+    cap_steps = int(
+        math.ceil((CAP_FACTOR * sc.horizon.duration_s + CAP_EXTRA_S) * physics_hz - 1e-9)
+    )
+    settle_steps = int(math.ceil(options.settle_s * physics_hz - 1e-9))
     brake = gains.brake_fraction * fmax / m
     pilots = [_Autopilot(r, gains, float(brake[i])) for i, r in enumerate(routes)]
     draws, wind = draw(dist, n, 1, cap_steps), np.asarray(dist.wind_n, dtype=float)[None, :]
     positions, velocities = np.zeros((n, cap_steps + 1, 3)), np.zeros((n, cap_steps + 1, 3))
     command, demand = np.zeros((n, cap_steps, 3)), np.zeros((n, cap_steps))
-    pairs = pair_indices(n)
-    queries: list[ClosestPointQuery] = []
+    pairs, queries = pair_indices(n), list[ClosestPointQuery]()
     best, end_step, f_prev, half = math.inf, None, np.zeros((n, 3)), (h / (2.0 * m))[:, None]
     p0 = np.stack([r.positions_m[0] for r in routes])
     world = World(m, d / 2.0, p0, np.zeros((n, 3)), physics_hz, False)
     try:
         for s in range(cap_steps + 1):  # noqa: B007 (s is the last sample after the loop)
-            t = s * h
             pos, vel_b = world.state()
             vel = vel_b + half * f_prev
             positions[:, s], velocities[:, s] = pos, vel
             best = measure_separation(world, pos, pairs, d, s, best, queries)
-            v_des = np.stack([a.desired_velocity(t, pos[i]) for i, a in enumerate(pilots)])
+            v_des = np.stack([a.desired_velocity(s * h, pos[i]) for i, a in enumerate(pilots)])
             want = m[:, None] * gains.velocity_gain_1_s * (v_des - vel)
             if end_step is None and all(a.phase == _DONE for a in pilots):
                 end_step = min(cap_steps, s + settle_steps)
@@ -336,49 +378,56 @@ def validate_missions(
             f_prev = f_now
     finally:
         world.close()
+    return _MissionFlight(
+        steps=s,
+        positions_m=positions[:, : s + 1],
+        velocities_m_s=velocities[:, : s + 1],
+        command_n=command[:, :s],
+        demand_ratio=demand[:, :s],
+        queries=queries,
+        reached_s=[a.reached_s for a in pilots],
+    )
 
-    t_s = np.arange(s + 1) * h
+
+def _sim_run(
+    plan: PlanResult,
+    streams: Sequence[SetpointStream],
+    options: ReplayOptions,
+    gains: MissionGains,
+    flight: _MissionFlight,
+) -> SimRun:
+    """The flight as a :class:`SimRun`, for the checks shared with the other modes."""
+    sc = plan.scenario
+    t_s = np.arange(flight.steps + 1) / options.physics_hz
     omega = math.sqrt(gains.velocity_gain_1_s * gains.position_gain_1_s)  # hold's PD equivalent
     hold_pd = ControllerGains(omega, gains.velocity_gain_1_s / (2.0 * omega))
     reference, _, _ = SwarmTrajectory.from_plan(plan).state_at(t_s)
-    command, demand = command[:, :s], demand[:, :s]
-    force_ratio = np.linalg.norm(command, axis=-1) / fmax[:, None]
-    run = SimRun(
+    fmax = np.asarray(sc.max_force_n, dtype=float)
+    return SimRun(
         mode=ReplayMode.MISSION,
-        physics_hz=physics_hz,
+        physics_hz=options.physics_hz,
         rate_hz=float(streams[0].rate_hz),
         gravity=False,
         ids=list(sc.ids),
-        disturbances=dist,
+        disturbances=options.disturbances,
         gains=hold_pd,
         t_s=t_s,
-        positions_m=positions[:, : s + 1],
-        velocities_m_s=velocities[:, : s + 1],
+        positions_m=flight.positions_m,
+        velocities_m_s=flight.velocities_m_s,
         reference_m=reference,
-        command_n=command,
-        demand_ratio=demand,
-        feedforward_ratio=force_ratio,
+        command_n=flight.command_n,
+        demand_ratio=flight.demand_ratio,
+        feedforward_ratio=np.linalg.norm(flight.command_n, axis=-1) / fmax[:, None],
         max_force_n=fmax,
         max_speed_m_s=sc.max_speed_m_s,
-        separation_m=d,
+        separation_m=sc.separation_m,
         bounds_m=(
             np.asarray(sc.bounds_m.min, dtype=float),
             np.asarray(sc.bounds_m.max, dtype=float),
         ),
-        queries=queries,
+        queries=flight.queries,
         plan_point_steps=None,
     )
-    report = _mission_report(
-        evaluate(plan, streams, run), routes, [a.reached_s for a in pilots], duration
-    )
-    log.info(
-        "validated mission mode, %d vehicles, %d physics steps in %.2f s: %s",
-        n,
-        s,
-        time.perf_counter() - start,
-        "FAILED " * (not report.passed) + (",".join(report.failed_checks) or "passed"),
-    )
-    return report
 
 
 def _mission_report(

@@ -229,7 +229,9 @@ def measure_separation(
     return best
 
 
-def _checked_mode(mode: ReplayMode | str, physics_hz: float, settle_s: float) -> ReplayMode:
+def _checked_mode(
+    mode: ReplayMode | str, physics_hz: float, settle_s: float, gravity: bool
+) -> ReplayMode:
     """The replay mode, after checking it and the physics rate and settle time."""
     try:
         mode = ReplayMode(mode)
@@ -237,12 +239,8 @@ def _checked_mode(mode: ReplayMode | str, physics_hz: float, settle_s: float) ->
         raise ReplayInputError(
             "mode", f"{mode!r} is not one of {', '.join(m.value for m in ReplayMode)}"
         ) from None
-    if mode is ReplayMode.MISSION:
-        raise ReplayInputError(
-            "mode",
-            "mission mode flies waypoint routes, not streams: use "
-            "sim.mission_replay.validate_missions",
-        )
+    if mode is ReplayMode.MISSION and gravity:
+        raise ReplayInputError("gravity", "mission mode flies without gravity")
     if not (math.isfinite(physics_hz) and MIN_PHYSICS_HZ <= physics_hz <= MAX_PHYSICS_HZ):
         raise ReplayInputError(
             "physics_hz", f"{physics_hz:g} outside {MIN_PHYSICS_HZ:g}–{MAX_PHYSICS_HZ:g} Hz"
@@ -254,15 +252,21 @@ def _checked_mode(mode: ReplayMode | str, physics_hz: float, settle_s: float) ->
 
 @dataclass(frozen=True)
 class ReplayOptions:
-    """How a plan is replayed in pybullet (``track`` or ``forces``); checked once, when made.
+    """How a plan is replayed in pybullet; checked once, when made.
+
+    :func:`replay` flies ``track`` and ``forces``;
+    :func:`sim.mission_replay.validate_missions` flies ``mission`` (physics rate,
+    disturbances and settle time apply there; the tracking gains and gravity do not).
 
     Raises:
-        ReplayInputError: an unknown or ``mission`` mode, a physics rate outside
-            :data:`MIN_PHYSICS_HZ`–:data:`MAX_PHYSICS_HZ`, a negative or non-finite settle time.
+        ReplayInputError: an unknown mode, a physics rate outside
+            :data:`MIN_PHYSICS_HZ`–:data:`MAX_PHYSICS_HZ`, a negative or non-finite settle
+            time, gravity in ``mission`` mode.
     """
 
     mode: ReplayMode = ReplayMode.TRACK
-    """``track``: fly the setpoint streams; ``forces``: apply the plan's forces."""
+    """``track``: fly the setpoint streams; ``forces``: apply the plan's forces; ``mission``:
+    fly waypoint routes as an autopilot's mission mode would."""
     physics_hz: float = DEFAULT_PHYSICS_HZ
     """pybullet step rate [Hz]."""
     disturbances: Disturbances = field(default_factory=Disturbances)
@@ -276,7 +280,8 @@ class ReplayOptions:
 
     def __post_init__(self) -> None:
         physics_hz = float(self.physics_hz)
-        object.__setattr__(self, "mode", _checked_mode(self.mode, physics_hz, self.settle_s))
+        mode = _checked_mode(self.mode, physics_hz, self.settle_s, self.gravity)
+        object.__setattr__(self, "mode", mode)
         object.__setattr__(self, "physics_hz", physics_hz)
 
     def with_disturbances(self, disturbances: Disturbances) -> ReplayOptions:
@@ -369,11 +374,17 @@ def replay(
     """Fly ``streams`` (``track``) or the plan's forces (``forces``) in pybullet.
 
     Raises:
-        ReplayInputError: inconsistent streams, or (``forces``) a plan step that is not a whole
-            number of physics steps (the options themselves are checked when made).
+        ReplayInputError: inconsistent streams, ``mission`` mode, or (``forces``) a plan step
+            that is not a whole number of physics steps (the options are checked when made).
         PhysicsBackendError: pybullet failed.
     """
     opts = options or ReplayOptions()
+    if opts.mode is ReplayMode.MISSION:
+        raise ReplayInputError(
+            "mode",
+            "mission mode flies waypoint routes, not streams: use "
+            "sim.mission_replay.validate_missions",
+        )
     mode, physics_hz, gravity, gains = opts.mode, opts.physics_hz, opts.gravity, opts.gains
     dist, settle_s = opts.disturbances, opts.settle_s
     check_streams(plan, streams)

@@ -13,13 +13,14 @@ from planner.plan import PlanResult
 from planner.trajectory import SwarmTrajectory, stream_sha256
 from sim.errors import ReplayInputError
 from sim.mission_replay import (
+    MISSION_OPTIONS,
     MissionGains,
     WaypointRoute,
     pass_speeds,
     routes_sha256,
     validate_missions,
 )
-from sim.replay import ReplayMode, ReplayOptions
+from sim.replay import ReplayMode, ReplayOptions, replay
 
 Z = 10.0
 R = 0.5  # acceptance radius [m]
@@ -192,9 +193,12 @@ def test_wind_and_noise_are_seeded_and_resisted():
     plan = line_plan([[0.0, 0.0, Z]], [(1.0, 0.0, 0.0)])
     route = straight_route("u0", [0.0, 0.0, Z], (1.0, 0.0, 0.0))
     dist = Disturbances(wind_n=(0.0, 0.2, 0.0), force_noise_std_n=0.1, seed=3)
-    a = validate_missions(plan, streams_of(plan), [route], disturbances=dist)
-    b = validate_missions(plan, streams_of(plan), [route], disturbances=dist)
-    c = validate_missions(plan, streams_of(plan), [route], disturbances=dist.with_seed(4))
+    opts = MISSION_OPTIONS.with_disturbances(dist)
+    a = validate_missions(plan, streams_of(plan), [route], opts)
+    b = validate_missions(plan, streams_of(plan), [route], opts)
+    c = validate_missions(
+        plan, streams_of(plan), [route], opts.with_disturbances(dist.with_seed(4))
+    )
     assert a.to_dict() == b.to_dict() and a.to_dict() != c.to_dict()
     lateral = np.abs(a.run.positions_m[0, :, 1]).max()
     assert 0.0 < lateral < 0.5  # pushed sideways, pulled back on course
@@ -250,9 +254,13 @@ def test_routes_hash_and_input_errors():
     with pytest.raises(ReplayInputError, match="positions_m"):
         WaypointRoute("u0", [[0, 0], [1, 0]], [0, 1], [0.5, 0.5], [0, 0])
     with pytest.raises(ReplayInputError, match="physics_hz"):
-        validate_missions(plan, streams, routes, physics_hz=1.0)
+        ReplayOptions(mode=ReplayMode.MISSION, physics_hz=1.0)
+    with pytest.raises(ReplayInputError, match="gravity"):
+        ReplayOptions(mode=ReplayMode.MISSION, gravity=True)
     with pytest.raises(ReplayInputError, match="mode"):
-        ReplayOptions(mode=ReplayMode.MISSION)
+        validate_missions(plan, streams, routes, ReplayOptions(mode=ReplayMode.TRACK))
+    with pytest.raises(ReplayInputError, match="validate_missions"):
+        replay(plan, streams, ReplayOptions(mode=ReplayMode.MISSION))
 
 
 def test_mission_builder_and_replay_assume_the_same_cornering_share() -> None:
