@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -396,6 +396,24 @@ def epsilon_rel_of(scenario: Scenario) -> float:
     return SPLIT_EPSILON_REL if split and opts.schedule is Schedule.ADAPTIVE else 0.0
 
 
+@dataclass
+class _Loop:
+    """The DCA loop's state between iterations."""
+
+    tau: float
+    """Penalty weight of the next subproblem."""
+    point: tuple[np.ndarray, np.ndarray, np.ndarray]
+    """The current iterate (p, v, f), each (N, K, 3): the next linearisation point."""
+    previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    """The iterate before it (for the extrapolated tail); None at the start."""
+    merit: float | None = None
+    """f0 + penalty of the current iterate."""
+    extrapolate: bool = False
+    """Linearise the next subproblem at the extrapolated point."""
+    multipliers: np.ndarray | None = None
+    """The current iterate's cut multipliers (for τ' in the adaptive tail)."""
+
+
 def _iterate(
     scenario: Scenario,
     manager: _Manager,
@@ -405,99 +423,135 @@ def _iterate(
 ) -> None:
     """The DCA loop: iterate until a stopping rule, filling ``run`` as it goes."""
     opts = scenario.planner
-    intersample = opts.intersample is Intersample.ON
     t_start = time.perf_counter()
     p = initial_point(scenario, deadline)
-    v, f = straight_line_state(p, scenario.horizon.dt_s)
     run.info = replace(run.info, initial_point_s=time.perf_counter() - t_start)
     if deadline.expired():
         timed_out(run, "warm start")
         return
-    tau = opts.tau0
-    eps_rel = epsilon_rel_of(scenario)
-    prev_merit: float | None = None
-    adaptive = opts.schedule is Schedule.ADAPTIVE
-    prev_sol: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-    extrapolate = False
-    multipliers: np.ndarray | None = None
+    loop = _Loop(tau=opts.tau0, point=(p, *straight_line_state(p, scenario.horizon.dt_s)))
     for m in range(opts.max_iterations):
-        hat = (p, v, f)
-        if extrapolate and prev_sol is not None:
-            hat = _extrapolated(hat, prev_sol)
-        sol, n_cuts = _solve_subproblem(scenario, manager, run, hat, tau, multipliers, deadline, m)
-        if hat[0] is not p and _split_rollback(manager, sol):
-            # The split mode's planes sit at the linearisation point's midpoints; at an
-            # extrapolated point they may cut off the current iterate (slack at τ_max): solve
-            # again at the iterate itself, where every plane is met.
-            run.extrapolation_rollbacks += 1
-            sol, n_cuts = _solve_subproblem(
-                scenario, manager, run, (p, v, f), tau, multipliers, deadline, m
-            )
-        if sol.status is SubproblemStatus.TIME_LIMIT:
-            timed_out(run, f"subproblem {m + 1}")
+        sol, n_cuts = _solve_at(scenario, manager, run, loop, deadline, m)
+        if _unusable(scenario, run, sol, m):
             break
-        if not sol.usable:
-            first = m == 0 and sol.status is SubproblemStatus.INFEASIBLE
-            run.status = PlanStatus.INFEASIBLE if first else PlanStatus.SOLVER_ERROR
-            reason = (
-                "the dynamics, speed/force limits and geofence admit no trajectory"
-                if first
-                else f"subproblem {m + 1}: solver status {sol.solver_status}"
-            )
-            run.info = replace(
-                run.info, reason=reason, solver=None if first else solver_name(scenario)
-            )
-            log.warning("DCA stopped: %s", reason)
-            break
-        if sol.status is SubproblemStatus.INACCURATE:
-            log.warning("iteration %d: the solver reports an inaccurate solution", m + 1)
-        prev_sol = (p, v, f) if m > 0 else None
-        multipliers = sol.multipliers
-        p, v, f, slack = sol.arrays()
-        run.solution = (p, v, f)
-        run.max_slack = max_slack = float(slack.max(initial=0.0))
-        f0 = objective_terms(scenario, p, f).total
-        penalty = tau * float(slack.sum())
-        merit = f0 + penalty
-        delta = None if prev_merit is None else merit - prev_merit
-        split_stats = manager.last_stats if isinstance(manager, SplitPairs) else None
-        record = IterationRecord(
-            iteration=m + 1,
-            tau=tau,
-            objective=f0,
-            penalty=penalty,
-            max_slack=max_slack,
-            delta=delta,
-            cuts=n_cuts,
-            solve_time_s=sol.solve_time_s,
-            groups=split_stats.groups if split_stats else None,
-            slowest_group_s=split_stats.slowest_solve_s if split_stats else None,
-        )
-        run.history.append(record)
+        record = _advance(scenario, manager, run, loop, sol, n_cuts, m)
         if progress is not None:
             progress(record)
-        log.debug("iteration %d: tau=%.4g f0=%.6g max_slack=%.3g", m + 1, tau, f0, max_slack)
-        prev_merit = merit
-        # Adaptive tail: extrapolate while the safe iterates keep improving; restart otherwise.
-        extrapolate = (
-            adaptive
-            and tau >= opts.tau_max
-            and max_slack <= SLACK_TOL_M
-            and delta is not None
-            and delta <= 0.0
-        )
-        tolerance = max(opts.epsilon, eps_rel * abs(f0))
-        if tau >= opts.tau_max and delta is not None and abs(delta) <= tolerance:
-            # With intersample cuts the iterate must also be safe between plan points; the
-            # cuts move to the new closest approaches, so keep iterating until it is.
-            if not intersample or _continuous_gap(scenario, p, v, f) <= SLACK_TOL_M:
-                if not (isinstance(manager, SplitPairs) and manager.widen()):
-                    run.status = PlanStatus.CONVERGED
-                    break
+        if _converged(scenario, manager, record, loop.point):
+            run.status = PlanStatus.CONVERGED
+            break
         if deadline.expired():
             timed_out(run, f"after iteration {m + 1}")
             break
-        tau = next_tau(scenario, tau, max_slack)
+        loop.tau = next_tau(scenario, loop.tau, record.max_slack)
+
+
+def _solve_at(
+    scenario: Scenario, manager: _Manager, run: Run, loop: _Loop, deadline: Deadline, m: int
+) -> tuple[SubproblemSolution, int]:
+    """Iteration ``m``'s subproblem, at the extrapolated point when the tail extrapolates."""
+    hat = loop.point
+    if loop.extrapolate and loop.previous is not None:
+        hat = _extrapolated(hat, loop.previous)
+    sol, n_cuts = _solve_subproblem(
+        scenario, manager, run, hat, loop.tau, loop.multipliers, deadline, m
+    )
+    if hat is not loop.point and _split_rollback(manager, sol):
+        # The split mode's planes sit at the linearisation point's midpoints; at an
+        # extrapolated point they may cut off the current iterate (slack at τ_max): solve
+        # again at the iterate itself, where every plane is met.
+        run.extrapolation_rollbacks += 1
+        sol, n_cuts = _solve_subproblem(
+            scenario, manager, run, loop.point, loop.tau, loop.multipliers, deadline, m
+        )
+    return sol, n_cuts
+
+
+def _unusable(scenario: Scenario, run: Run, sol: SubproblemSolution, m: int) -> bool:
+    """End ``run`` when iteration ``m``'s solution cannot be used (time limit, failure)."""
+    if sol.status is SubproblemStatus.TIME_LIMIT:
+        timed_out(run, f"subproblem {m + 1}")
+        return True
+    if not sol.usable:
+        first = m == 0 and sol.status is SubproblemStatus.INFEASIBLE
+        run.status = PlanStatus.INFEASIBLE if first else PlanStatus.SOLVER_ERROR
+        reason = (
+            "the dynamics, speed/force limits and geofence admit no trajectory"
+            if first
+            else f"subproblem {m + 1}: solver status {sol.solver_status}"
+        )
+        run.info = replace(run.info, reason=reason, solver=None if first else solver_name(scenario))
+        log.warning("DCA stopped: %s", reason)
+        return True
+    if sol.status is SubproblemStatus.INACCURATE:
+        log.warning("iteration %d: the solver reports an inaccurate solution", m + 1)
+    return False
+
+
+def _advance(
+    scenario: Scenario,
+    manager: _Manager,
+    run: Run,
+    loop: _Loop,
+    sol: SubproblemSolution,
+    n_cuts: int,
+    m: int,
+) -> IterationRecord:
+    """Make ``sol`` the current iterate: record it and decide whether the tail extrapolates."""
+    opts = scenario.planner
+    loop.previous = loop.point if m > 0 else None
+    loop.multipliers = sol.multipliers
+    p, v, f, slack = sol.arrays()
+    loop.point = run.solution = (p, v, f)
+    run.max_slack = max_slack = float(slack.max(initial=0.0))
+    f0 = objective_terms(scenario, p, f).total
+    penalty = loop.tau * float(slack.sum())
+    delta = None if loop.merit is None else f0 + penalty - loop.merit
+    loop.merit = f0 + penalty
+    split_stats = manager.last_stats if isinstance(manager, SplitPairs) else None
+    record = IterationRecord(
+        iteration=m + 1,
+        tau=loop.tau,
+        objective=f0,
+        penalty=penalty,
+        max_slack=max_slack,
+        delta=delta,
+        cuts=n_cuts,
+        solve_time_s=sol.solve_time_s,
+        groups=split_stats.groups if split_stats else None,
+        slowest_group_s=split_stats.slowest_solve_s if split_stats else None,
+    )
+    run.history.append(record)
+    log.debug("iteration %d: tau=%.4g f0=%.6g max_slack=%.3g", m + 1, loop.tau, f0, max_slack)
+    # Adaptive tail: extrapolate while the safe iterates keep improving; restart otherwise.
+    loop.extrapolate = (
+        opts.schedule is Schedule.ADAPTIVE
+        and loop.tau >= opts.tau_max
+        and max_slack <= SLACK_TOL_M
+        and delta is not None
+        and delta <= 0.0
+    )
+    return record
+
+
+def _converged(
+    scenario: Scenario,
+    manager: _Manager,
+    record: IterationRecord,
+    point: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> bool:
+    """The stopping rule: τ at its cap, |δ| within tolerance, and (with intersample cuts) safe
+    between plan points too; the split mode may first widen its groups instead."""
+    opts = scenario.planner
+    delta = record.delta
+    tolerance = max(opts.epsilon, epsilon_rel_of(scenario) * abs(record.objective))
+    if record.tau < opts.tau_max or delta is None or abs(delta) > tolerance:
+        return False
+    # With intersample cuts the iterate must also be safe between plan points; the cuts move
+    # to the new closest approaches, so keep iterating until it is.
+    if opts.intersample is Intersample.ON and _continuous_gap(scenario, *point) > SLACK_TOL_M:
+        return False
+    return not (isinstance(manager, SplitPairs) and manager.widen())
 
 
 def _split_rollback(manager: _Manager, sol: SubproblemSolution) -> bool:
