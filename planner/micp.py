@@ -193,92 +193,123 @@ def _solve_in_process(data: dict) -> dict:
         }
 
 
-def _build_and_solve(scip: Any, data: dict) -> dict:  # noqa: PLR0915 (one model, built in order)
+def _build_and_solve(scip: Any, data: dict) -> dict:
     """Build the MISOCP and solve it; :class:`_BuildTimedOut` past the plan's deadline."""
     n, k_steps = data["starts"].shape[0], data["K"]
-    lo, hi, normals, d, big_m = data["lo"], data["hi"], data["normals"], data["d"], data["big_m"]
     model = scip.Model("dcaswarm-micp")
     model.hideOutput()
     with tempfile.TemporaryDirectory(prefix="dcaswarm-micp-") as tmp:
-        optfile = os.path.join(tmp, "ipopt.opt")
-        with open(optfile, "w", encoding="utf-8") as fh:
-            fh.write(IPOPT_OPTIONS)
-        model.setParam("nlpi/ipopt/optfile", optfile)
-        model.setParam("limits/time", data["time_limit_s"])
-        model.setParam("limits/gap", data["mip_gap"])
-        model.setParam("lp/threads", 1)
-        model.setParam("parallel/maxnthreads", 1)
-
+        _configure(model, data, tmp)
         p = np.empty((n, k_steps, 3), dtype=object)
-        v = np.empty_like(p)
-        f = np.empty_like(p)
+        v, f = np.empty_like(p), np.empty_like(p)
         for i in range(n):
             _check_build_time(data)
-            vmax, fmax = float(data["vmax"][i]), float(data["fmax"][i])
-            for k in range(k_steps):
-                for a in range(3):
-                    p[i, k, a] = model.addVar(f"p{i}_{k}_{a}", lb=lo[a], ub=hi[a])
-                    v[i, k, a] = model.addVar(f"v{i}_{k}_{a}", lb=-vmax, ub=vmax)
-                    f[i, k, a] = model.addVar(f"f{i}_{k}_{a}", lb=-fmax, ub=fmax)
-            for a in range(3):  # boundary states as fixed bounds: satisfied exactly
-                for var, val in (
-                    (p[i, 0, a], data["starts"][i, a]),
-                    (v[i, 0, a], data["v0"][i, a]),
-                    (p[i, -1, a], data["goals"][i, a]),
-                    (v[i, -1, a], data["vK"][i, a]),
-                    (f[i, -1, a], 0.0),
-                ):
-                    model.chgVarLb(var, float(val))
-                    model.chgVarUb(var, float(val))
-            gp, gv = float(data["pos_gain"][i]), float(data["vel_gain"][i])
-            for k in range(k_steps - 1):
-                for a in range(3):
-                    model.addCons(v[i, k + 1, a] == v[i, k, a] + gv * f[i, k, a])
-                    model.addCons(
-                        p[i, k + 1, a] == p[i, k, a] + data["dt"] * v[i, k, a] + gp * f[i, k, a]
-                    )
-                    if data["hull_s"] is not None:  # the arc's middle Bézier point in the box
-                        middle = p[i, k, a] + data["hull_s"] * v[i, k, a]
-                        model.addCons(middle >= float(lo[a]))
-                        model.addCons(middle <= float(hi[a]))
-            diag = float(np.linalg.norm(hi - lo))
-            for k in range(k_steps):
-                model.addCons(scip.quicksum(v[i, k, a] * v[i, k, a] for a in range(3)) <= vmax**2)
-                model.addCons(scip.quicksum(f[i, k, a] * f[i, k, a] for a in range(3)) <= fmax**2)
-                tf = model.addVar(f"tf{i}_{k}", lb=0.0, ub=fmax, obj=data["w_force"])
-                tg = model.addVar(f"tg{i}_{k}", lb=0.0, ub=diag, obj=float(data["w_goal"][k]))
-                model.addCons(scip.quicksum(f[i, k, a] * f[i, k, a] for a in range(3)) <= tf * tf)
-                dg = [p[i, k, a] - float(data["goals"][i, a]) for a in range(3)]
-                model.addCons(scip.quicksum(e * e for e in dg) <= tg * tg)
-        binaries = 0
-        for i, j in zip(*pair_indices(n), strict=True):
-            _check_build_time(data)
-            for k in range(1, k_steps - 1):
-                u = [model.addVar(f"u{i}_{j}_{k}_{m}", vtype="B") for m in range(len(normals))]
-                binaries += len(u)
-                for m, a_vec in enumerate(normals):
-                    delta = scip.quicksum(
-                        float(a_vec[a]) * (p[i, k, a] - p[j, k, a]) for a in range(3) if a_vec[a]
-                    )
-                    model.addCons(delta >= d - big_m * u[m])
-                model.addCons(scip.quicksum(u) <= len(u) - 1)
-
-        first: dict[str, float] = {}
-
-        class _FirstSolution(scip.Eventhdlr):
-            def eventinit(self) -> None:
-                self.model.catchEvent(scip.SCIP_EVENTTYPE.BESTSOLFOUND, self)
-
-            def eventexec(self, event: Any) -> None:
-                first.setdefault("t", float(self.model.getSolvingTime()))
-
-        model.includeEventhdlr(_FirstSolution(), "first_solution", "time of the first incumbent")
+            _add_vehicle(scip, model, data, i, (p, v, f))
+        binaries = _add_collision_rows(scip, model, data, p)
+        first = _watch_first_solution(scip, model)
         _check_build_time(data)
         # SCIP's clock starts now: give it what is left of the plan's limit, not all of it.
         remaining = data["deadline_epoch_s"] - time.time()
         model.setParam("limits/time", max(min(data["time_limit_s"], remaining), 0.01))
         model.optimize()
+    return _answer(model, (p, v, f), binaries, first)
 
+
+def _configure(model: Any, data: dict, tmp: str) -> None:
+    """SCIP's limits, one thread, and Ipopt's options file (in ``tmp``)."""
+    optfile = os.path.join(tmp, "ipopt.opt")
+    with open(optfile, "w", encoding="utf-8") as fh:
+        fh.write(IPOPT_OPTIONS)
+    model.setParam("nlpi/ipopt/optfile", optfile)
+    model.setParam("limits/time", data["time_limit_s"])
+    model.setParam("limits/gap", data["mip_gap"])
+    model.setParam("lp/threads", 1)
+    model.setParam("parallel/maxnthreads", 1)
+
+
+def _add_vehicle(
+    scip: Any, model: Any, data: dict, i: int, pvf: tuple[np.ndarray, np.ndarray, np.ndarray]
+) -> None:
+    """Vehicle ``i``'s variables, boundary states, dynamics, limits and objective terms."""
+    p, v, f = pvf
+    k_steps, lo, hi = data["K"], data["lo"], data["hi"]
+    vmax, fmax = float(data["vmax"][i]), float(data["fmax"][i])
+    for k in range(k_steps):
+        for a in range(3):
+            p[i, k, a] = model.addVar(f"p{i}_{k}_{a}", lb=lo[a], ub=hi[a])
+            v[i, k, a] = model.addVar(f"v{i}_{k}_{a}", lb=-vmax, ub=vmax)
+            f[i, k, a] = model.addVar(f"f{i}_{k}_{a}", lb=-fmax, ub=fmax)
+    for a in range(3):  # boundary states as fixed bounds: satisfied exactly
+        for var, val in (
+            (p[i, 0, a], data["starts"][i, a]),
+            (v[i, 0, a], data["v0"][i, a]),
+            (p[i, -1, a], data["goals"][i, a]),
+            (v[i, -1, a], data["vK"][i, a]),
+            (f[i, -1, a], 0.0),
+        ):
+            model.chgVarLb(var, float(val))
+            model.chgVarUb(var, float(val))
+    gp, gv = float(data["pos_gain"][i]), float(data["vel_gain"][i])
+    for k in range(k_steps - 1):
+        for a in range(3):
+            model.addCons(v[i, k + 1, a] == v[i, k, a] + gv * f[i, k, a])
+            model.addCons(p[i, k + 1, a] == p[i, k, a] + data["dt"] * v[i, k, a] + gp * f[i, k, a])
+            if data["hull_s"] is not None:  # the arc's middle Bézier point in the box
+                middle = p[i, k, a] + data["hull_s"] * v[i, k, a]
+                model.addCons(middle >= float(lo[a]))
+                model.addCons(middle <= float(hi[a]))
+    diag = float(np.linalg.norm(hi - lo))
+    for k in range(k_steps):
+        model.addCons(scip.quicksum(v[i, k, a] * v[i, k, a] for a in range(3)) <= vmax**2)
+        model.addCons(scip.quicksum(f[i, k, a] * f[i, k, a] for a in range(3)) <= fmax**2)
+        tf = model.addVar(f"tf{i}_{k}", lb=0.0, ub=fmax, obj=data["w_force"])
+        tg = model.addVar(f"tg{i}_{k}", lb=0.0, ub=diag, obj=float(data["w_goal"][k]))
+        model.addCons(scip.quicksum(f[i, k, a] * f[i, k, a] for a in range(3)) <= tf * tf)
+        dg = [p[i, k, a] - float(data["goals"][i, a]) for a in range(3)]
+        model.addCons(scip.quicksum(e * e for e in dg) <= tg * tg)
+
+
+def _add_collision_rows(scip: Any, model: Any, data: dict, p: np.ndarray) -> int:
+    """Eqs. (12)/(14): every pair outside the polytope at every inner step; the binaries."""
+    n, k_steps, normals = p.shape[0], data["K"], data["normals"]
+    d, big_m = data["d"], data["big_m"]
+    binaries = 0
+    for i, j in zip(*pair_indices(n), strict=True):
+        _check_build_time(data)
+        for k in range(1, k_steps - 1):
+            u = [model.addVar(f"u{i}_{j}_{k}_{m}", vtype="B") for m in range(len(normals))]
+            binaries += len(u)
+            for m, a_vec in enumerate(normals):
+                delta = scip.quicksum(
+                    float(a_vec[a]) * (p[i, k, a] - p[j, k, a]) for a in range(3) if a_vec[a]
+                )
+                model.addCons(delta >= d - big_m * u[m])
+            model.addCons(scip.quicksum(u) <= len(u) - 1)
+    return binaries
+
+
+def _watch_first_solution(scip: Any, model: Any) -> dict[str, float]:
+    """A dict that gets ``"t"``, SCIP's solving time at its first incumbent."""
+    first: dict[str, float] = {}
+
+    class _FirstSolution(scip.Eventhdlr):
+        def eventinit(self) -> None:
+            self.model.catchEvent(scip.SCIP_EVENTTYPE.BESTSOLFOUND, self)
+
+        def eventexec(self, event: Any) -> None:
+            first.setdefault("t", float(self.model.getSolvingTime()))
+
+    model.includeEventhdlr(_FirstSolution(), "first_solution", "time of the first incumbent")
+    return first
+
+
+def _answer(
+    model: Any,
+    pvf: tuple[np.ndarray, np.ndarray, np.ndarray],
+    binaries: int,
+    first: dict[str, float],
+) -> dict[str, Any]:
+    """The solved model's status, bounds and (if any) best solution, as plain values."""
     inf = model.infinity()
 
     def finite(x: float) -> float | None:
@@ -302,7 +333,7 @@ def _build_and_solve(scip: Any, data: dict) -> dict:  # noqa: PLR0915 (one model
         sol = model.getBestSol()
         out["primal_bound"] = finite(model.getPrimalbound())
         out["mip_gap"] = finite(model.getGap())
-        for name, arr in (("p", p), ("v", v), ("f", f)):
+        for name, arr in zip(("p", "v", "f"), pvf, strict=True):
             out[name] = np.array(
                 [model.getSolVal(sol, x) for x in arr.ravel()], dtype=float
             ).reshape(arr.shape)
