@@ -129,6 +129,40 @@ def export_missions(
     fmts = _formats(formats)
     autopilot, end = Autopilot(autopilot), EndAction(end)
     record = require_validated(out, streams, plan=plan)
+    home, vorigins = _frames(out, plan, streams, origins)
+    if missions is None:
+        missions = build_plan_missions(
+            plan, streams, home, vorigins, autopilot, end, waypoint_every_s, max_deviation_m
+        )
+    elif sorted(missions) != sorted(plan.scenario.ids):
+        raise ExportError(
+            str(out), f"missions for {sorted(missions)}, vehicles {sorted(plan.scenario.ids)}"
+        )
+    _check_finite(missions)
+    header = {
+        "autopilot": autopilot.value,
+        "end_action": end.value,
+        "home": {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m},
+        "validation": {
+            "file": VALIDATION_FILE,
+            "sha256": record.file_sha256,
+            "stream_sha256": record.stream_sha256,
+            "plan_sha256": record.plan_sha256,
+        },
+        **dict(manifest_extra or {}),
+    }
+    staged = _Staged(plan.scenario, streams, missions, vorigins, fmts, cruise_speed_m_s)
+    rels = _write_export(out, staged, dict(extra_files or {}), header)
+    return ExportResult(out / MANIFEST_FILE, {rel: out / rel for rel in rels}, dict(missions))
+
+
+def _frames(
+    out: Path,
+    plan: PlanResult,
+    streams: Sequence[SetpointStream],
+    origins: Mapping[str, Any] | None,
+) -> tuple[GeoPoint, dict[str, VehicleOrigin]]:
+    """The plan's geodetic home and every vehicle's origin, after checking the streams."""
     sc = plan.scenario
     if sc.home is None:
         raise MissingHomeError(sc.name)
@@ -136,36 +170,31 @@ def export_missions(
     ids = [s.vehicle_id for s in streams]
     if ids != sc.ids:
         raise ExportError(str(out), f"stream vehicles {ids} differ from the plan's {sc.ids}")
-    vorigins = _resolve_origins(origins, sc, home)
+    return home, _resolve_origins(origins, sc, home)
 
-    if missions is None:
-        missions = build_plan_missions(
-            plan, streams, home, vorigins, autopilot, end, waypoint_every_s, max_deviation_m
-        )
-    elif sorted(missions) != sorted(ids):
-        raise ExportError(str(out), f"missions for {sorted(missions)}, vehicles {sorted(ids)}")
-    _check_finite(missions)
+
+@dataclass(frozen=True)
+class _Staged:
+    """What one export writes (besides the extra files and the manifest header)."""
+
+    scenario: Scenario
+    streams: Sequence[SetpointStream]
+    missions: Mapping[str, Mission]
+    origins: Mapping[str, VehicleOrigin]
+    formats: frozenset[ExportFormat]
+    cruise_speed_m_s: float
+
+
+def _write_export(
+    out: Path, staged: _Staged, extra_files: dict[str, bytes], header: dict[str, Any]
+) -> list[str]:
+    """Stage every file and swap them into ``out`` at once, the manifest last; their paths."""
     try:
-        with StagedOutputs(out, OWNED_FOLDERS + tuple(extra_files or {}), MANIFEST_FILE) as stage:
-            manifest, rels = _stage_files(
-                stage, sc, streams, missions, vorigins, fmts, cruise_speed_m_s
-            )
-            for rel, data in (extra_files or {}).items():
+        with StagedOutputs(out, OWNED_FOLDERS + tuple(extra_files), MANIFEST_FILE) as stage:
+            manifest, rels = _stage_files(stage, staged)
+            for rel, data in extra_files.items():
                 write_bytes_atomic(stage.path(rel), data)
-            manifest.update(
-                {
-                    "autopilot": autopilot.value,
-                    "end_action": end.value,
-                    "home": {"lat_deg": home.lat_deg, "lon_deg": home.lon_deg, "alt_m": home.alt_m},
-                    "validation": {
-                        "file": VALIDATION_FILE,
-                        "sha256": record.file_sha256,
-                        "stream_sha256": record.stream_sha256,
-                        "plan_sha256": record.plan_sha256,
-                    },
-                    **dict(manifest_extra or {}),
-                }
-            )
+            manifest.update(header)
             write_json_atomic(stage.path(MANIFEST_FILE), manifest)
             stage.commit()
     except ValueError as err:  # a non-finite number refused by a writer
@@ -178,9 +207,7 @@ def export_missions(
             f"could not write the export ({err.strerror or err}); the previous export is unchanged",
             err.errno,
         ) from None
-    files = {rel: out / rel for rel in rels}
-    manifest_path = out / MANIFEST_FILE
-    return ExportResult(manifest_path, files, dict(missions))
+    return list(rels)
 
 
 def _check_finite(missions: Mapping[str, Mission]) -> None:
@@ -208,17 +235,16 @@ def _check_finite(missions: Mapping[str, Mission]) -> None:
                 )
 
 
-def _stage_files(
-    stage: StagedOutputs,
-    sc: Scenario,
-    streams: Sequence[SetpointStream],
-    missions: Mapping[str, Mission],
-    vorigins: Mapping[str, VehicleOrigin],
-    fmts: frozenset[ExportFormat],
-    cruise_speed_m_s: float,
-) -> tuple[dict[str, Any], list[str]]:
+def _stage_files(stage: StagedOutputs, staged: _Staged) -> tuple[dict[str, Any], list[str]]:
     """Write every vehicle's files into ``stage``; the manifest (without its header) and the
     relative paths written."""
+    sc, streams, missions, vorigins = (
+        staged.scenario,
+        staged.streams,
+        staged.missions,
+        staged.origins,
+    )
+    fmts, cruise_speed_m_s = staged.formats, staged.cruise_speed_m_s
     files: dict[str, Path] = {}
     vehicles = []
     for stream in streams:
