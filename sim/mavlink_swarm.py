@@ -29,6 +29,7 @@ import socket
 import threading
 import time
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pymap3d
@@ -93,6 +94,22 @@ def _per_vehicle(value, count: int, name: str) -> np.ndarray:
     return arr
 
 
+def _check_swarm(count: int, base_port: int, speed_factor: float, physics_hz: float) -> None:
+    """Refuse a vehicle count, port range, speed factor or physics rate out of range."""
+    if not (isinstance(count, int) and 1 <= count <= 250):
+        raise SwarmConfigError("count", f"{count!r} must be an int in [1, 250]")
+    if not (
+        isinstance(base_port, int)
+        and 1024 <= base_port
+        and base_port + source_offset(count) + count <= 65535
+    ):
+        raise SwarmConfigError("base_port", f"{base_port!r} leaves no room for {count} vehicles")
+    if not (np.isfinite(speed_factor) and 0.01 <= speed_factor <= 100):
+        raise SwarmConfigError("speed_factor", f"{speed_factor!r} must be in [0.01, 100]")
+    if not (np.isfinite(physics_hz) and 10 <= physics_hz <= 10_000):
+        raise SwarmConfigError("physics_hz", f"{physics_hz!r} must be in [10, 10000]")
+
+
 class SimSwarm:
     """The simulated swarm: ``with SimSwarm(2, base_port=16540) as swarm: ...``.
 
@@ -132,20 +149,7 @@ class SimSwarm:
         gains: ControllerGains | None = None,
         rates_hz: dict[int, float] | None = None,
     ) -> None:
-        if not (isinstance(count, int) and 1 <= count <= 250):
-            raise SwarmConfigError("count", f"{count!r} must be an int in [1, 250]")
-        if not (
-            isinstance(base_port, int)
-            and 1024 <= base_port
-            and base_port + source_offset(count) + count <= 65535
-        ):
-            raise SwarmConfigError(
-                "base_port", f"{base_port!r} leaves no room for {count} vehicles"
-            )
-        if not (np.isfinite(speed_factor) and 0.01 <= speed_factor <= 100):
-            raise SwarmConfigError("speed_factor", f"{speed_factor!r} must be in [0.01, 100]")
-        if not (np.isfinite(physics_hz) and 10 <= physics_hz <= 10_000):
-            raise SwarmConfigError("physics_hz", f"{physics_hz!r} must be in [10, 10000]")
+        _check_swarm(count, base_port, speed_factor, physics_hz)
         self.count, self.base_port = count, base_port
         self.speed_factor, self.physics_hz = float(speed_factor), float(physics_hz)
         if starts_enu is None:
@@ -156,16 +160,12 @@ class SimSwarm:
             if origins_enu is None
             else _as_points(origins_enu, count, "origins_enu")
         )
-        homes = self._homes(home)
         masses = _per_vehicle(mass_kg, count, "mass_kg")
-        forces = _per_vehicle(max_force_n, count, "max_force_n")
-        speeds = _per_vehicle(max_speed_m_s, count, "max_speed_m_s")
+        configs = self._configs(home, masses, max_force_n, max_speed_m_s, rates_hz)
         self.faults = faults or Faults()
         self.faults.validate(count)
         key = None if signing_key is None else load_signing_key(signing_key)
         gains = gains or ControllerGains()
-        rates = dict(DEFAULT_RATES_HZ)
-        rates.update(rates_hz or {})
         self._fault_state = [
             VehicleFaultState(self.faults.for_vehicle(i + 1), self.faults.seed, i + 1)
             for i in range(count)
@@ -173,19 +173,7 @@ class SimSwarm:
         self._remote = [("127.0.0.1", base_port + i) for i in range(count)]
         self._socks: list[socket.socket] = []
         self._send_errors = [0] * count
-        self.vehicles = []
-        for i in range(count):
-            cfg = VehicleConfig(
-                i + 1,
-                self.starts[i].copy(),
-                self.origins[i].copy(),
-                homes[i],
-                float(masses[i]),
-                float(forces[i]),
-                float(speeds[i]),
-                dict(rates),
-            )
-            self.vehicles.append(Vehicle(cfg, self._sender(i), gains, key))
+        self.vehicles = [Vehicle(cfg, self._sender(i), gains, key) for i, cfg in enumerate(configs)]
         self._masses = masses
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -196,6 +184,33 @@ class SimSwarm:
         self._pos = self.starts.copy()
         self._vel = np.zeros((count, 3))
         self._sim_t = 0.0
+
+    def _configs(
+        self,
+        home: Any,
+        masses: np.ndarray,
+        max_force_n: Any,
+        max_speed_m_s: Any,
+        rates_hz: dict[int, float] | None,
+    ) -> list[VehicleConfig]:
+        """Every vehicle's configuration (system id i + 1, its start, origin and home)."""
+        homes = self._homes(home)
+        forces = _per_vehicle(max_force_n, self.count, "max_force_n")
+        speeds = _per_vehicle(max_speed_m_s, self.count, "max_speed_m_s")
+        rates = {**DEFAULT_RATES_HZ, **(rates_hz or {})}
+        return [
+            VehicleConfig(
+                i + 1,
+                self.starts[i].copy(),
+                self.origins[i].copy(),
+                homes[i],
+                float(masses[i]),
+                float(forces[i]),
+                float(speeds[i]),
+                dict(rates),
+            )
+            for i in range(self.count)
+        ]
 
     def _homes(self, home) -> list[tuple[float, float, float]]:
         arr = np.asarray(home, dtype=float)
