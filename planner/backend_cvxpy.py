@@ -42,7 +42,17 @@ class _CvxpySubproblem:
         self._dv = cuts.diff @ self.model.V if cuts.uses_velocity else None
         self._df = cuts.diff_scaled @ self.model.F if cuts.uses_velocity else None
 
-    def _cut(self, a_p, a_v, a_f, target, index: np.ndarray | None = None) -> cp.Constraint:
+    def _cut(
+        self,
+        a_p: np.ndarray | cp.Parameter,
+        a_v: np.ndarray | cp.Parameter,
+        a_f: np.ndarray | cp.Parameter,
+        target: np.ndarray | cp.Parameter,
+        index: np.ndarray | None = None,
+    ) -> cp.Constraint:
+        """The cut rows ``Σ_axis (a_p·ΔP + a_v·ΔV + a_f·ΔF) ≥ target − s`` (coefficients as
+        arrays, or as the parameters of the compiled ``latest`` problem)."""
+
         def rows(expr: cp.Expression) -> cp.Expression:
             return expr if index is None else expr[index]
 

@@ -145,7 +145,9 @@ class PairScreen:
         traj = self._probe.trajectory(p, v, f)
         return distance_lower_bound(traj, full, traj.max_speeds_m_s())
 
-    def _exact(self, rows: PairSteps, p: np.ndarray, v: np.ndarray, f: np.ndarray):
+    def _exact(
+        self, rows: PairSteps, p: np.ndarray, v: np.ndarray, f: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(sigma (Q,), distance (Q,)) of ``rows`` at (p, v, f)."""
         if not self.intersample:
             dist = np.linalg.norm(p[rows.i, rows.k] - p[rows.j, rows.k], axis=1)
@@ -271,7 +273,11 @@ class PairScreen:
         bad[owner[failed]] = True
         return self.bank(rows.subset(bad), sigma[bad])[0]
 
-    def _displacement(self, hat, new) -> np.ndarray:
+    def _displacement(
+        self,
+        hat: tuple[np.ndarray, np.ndarray, np.ndarray],
+        new: tuple[np.ndarray, np.ndarray, np.ndarray],
+    ) -> np.ndarray:
         """Largest displacement of each vehicle between x̂ and x on each step/point [m]."""
         dp = new[0] - hat[0]
         if not self.intersample:

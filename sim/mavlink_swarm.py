@@ -28,11 +28,13 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from types import FrameType
 from typing import Any
 
 import numpy as np
 import pymap3d
+from numpy.typing import ArrayLike
 
 from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.signing import KEY_BYTES, load_signing_key_file
@@ -61,7 +63,7 @@ def source_offset(count: int) -> int:
     return max(SOURCE_PORT_OFFSET, count)
 
 
-def load_signing_key(key: bytes | str | os.PathLike) -> bytes:
+def load_signing_key(key: bytes | str | os.PathLike[str]) -> bytes:
     """The 32-byte secret key: given directly, or read from a file (64 hex chars or 32 bytes,
     :func:`mavlink_bridge.signing.load_signing_key_file`)."""
     if isinstance(key, bytes | bytearray):
@@ -74,7 +76,7 @@ def load_signing_key(key: bytes | str | os.PathLike) -> bytes:
         raise SwarmConfigError("signing_key", str(err)) from None
 
 
-def _as_points(value, count: int, name: str) -> np.ndarray:
+def _as_points(value: ArrayLike, count: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape != (count, 3) or not np.all(np.isfinite(arr)):
         raise SwarmConfigError(
@@ -83,7 +85,7 @@ def _as_points(value, count: int, name: str) -> np.ndarray:
     return arr
 
 
-def _per_vehicle(value, count: int, name: str) -> np.ndarray:
+def _per_vehicle(value: ArrayLike, count: int, name: str) -> np.ndarray:
     arr = (
         np.broadcast_to(np.asarray(value, dtype=float), (count,)).copy()
         if np.ndim(value) == 0
@@ -137,14 +139,14 @@ class SimSwarm:
         count: int,
         base_port: int = 14540,
         speed_factor: float = 1.0,
-        starts_enu=None,
-        origins_enu=None,
-        home=DEFAULT_HOME,
-        mass_kg=1.0,
-        max_force_n=2.0,
-        max_speed_m_s=5.0,
+        starts_enu: ArrayLike | None = None,
+        origins_enu: ArrayLike | None = None,
+        home: ArrayLike = DEFAULT_HOME,
+        mass_kg: ArrayLike = 1.0,
+        max_force_n: ArrayLike = 2.0,
+        max_speed_m_s: ArrayLike = 5.0,
         faults: Faults | None = None,
-        signing_key=None,
+        signing_key: bytes | str | os.PathLike[str] | None = None,
         physics_hz: float = 240.0,
         gains: ControllerGains | None = None,
         rates_hz: dict[int, float] | None = None,
@@ -187,10 +189,10 @@ class SimSwarm:
 
     def _configs(
         self,
-        home: Any,
+        home: ArrayLike,
         masses: np.ndarray,
-        max_force_n: Any,
-        max_speed_m_s: Any,
+        max_force_n: ArrayLike,
+        max_speed_m_s: ArrayLike,
         rates_hz: dict[int, float] | None,
     ) -> list[VehicleConfig]:
         """Every vehicle's configuration (system id i + 1, its start, origin and home)."""
@@ -212,7 +214,7 @@ class SimSwarm:
             for i in range(self.count)
         ]
 
-    def _homes(self, home) -> list[tuple[float, float, float]]:
+    def _homes(self, home: ArrayLike) -> list[tuple[float, float, float]]:
         arr = np.asarray(home, dtype=float)
         if arr.shape == (3,):
             out = []
@@ -280,7 +282,7 @@ class SimSwarm:
     def __enter__(self) -> SimSwarm:
         return self.start()
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.stop()
 
     @property
@@ -288,7 +290,7 @@ class SimSwarm:
         return self._thread is not None and self._thread.is_alive()
 
     # ------------------------------------------------------------------ I/O
-    def _sender(self, i: int):
+    def _sender(self, i: int) -> Callable[[bytes], None]:
         def send(data: bytes) -> None:
             fs = self._fault_state[i]
             if fs.killed(self._sim_t) or fs.drop_outgoing():
@@ -335,8 +337,11 @@ class SimSwarm:
                 if not dead:
                     self._sendto(i, data)
 
-    def _deliver(self, i: int, v: Vehicle, data: bytes, addr, now_s: float) -> None:
-        self._remote[i] = (addr[0], addr[1])
+    def _deliver(
+        self, i: int, v: Vehicle, data: bytes, addr: tuple[str, int] | None, now_s: float
+    ) -> None:
+        if addr is not None:  # received datagrams always have one (DelayLine's type allows None)
+            self._remote[i] = (addr[0], addr[1])
         v.handle_datagram(data, now_s)
 
     # ----------------------------------------------------------------- loop
@@ -419,13 +424,13 @@ def run_swarm_until_interrupted(
     speed_factor: float = 1.0,
     duration_s: float | None = None,
     status_every_s: float = 10.0,
-    **kwargs,
+    **kwargs: Any,
 ) -> list[dict]:
     """Run a :class:`SimSwarm` until SIGINT/SIGTERM or ``duration_s`` (wall) and return its
     final :meth:`SimSwarm.stats`. Signal handlers are installed only from the main thread and
     restored afterwards. ``kwargs`` go to :class:`SimSwarm`."""
     done = threading.Event()
-    previous = {}
+    previous: dict[signal.Signals, Callable[[int, FrameType | None], Any] | int | None] = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous[sig] = signal.signal(sig, lambda *_: done.set())

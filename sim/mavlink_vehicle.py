@@ -42,6 +42,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pymap3d
@@ -205,7 +206,7 @@ class Vehicle:
             m, "target_component", 0
         ) in (0, 1)
 
-    def _on_set_position_target_local_ned(self, m, now_s: float) -> None:
+    def _on_set_position_target_local_ned(self, m: Any, now_s: float) -> None:
         if not self._for_me(m) or m.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
             self.counters["setpoints_ignored"] += 1
             return
@@ -250,13 +251,13 @@ class Vehicle:
             and now_s - self._sp_stream_start_s > OFFBOARD_PREFLIGHT_S
         )
 
-    def _on_command_int(self, m, now_s: float) -> None:
+    def _on_command_int(self, m: Any, now_s: float) -> None:
         if self._for_me(m):
             self.mav.command_ack_send(
                 m.command, M.MAV_RESULT_UNSUPPORTED, 0, 0, m.get_srcSystem(), m.get_srcComponent()
             )
 
-    def _on_command_long(self, m, now_s: float) -> None:
+    def _on_command_long(self, m: Any, now_s: float) -> None:
         if not self._for_me(m):
             return
         self.counters["commands"] += 1
@@ -276,7 +277,7 @@ class Vehicle:
             self._send_message(msg_id, now_s)
         self._pending.clear()
 
-    def _cmd_arm(self, m, now_s: float) -> int:
+    def _cmd_arm(self, m: Any, now_s: float) -> int:
         if m.param1 == 1.0:
             if not self.armed:
                 if self.main == MAIN_OFFBOARD and not self.offboard_stream_ok(now_s):
@@ -298,7 +299,7 @@ class Vehicle:
         self.armed = False
         self.vel = np.zeros(3)
 
-    def _cmd_set_mode(self, m, now_s: float) -> int:
+    def _cmd_set_mode(self, m: Any, now_s: float) -> int:
         if not int(m.param1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return M.MAV_RESULT_UNSUPPORTED
         return self._set_mode(int(m.param2), int(m.param3), now_s)
@@ -343,21 +344,21 @@ class Vehicle:
         rel = alt_amsl - self.cfg.home[2] if math.isfinite(alt_amsl) else MIS_TAKEOFF_ALT_M
         return np.array([self.pos[0], self.pos[1], self.cfg.origin_enu[2] + rel])
 
-    def _cmd_takeoff(self, m, now_s: float) -> int:
+    def _cmd_takeoff(self, m: Any, now_s: float) -> int:
         if not self.armed:
             return M.MAV_RESULT_TEMPORARILY_REJECTED
         self._set_mode(MAIN_AUTO, SUB_AUTO_TAKEOFF, now_s)
         self.target = self._takeoff_target(float(m.param7))
         return M.MAV_RESULT_ACCEPTED
 
-    def _cmd_request_message(self, m, now_s: float) -> int:
+    def _cmd_request_message(self, m: Any, now_s: float) -> int:
         msg_id = int(m.param1)
         if msg_id not in DEFAULT_RATES_HZ and msg_id != M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return M.MAV_RESULT_UNSUPPORTED
         self._pending.append(msg_id)
         return M.MAV_RESULT_ACCEPTED
 
-    def _cmd_message_interval(self, m, now_s: float) -> int:
+    def _cmd_message_interval(self, m: Any, now_s: float) -> int:
         msg_id, interval_us = int(m.param1), float(m.param2)
         if msg_id not in DEFAULT_RATES_HZ:
             return M.MAV_RESULT_UNSUPPORTED

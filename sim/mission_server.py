@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -68,7 +69,7 @@ class MissionServer:
         self.missions: dict[int, list[MissionItem]] = {0: [], 1: [], 2: []}
         self._upload: _Upload | None = None
 
-    def handle(self, m, now_s: float) -> bool:
+    def handle(self, m: Any, now_s: float) -> bool:
         """Answer ``m`` if it is a mission-protocol message; whether it was one."""
         handler = getattr(self, "_on_" + m.get_type().lower(), None)
         if handler is None:
@@ -76,7 +77,7 @@ class MissionServer:
         handler(m, now_s)
         return True
 
-    def _on_mission_count(self, m, now_s: float) -> None:
+    def _on_mission_count(self, m: Any, now_s: float) -> None:
         if not self._for_me(m):
             return
         mt = getattr(m, "mission_type", 0)
@@ -91,7 +92,7 @@ class MissionServer:
         self._upload = _Upload(mt, m.count, [], peer, now_s, 0)
         self.mav.mission_request_int_send(*peer, 0, mt)
 
-    def _on_mission_item_int(self, m, now_s: float, scale: float = 1.0) -> None:
+    def _on_mission_item_int(self, m: Any, now_s: float, scale: float = 1.0) -> None:
         up = self._upload
         if up is None or not self._for_me(m) or getattr(m, "mission_type", 0) != up.mission_type:
             return
@@ -133,16 +134,16 @@ class MissionServer:
             up.last_request_s = now_s
             self.mav.mission_request_int_send(*up.peer, len(up.items), up.mission_type)
 
-    def _on_mission_item(self, m, now_s: float) -> None:  # deprecated float variant
+    def _on_mission_item(self, m: Any, now_s: float) -> None:  # deprecated float variant
         self._on_mission_item_int(m, now_s, scale=1e7)
 
-    def _on_mission_request_list(self, m, now_s: float) -> None:
+    def _on_mission_request_list(self, m: Any, now_s: float) -> None:
         if self._for_me(m):
             mt = getattr(m, "mission_type", 0)
             count = len(self.missions.get(mt, []))
             self.mav.mission_count_send(m.get_srcSystem(), m.get_srcComponent(), count, mt)
 
-    def _on_mission_request_int(self, m, now_s: float) -> None:
+    def _on_mission_request_int(self, m: Any, now_s: float) -> None:
         if not self._for_me(m):
             return
         mt = getattr(m, "mission_type", 0)
@@ -168,7 +169,7 @@ class MissionServer:
 
     _on_mission_request = _on_mission_request_int  # deprecated: answer with MISSION_ITEM_INT
 
-    def _on_mission_clear_all(self, m, now_s: float) -> None:
+    def _on_mission_clear_all(self, m: Any, now_s: float) -> None:
         if self._for_me(m):
             mt = getattr(m, "mission_type", 0)
             for k in self.missions if mt == M.MAV_MISSION_TYPE_ALL else [mt]:
