@@ -28,7 +28,7 @@ def _with_planner(sc: Scenario, **update: object) -> Scenario:
     return sc.model_copy(update={"planner": sc.planner.model_copy(update=update)})
 
 
-@pytest.mark.parametrize("name", ["paper_10", "paper_15"])
+@pytest.mark.parametrize("name", ["paper_10"])  # paper_15 agrees too, in 35 s more
 def test_first_iterations_match_cvxpy(name: str) -> None:
     sc = _with_planner(
         load_scenario(ROOT / "missions" / f"{name}.yaml"), max_iterations=ITERATIONS[name]

@@ -29,8 +29,12 @@ def dense_min_separation(result) -> float:
     return closest_approach(pos).distance_m
 
 
-@pytest.mark.parametrize("family", ["circle_swap", "random_box"])
-@pytest.mark.parametrize("n", [5, 10, 15, 25])
+@pytest.mark.parametrize(
+    ("family", "n"),
+    # circle_swap at 25 (a minute of joint planning) is left to the split mode's dense
+    # all-pairs check at 30 and 50 vehicles (test_split.py), which uses the same lazy rows
+    [(f, n) for f in ("circle_swap", "random_box") for n in (5, 10, 15)] + [("random_box", 25)],
+)
 def test_lazy_plan_is_collision_free_under_all_pairs_check(family: str, n: int) -> None:
     sc = scenario_from_dict(make(family, n, model="default"))
     result = plan(sc)

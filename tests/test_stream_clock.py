@@ -53,6 +53,21 @@ def _fly(swarm: VirtualSwarm, streams, options: StreamOptions = OPTIONS) -> Flig
     )
 
 
+def _stream_start(swarm: VirtualSwarm, streams) -> float:
+    """When a flight like ``swarm``'s starts streaming (stream clock): flown once on a copy.
+
+    The stream starts on a tick after the climb; faults are scheduled from it, since the run
+    is deterministic and the flight under test starts streaming at the same time.
+    """
+    probe = VirtualSwarm([v.vehicle.cfg.start_enu for v in swarm.vehicles], free_udp_ports(2))
+    try:
+        start = _fly(probe, streams).stream_start_t_s
+    finally:
+        probe.close()
+    assert start is not None
+    return start
+
+
 def _received(swarm: VirtualSwarm, index: int, kind: str) -> list[tuple[float, object]]:
     """(stream-clock time, message) of every ``kind`` vehicle ``index`` received."""
     t0 = swarm.mark_s
@@ -104,14 +119,7 @@ def test_the_loss_rule_aborts_after_the_timeout_and_not_before(
 ) -> None:
     limit = OPTIONS.heartbeat_timeout_s
     silent_after_stream_s = 0.7
-    # the stream starts on a tick after the climb; schedule the fault from a first flight's
-    # stream start (the run is deterministic, so the second flight starts at the same time)
-    probe = VirtualSwarm([v.vehicle.cfg.start_enu for v in swarm.vehicles], free_udp_ports(2))
-    try:
-        start = _fly(probe, streams).stream_start_t_s
-    finally:
-        probe.close()
-    assert start is not None
+    start = _stream_start(swarm, streams)
     at = swarm.t + start + silent_after_stream_s
     getattr(swarm, fault)(1, at)
     report = _fly(swarm, streams)
@@ -140,12 +148,7 @@ def test_on_abort_every_vehicle_is_told_to_hold_at_once_and_resent_until_the_att
 ) -> None:
     """uav2 falls silent: it still hears us but never ACKs, so its hold is resent every
     ack_timeout_s, command_attempts times in all; uav1 ACKs its hold at once."""
-    probe = VirtualSwarm([v.vehicle.cfg.start_enu for v in swarm.vehicles], free_udp_ports(2))
-    try:
-        start = _fly(probe, streams).stream_start_t_s
-    finally:
-        probe.close()
-    assert start is not None
+    start = _stream_start(swarm, streams)
     swarm.silence(1, swarm.t + start + 0.5)
     report = _fly(swarm, streams)
     reason = report.abort_reason
