@@ -19,7 +19,7 @@ test: $(STAMP)
 	$(BIN)/ruff check planner sim mavlink_bridge dcaswarm tests benchmarks
 	$(BIN)/ruff format --check planner sim mavlink_bridge dcaswarm tests benchmarks
 	$(BIN)/mypy
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check planner sim mavlink_bridge dcaswarm tests benchmarks

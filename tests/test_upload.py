@@ -4,13 +4,14 @@ Each peer is MAVSDK's own vehicle side: a MAVSDK instance configured as an AUTOP
 (its own system id, heartbeats on) with the ``mission_raw_server`` plugin, which accepts mission
 uploads and serves downloads. Peers talk ``udpout://127.0.0.1:P`` to the uploader listening on
 ``udpin://127.0.0.1:P`` (or to a :class:`udp_relay.UdpRelay` in between).
-Ports are taken from 15500 upward (never 14540–14600).
+Ports are taken from 15500 upward, a block per test worker (never 14540–14600).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import socket
 import threading
 import time
@@ -50,19 +51,25 @@ from mavsdk.plugins.mission_raw_server import (  # noqa: E402
 HOME = GeoPoint(47.397742, 8.545594, 488.0)
 ALL_FIELDS = ("current", *COMPARED_FIELDS)
 
+#: Each pytest-xdist worker (``gw0``, ``gw1``; none when run serially) takes its own block of
+#: PORT_BLOCK ports from 15500, so concurrent test files never pick the same port.
+PORT_BLOCK = 200
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0)
+_FIRST_PORT = 15500 + PORT_BLOCK * _WORKER
 _port_lock = threading.Lock()
-_next_port = [15500]
+_next_port = [_FIRST_PORT]
 
 
 def free_ports(n: int) -> list[int]:
-    """``n`` UDP ports on 127.0.0.1 from 15500 up, each checked bindable, never reused."""
+    """``n`` UDP ports on 127.0.0.1 from this worker's block, each checked bindable, never
+    reused."""
     out: list[int] = []
     with _port_lock:
         while len(out) < n:
             port = _next_port[0]
             _next_port[0] += 1
-            if port > 15999:
-                raise RuntimeError("no free test port in 15500–15999")
+            if port >= _FIRST_PORT + PORT_BLOCK:
+                raise RuntimeError(f"no free test port in {_FIRST_PORT}–{port - 1}")
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
                 try:
                     s.bind(("127.0.0.1", port))
