@@ -101,12 +101,14 @@ def initial_point(scenario: Scenario, deadline: Deadline | None = None) -> np.nd
     """The first linearisation point chosen by ``planner.initial``: (N, K, 3) positions [m].
 
     ``straight`` is :func:`initial_guess`; ``repulsion`` bends those lines apart first
-    (:func:`planner.warm_start.repulsion_start`, which stops early past ``deadline``).
+    (:func:`planner.warm_start.repulsion_start`, which stops early past ``deadline``), with
+    ``coupling: split`` after a right-hand detour for dense encounters.
     """
     straight = initial_guess(scenario)
     if scenario.planner.initial is InitialPoint.STRAIGHT:
         return straight
-    return repulsion_start(scenario, straight, deadline)
+    split = coupling_of(scenario) is Coupling.SPLIT
+    return repulsion_start(scenario, straight, deadline, detour=split)
 
 
 def next_tau(scenario: Scenario, tau: float, max_slack_m: float) -> float:

@@ -14,6 +14,16 @@ with a cheap elastic-band relaxation on positions only (no optimisation, no dyna
    (start and goal stay fixed);
 3. positions are clipped to the geofence.
 
+Before the relaxation, a **detour** is chosen for dense encounters: every vehicle with a
+conflict on its straight line is bent to its right by ``A·sin(π t/T)`` (zero at start and
+goal, largest at mid-horizon), with the one amplitude ``A`` out of a geometric ladder
+(:data:`DETOUR_AMPLITUDES_D` × clearance, and 0) that leaves the fewest pair-steps closer than
+the clearance. In an antipodal swap this is the roundabout of radius ``≈ N d / 2π`` that the
+local pushes alone do not find (measured: 50-UAV circle swap, 329 → 71 close pair-steps,
+min distance 1.5 → 4.85 m, and the split DCA then converges in 31 instead of 118 iterations
+to the same objective); where straight lines barely conflict, ``A = 0`` wins and nothing
+changes.
+
 The result is only a linearisation point: the first subproblem projects it onto the dynamics,
 limits and the linearised cuts, so it does not need to be dynamically feasible.
 """
@@ -34,6 +44,13 @@ MAX_SWEEPS = 300
 #: Laplacian smoothing passes per sweep, and their step (≤ 0.5 keeps the pass stable).
 SMOOTHING_PASSES = 2
 SMOOTHING_STEP = 0.25
+#: Detour amplitudes tried, in multiples of the clearance (0, no detour, is always a candidate):
+#: a geometric ladder up to the roundabout of 200 vehicles (≈ 200/2π ≈ 32 clearances).
+DETOUR_AMPLITUDES_D = tuple(float(2 ** (m / 2)) for m in range(0, 11))
+#: A detour is taken only if it leaves at most this fraction of the straight lines' close
+#: pair-steps: a mere reshuffle of conflicts (random boxes: 489 → 326 at 50 UAVs) is not
+#: worth bending every path for.
+DETOUR_MIN_GAIN = 0.5
 #: Pairs within this multiple of the clearance are pushed; the list is rebuilt every
 #: CANDIDATE_REFRESH sweeps (a sweep moves a point by less than half the clearance).
 CANDIDATE_FACTOR = 2.0
@@ -101,14 +118,57 @@ def _push(
     return float(short.max())
 
 
-def _smooth(p: np.ndarray) -> None:
-    """Laplacian smoothing along time, in place; first and last points stay fixed."""
+def _smooth(p: np.ndarray, base: np.ndarray | None = None) -> None:
+    """Laplacian smoothing along time, in place; first and last points stay fixed. With a
+    ``base`` (a detour) only ``p``'s deviation from it is smoothed, so the detour keeps its
+    bend instead of being flattened back towards the straight line over the sweeps."""
+    q = p if base is None else p - base
     for _ in range(SMOOTHING_PASSES):
-        p[:, 1:-1] += SMOOTHING_STEP * (p[:, :-2] - 2.0 * p[:, 1:-1] + p[:, 2:])
+        q[:, 1:-1] += SMOOTHING_STEP * (q[:, :-2] - 2.0 * q[:, 1:-1] + q[:, 2:])
+    if base is not None:
+        p[:] = base + q
+
+
+def _close_pair_steps(p: np.ndarray, clearance: float) -> int:
+    """Pair-steps closer than ``clearance`` (inner steps only: start and goal are fixed)."""
+    n = p.shape[0]
+    count = 0
+    for a in range(n - 1):  # one row of pairs at a time: bounded memory at 200 vehicles
+        dist = np.linalg.norm(p[a + 1 :, 1:-1] - p[a, None, 1:-1], axis=2)
+        count += int(np.count_nonzero(dist < clearance))
+    return count
+
+
+def detour_start(
+    scenario: Scenario, straight: np.ndarray, right: np.ndarray, clearance: float
+) -> np.ndarray:
+    """``straight`` with the right-hand detour that leaves the fewest close pair-steps (see the
+    module docstring); ``straight`` itself when no detour helps. Inside the geofence."""
+    pairs = _candidates(straight, clearance)
+    conflicted = np.zeros(scenario.n_vehicles, dtype=bool)
+    conflicted[pairs[0]] = conflicted[pairs[1]] = True
+    if not conflicted.any():
+        return straight
+    k = np.arange(straight.shape[1])
+    bump = np.sin(np.pi * k / max(straight.shape[1] - 1, 1))
+    shape = (bump[None, :, None] * right[:, None, :]) * conflicted[:, None, None]
+    lo, hi = np.array(scenario.bounds_m.min), np.array(scenario.bounds_m.max)
+    straight_count = _close_pair_steps(straight, clearance)
+    best, best_count = straight, straight_count
+    for factor in DETOUR_AMPLITUDES_D:
+        p = np.clip(straight + factor * clearance * shape, lo, hi)
+        p[:, 0], p[:, -1] = straight[:, 0], straight[:, -1]
+        count = _close_pair_steps(p, clearance)
+        if count < best_count:
+            best, best_count = p, count
+    return best if best_count <= DETOUR_MIN_GAIN * straight_count else straight
 
 
 def repulsion_start(
-    scenario: Scenario, straight: np.ndarray, deadline: Deadline | None = None
+    scenario: Scenario,
+    straight: np.ndarray,
+    deadline: Deadline | None = None,
+    detour: bool = False,
 ) -> np.ndarray:
     """Bend ``straight`` (N, K, 3) apart until every pair keeps the clearance, or give up.
 
@@ -117,6 +177,8 @@ def repulsion_start(
         straight: the straight-line initial point, ENU [m]; not modified.
         deadline: the plan's time limit; the sweeps stop early once it has passed (the
             caller sees ``deadline.expired()`` and ends the plan).
+        detour: first choose a right-hand detour (:func:`detour_start`); the DCA asks for it
+            with ``coupling: split``, where it was measured.
 
     Returns:
         (N, K, 3) positions [m] with the same first and last points as ``straight``, inside the
@@ -134,6 +196,9 @@ def repulsion_start(
     right = _right_of_heading(scenario)
     lo, hi = np.array(scenario.bounds_m.min), np.array(scenario.bounds_m.max)
     first, last = p[:, 0].copy(), p[:, -1].copy()
+    base = detour_start(scenario, p, right, clearance) if detour else p
+    detoured = base is not p
+    p = base.copy()
     pairs = _candidates(p, CANDIDATE_FACTOR * clearance)
     for sweep in range(MAX_SWEEPS):
         if deadline is not None and deadline.expired():
@@ -141,7 +206,7 @@ def repulsion_start(
         if sweep and sweep % CANDIDATE_REFRESH == 0:
             pairs = _candidates(p, CANDIDATE_FACTOR * clearance)
         worst = _push(p, pairs, right, heading, clearance)
-        _smooth(p)
+        _smooth(p, base if detoured else None)
         p[:, 0], p[:, -1] = first, last
         np.clip(p, lo, hi, out=p)
         if worst <= 0.0:
