@@ -14,15 +14,16 @@ with a cheap elastic-band relaxation on positions only (no optimisation, no dyna
    (start and goal stay fixed);
 3. positions are clipped to the geofence.
 
-Before the relaxation, a **detour** is chosen for dense encounters: every vehicle with a
-conflict on its straight line is bent to its right by ``A·sin(π t/T)`` (zero at start and
-goal, largest at mid-horizon), with the one amplitude ``A`` out of a geometric ladder
-(:data:`DETOUR_AMPLITUDES_D` × clearance, and 0) that leaves the fewest pair-steps closer than
-the clearance. In an antipodal swap this is the roundabout of radius ``≈ N d / 2π`` that the
-local pushes alone do not find (measured: 50-UAV circle swap, 329 → 71 close pair-steps,
-min distance 1.5 → 4.85 m, and the split DCA then converges in 31 instead of 118 iterations
-to the same objective); where straight lines barely conflict, ``A = 0`` wins and nothing
-changes.
+Before the relaxation (``coupling: split`` only, where it was measured), a **detour** is
+chosen for one crowd meeting in one place: when at least half of all pairs conflict on their
+straight lines (:data:`DETOUR_MIN_CONFLICT_FRACTION`), every conflicted vehicle is bent to its
+right by ``A·sin(π t/T)`` (zero at start and goal, largest at mid-horizon), with the one
+amplitude ``A`` out of a geometric ladder (:data:`DETOUR_AMPLITUDES_D` × clearance) that leaves
+the fewest pair-steps closer than the clearance, if it halves them. In an antipodal swap this
+is the roundabout of radius ``≈ N d / 2π`` that the local pushes alone do not find, and the
+smoothing then acts on the deviation from the detour so as not to flatten it. Measured on the
+50-UAV circle swap: warm-start minimum distance 1.5 → 5.09 m, and the split DCA converges in
+42 instead of 118 iterations (118 s instead of 399 s) to a 0.24 % lower objective.
 
 The result is only a linearisation point: the first subproblem projects it onto the dynamics,
 limits and the linearised cuts, so it does not need to be dynamically feasible.
@@ -47,6 +48,12 @@ SMOOTHING_STEP = 0.25
 #: Detour amplitudes tried, in multiples of the clearance (0, no detour, is always a candidate):
 #: a geometric ladder up to the roundabout of 200 vehicles (≈ 200/2π ≈ 32 clearances).
 DETOUR_AMPLITUDES_D = tuple(float(2 ** (m / 2)) for m in range(0, 11))
+#: A detour is tried only when at least this fraction of all pairs conflict on their straight
+#: lines — one crowd meeting in one place, as in antipodal circle and sphere swaps (every pair
+#: conflicts there). Measured at 25 UAVs, split mode: the dense formation shuffle (35 % of the
+#: pairs conflict) planned from a detour ended 27 % above its joint objective, the random
+#: assignment (10 %) took twice as long; random boxes conflict in ≤ 10 % of the pairs.
+DETOUR_MIN_CONFLICT_FRACTION = 0.5
 #: A detour is taken only if it leaves at most this fraction of the straight lines' close
 #: pair-steps: a mere reshuffle of conflicts (random boxes: 489 → 326 at 50 UAVs) is not
 #: worth bending every path for.
@@ -145,10 +152,11 @@ def detour_start(
     """``straight`` with the right-hand detour that leaves the fewest close pair-steps (see the
     module docstring); ``straight`` itself when no detour helps. Inside the geofence."""
     pairs = _candidates(straight, clearance)
-    conflicted = np.zeros(scenario.n_vehicles, dtype=bool)
+    n = scenario.n_vehicles
+    if len(pairs[0]) < DETOUR_MIN_CONFLICT_FRACTION * n * (n - 1) / 2:
+        return straight  # not one crowd meeting in one place: local pushes do better
+    conflicted = np.zeros(n, dtype=bool)
     conflicted[pairs[0]] = conflicted[pairs[1]] = True
-    if not conflicted.any():
-        return straight
     k = np.arange(straight.shape[1])
     bump = np.sin(np.pi * k / max(straight.shape[1] - 1, 1))
     shape = (bump[None, :, None] * right[:, None, :]) * conflicted[:, None, None]
