@@ -16,7 +16,8 @@ with a cheap elastic-band relaxation on positions only (no optimisation, no dyna
 
 Before the relaxation (``coupling: split`` only, where it was measured), a **detour** is
 chosen for one crowd meeting in one place: when at least half of all pairs conflict on their
-straight lines (:data:`DETOUR_MIN_CONFLICT_FRACTION`), every conflicted vehicle is bent to its
+straight lines (:data:`DETOUR_MIN_CONFLICT_FRACTION`) and the crowd flies level
+(:data:`DETOUR_MIN_LEVEL_FRACTION`), every conflicted vehicle is bent to its
 right by ``A·sin(π t/T)`` (zero at start and goal, largest at mid-horizon), with the one
 amplitude ``A`` out of a geometric ladder (:data:`DETOUR_AMPLITUDES_D` × clearance) that leaves
 the fewest pair-steps closer than the clearance, if it halves them. In an antipodal swap this
@@ -54,6 +55,12 @@ DETOUR_AMPLITUDES_D = tuple(float(2 ** (m / 2)) for m in range(0, 11))
 #: pairs conflict) planned from a detour ended 27 % above its joint objective, the random
 #: assignment (10 %) took twice as long; random boxes conflict in ≤ 10 % of the pairs.
 DETOUR_MIN_CONFLICT_FRACTION = 0.5
+#: The detour bends paths horizontally, so it is tried only for a crowd flying level: at least
+#: this fraction of the conflicted vehicles head within 30° of level (sine ``LEVEL_SINE``).
+#: Measured on the 50-UAV sphere swap (headings all over the sphere), split mode: a detour
+#: took 67 instead of 80 iterations but ended 2.8 % higher.
+DETOUR_MIN_LEVEL_FRACTION = 0.9
+LEVEL_SINE = 0.5
 #: A detour is taken only if it leaves at most this fraction of the straight lines' close
 #: pair-steps: a mere reshuffle of conflicts (random boxes: 489 → 326 at 50 UAVs) is not
 #: worth bending every path for.
@@ -157,6 +164,10 @@ def detour_start(
         return straight  # not one crowd meeting in one place: local pushes do better
     conflicted = np.zeros(n, dtype=bool)
     conflicted[pairs[0]] = conflicted[pairs[1]] = True
+    heading = straight[:, -1] - straight[:, 0]
+    climb = np.abs(heading[:, 2]) > LEVEL_SINE * np.linalg.norm(heading, axis=1)
+    if np.mean(climb[conflicted]) > 1.0 - DETOUR_MIN_LEVEL_FRACTION:
+        return straight  # the detour is horizontal: a crowd crossing in 3-D is left as it is
     k = np.arange(straight.shape[1])
     bump = np.sin(np.pi * k / max(straight.shape[1] - 1, 1))
     shape = (bump[None, :, None] * right[:, None, :]) * conflicted[:, None, None]

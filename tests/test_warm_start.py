@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 
 from planner import scenario_from_dict
@@ -154,6 +157,21 @@ def test_no_detour_unless_most_pairs_meet() -> None:
     helped = detour_start(pair, initial_guess(pair), _right_of_heading(pair), clearance)
     assert _close(helped, clearance) < _close(initial_guess(pair), clearance)  # alone: bent
     assert DETOUR_MIN_CONFLICT_FRACTION * 15 > 1
+    np.testing.assert_array_equal(
+        detour_start(sc, straight, _right_of_heading(sc), clearance), straight
+    )
+
+
+def test_no_detour_for_a_crowd_crossing_in_3d() -> None:
+    """An antipodal swap over a sphere: every pair conflicts, but the headings point all over
+    the sphere, and a horizontal detour is no roundabout there: the lines stay."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from scenarios import make
+
+    sc = scenario_from_dict(make("sphere_swap", 25, model="default"))
+    straight = initial_guess(sc)
+    clearance = (1.0 + CLEARANCE_FRACTION) * sc.separation_m
+    assert _close(straight, clearance) > 0
     np.testing.assert_array_equal(
         detour_start(sc, straight, _right_of_heading(sc), clearance), straight
     )
