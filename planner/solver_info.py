@@ -89,21 +89,7 @@ class DcaInfo(_Outcome):
 
     def to_dict(self) -> dict[str, Any]:
         """The ``solver_info`` JSON object: recorded fields only, enums as their values."""
-        return {**_recorded(self, keep_none=()), **self.extra}
-
-
-#: The SCIP facts a MICP record writes even when SCIP has none (``null``).
-_MICP_ALWAYS = (
-    "scip_status",
-    "primal_bound",
-    "dual_bound",
-    "mip_gap",
-    "nodes",
-    "binaries",
-    "levels",
-    "time_limit_s",
-    "first_solution_s",
-)
+        return {**_recorded(self, facts_always=False), **self.extra}
 
 
 @dataclass(frozen=True)
@@ -134,19 +120,22 @@ class MicpInfo(_Outcome):
 
     def to_dict(self) -> dict[str, Any]:
         """The ``solver_info`` JSON object: the nine SCIP facts always, the outcome if any."""
-        return {**_recorded(self, keep_none=_MICP_ALWAYS), **self.extra}
+        return {**_recorded(self, facts_always=True), **self.extra}
 
 
 SolverInfo = DcaInfo | MicpInfo
 _Info = TypeVar("_Info", DcaInfo, MicpInfo)
 
 
-def _recorded(info: DcaInfo | MicpInfo, keep_none: tuple[str, ...]) -> dict[str, Any]:
-    """The fields of ``info`` as JSON values: None dropped unless named in ``keep_none``."""
+def _recorded(info: DcaInfo | MicpInfo, facts_always: bool) -> dict[str, Any]:
+    """The fields of ``info`` as JSON values, enums as their values. None is dropped, except
+    (``facts_always``) in the record's own facts: only the shared outcome is then optional."""
+    outcome = {f.name for f in fields(_Outcome)}
     out: dict[str, Any] = {}
     for f in fields(info):
         value = getattr(info, f.name)
-        if f.name == "extra" or (value is None and f.name not in keep_none):
+        optional = f.name in outcome or not facts_always
+        if f.name == "extra" or (value is None and optional):
             continue
         out[f.name] = getattr(value, "value", value)
     return out

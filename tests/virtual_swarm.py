@@ -91,9 +91,8 @@ class VirtualSwarm:
             sock.setblocking(False)
             start_arr = np.asarray(start, dtype=float)
             cfg = VehicleConfig(i + 1, start_arr.copy(), start_arr.copy(), HOME, 1.0, 5.0, 5.0)
-            vv = VirtualVehicle(None, sock, ("127.0.0.1", int(port)))  # type: ignore[arg-type]
-            vv.vehicle = Vehicle(cfg, self._sender(vv), ControllerGains(), signing_key)
-            self.vehicles.append(vv)
+            vehicle = Vehicle(cfg, self._sender(i), ControllerGains(), signing_key)
+            self.vehicles.append(VirtualVehicle(vehicle, sock, ("127.0.0.1", int(port))))
 
     # -- the Clock protocol ------------------------------------------------------------------
     def monotonic(self) -> float:
@@ -140,8 +139,11 @@ class VirtualSwarm:
             vv.sock.close()
 
     # -- internals ---------------------------------------------------------------------------
-    def _sender(self, vv: VirtualVehicle) -> Callable[[bytes], None]:
+    def _sender(self, index: int) -> Callable[[bytes], None]:
+        """Vehicle ``index``'s way out (it sends only once the swarm is built)."""
+
         def send(data: bytes) -> None:
+            vv = self.vehicles[index]
             if self.t >= vv.silent_from_s:
                 return
             msgs = self._downlink.parse_buffer(data) or []
