@@ -456,7 +456,7 @@ def _solve_at(
     if loop.extrapolate and loop.previous is not None:
         hat = _extrapolated(hat, loop.previous)
     sol, n_cuts = _solve_subproblem(
-        scenario, manager, run, hat, loop.tau, loop.multipliers, deadline, m
+        scenario, manager, run, hat, loop.tau, loop.multipliers, deadline, m, loop.point
     )
     if hat is not loop.point and _split_rollback(manager, sol):
         # The split mode's planes sit at the linearisation point's midpoints; at an
@@ -572,11 +572,18 @@ def _solve_subproblem(
     multipliers: np.ndarray | None,
     deadline: Deadline,
     m: int,
+    anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[SubproblemSolution, int]:
     """Solve iteration ``m``'s subproblem (with τ' in the adaptive tail, see
-    :func:`solver_tau`); a :class:`SolverError` names the iteration."""
+    :func:`solver_tau`); a :class:`SolverError` names the iteration. ``anchor``: the split
+    mode's plane offsets (the current iterate; default ``hat``)."""
     tau_solve = solver_tau(scenario, tau, multipliers)
     try:
+        if isinstance(manager, SplitPairs):
+            # The split mode re-solves only the groups left with slack (see SplitPairs.solve).
+            sol, n_cuts = manager.solve(hat, tau_solve, deadline, tau_full=tau, anchor=anchor)
+            run.penalty_resolves += int(manager.last_penalty_groups > 0)
+            return sol, n_cuts
         sol, n_cuts = manager.solve(hat, tau_solve, deadline)
         retry = sol.status is not SubproblemStatus.TIME_LIMIT and not (
             sol.usable and sol.arrays()[3].max(initial=0.0) <= SLACK_TOL_M

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.cuts import CutSet, Linearisation
+from planner.dca_run import SLACK_TOL_M
 from planner.errors import SolverError
 from planner.lazy import PairScreen, Screened, merge
 from planner.limits import Deadline
@@ -285,6 +286,8 @@ class SplitPairs:
         self.max_active = 0
         self.max_pair_steps = 0
         self.last_stats: SplitStats | None = None
+        self.last_penalty_groups = 0
+        """Groups of the last :meth:`solve` solved again with the full penalty weight."""
         self._pressure: tuple[np.ndarray, np.ndarray] | None = None
         """Sorted vehicle-pair keys ``i·N + j`` and their summed multipliers, last solve."""
 
@@ -300,26 +303,46 @@ class SplitPairs:
         return True
 
     def solve(
-        self, hat: tuple[np.ndarray, np.ndarray, np.ndarray], tau: float, deadline: Deadline
+        self,
+        hat: tuple[np.ndarray, np.ndarray, np.ndarray],
+        tau: float,
+        deadline: Deadline,
+        tau_full: float | None = None,
+        anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> tuple[SubproblemSolution, int]:
         """Solve the split subproblem linearised at ``hat``; returns ``(solution, rows)``.
 
+        Every group is solved with penalty weight ``tau``. With ``tau_full`` > ``tau`` (the
+        adaptive tail's τ' < τ, :func:`planner.dca.solver_tau`), a group whose solution keeps
+        slack is solved again with ``tau_full``: the groups' subproblems are independent, so a
+        group with zero slack at τ' already solves its part of ``P_τ``, and only the others
+        need the full weight.
+
+        The planes' normals come from ``hat``, their offsets from the midpoints at
+        ``anchor`` (default ``hat``). Any offset keeps the implication of the cut; the
+        adaptive tail linearises at an extrapolated point and anchors the planes at the
+        current iterate, which then meets every half-space wherever it meets the cut (planes
+        through the extrapolated midpoints may cut it off when a pair drifts sideways).
         Past ``deadline`` no round starts (status ``TIME_LIMIT``).
         """
+        anchor = hat if anchor is None else anchor
         n = self.scenario.n_vehicles
         chosen = self.screen.select(*hat)
         grouping = self._grouping(chosen.rows)
         p, v, f = (np.array(a, dtype=float) for a in hat)
         todo = np.arange(len(grouping.members))
+        group_tau = np.full(len(grouping.members), float(tau))
+        full = float(tau if tau_full is None else max(tau_full, tau))
         solved: dict[int, GroupSolution] = {}
         wall = slowest = 0.0
         solves = 0
+        self.last_penalty_groups = 0
         for _round in range(self.MAX_ROUNDS):
             if deadline.expired():
                 return _timed_out(wall), len(chosen.rows)
-            rows = self._build(chosen, hat, grouping)
+            rows = self._build(chosen, hat, anchor, grouping)
             t0 = time.perf_counter()
-            results = self.pool.solve(self._tasks(rows, todo, tau, deadline))
+            results = self.pool.solve(self._tasks(rows, todo, group_tau, deadline))
             wall += time.perf_counter() - t0
             solves += len(results)
             slowest = max([slowest, *(r.wall_s for r in results)])
@@ -331,11 +354,16 @@ class SplitPairs:
                 p[r.vehicles], v[r.vehicles], f[r.vehicles] = r.solution.arrays()[:3]
             if deadline.expired():
                 return _timed_out(wall), len(chosen.rows)
-            extra = self.screen.violated(chosen.rows, hat, (p, v, f))
-            if not len(extra.rows):
+            retry = _slack_groups(todo, results, group_tau, full)
+            group_tau[retry] = full
+            self.last_penalty_groups += len(retry)
+            extra = self.screen.violated(chosen.rows, hat, (p, v, f), anchor)
+            if not len(extra.rows) and not len(retry):
                 break
-            self.resolves += 1
-            todo = np.unique(grouping.group[np.concatenate([extra.rows.i, extra.rows.j])])
+            if len(extra.rows):
+                self.resolves += 1
+            touched = grouping.group[np.concatenate([extra.rows.i, extra.rows.j])]
+            todo = np.unique(np.concatenate([touched, retry]))
             chosen = merge(chosen, extra)
         else:
             raise SolverError("CLARABEL", "split: violated rows kept appearing")
@@ -351,12 +379,14 @@ class SplitPairs:
         self,
         chosen: Screened,
         hat: tuple[np.ndarray, np.ndarray, np.ndarray],
+        anchor: tuple[np.ndarray, np.ndarray, np.ndarray],
         grouping: Grouping,
     ) -> _Rows:
-        """Linearise ``chosen`` at x̂ and lay out every group's rows."""
+        """Linearise ``chosen`` at x̂ and lay out every group's rows (planes through the
+        midpoints at ``anchor``)."""
         cuts = CutSet(self.scenario, self.intersample, chosen.rows, SPLIT_INTERSAMPLE_MARGIN_M)
         lin = cuts.linearise(*hat, sigma=chosen.sigma_s)
-        return _rows(cuts, lin, cuts.midpoint_offsets(lin, *hat), grouping)
+        return _rows(cuts, lin, cuts.midpoint_offsets(lin, *anchor), grouping)
 
     def _grouping(self, rows: PairSteps) -> Grouping:
         """Groups for this subproblem: the pairs' last multipliers, else their row counts."""
@@ -379,17 +409,18 @@ class SplitPairs:
         self._pressure = (keys, np.bincount(inv, weights=per_row, minlength=len(keys)))
 
     def _tasks(
-        self, rows: _Rows, groups: np.ndarray, tau: float, deadline: Deadline
+        self, rows: _Rows, groups: np.ndarray, tau: np.ndarray, deadline: Deadline
     ) -> list[GroupTask]:
-        """One task per group in ``groups``."""
+        """One task per group in ``groups``, group ``g`` with penalty weight ``tau[g]``."""
         limit = deadline.solver_limit_s()
         tasks = []
         for g in groups.tolist():
             sl = slice(int(rows.bounds[g]), int(rows.bounds[g + 1]))
             members = rows.grouping.members[g]
             lin = _subset(rows.lin, sl)
+            weight = float(tau[g])
             tasks.append(
-                GroupTask(members, rows.first[sl], rows.second[sl], rows.k[sl], lin, tau, limit)
+                GroupTask(members, rows.first[sl], rows.second[sl], rows.k[sl], lin, weight, limit)
             )
         return tasks
 
@@ -400,6 +431,20 @@ class SplitPairs:
         bad = next(r for _, r in sorted(solved.items()) if r.status is status)
         names = ", ".join(self.scenario.ids[i] for i in bad.vehicles.tolist())
         return SubproblemSolution(status, f"vehicles {names}: {bad.solution.solver_status}", wall)
+
+
+def _slack_groups(
+    groups: np.ndarray, results: list[GroupSolution], tau: np.ndarray, tau_full: float
+) -> np.ndarray:
+    """Groups of this round solved below ``tau_full`` whose solution kept slack."""
+    out = [
+        g
+        for g, r in zip(groups.tolist(), results, strict=True)
+        if tau[g] < tau_full
+        and r.solution.slack is not None
+        and float(r.solution.slack.max(initial=0.0)) > SLACK_TOL_M
+    ]
+    return np.asarray(out, dtype=np.int64)
 
 
 def _timed_out(wall_s: float) -> SubproblemSolution:
