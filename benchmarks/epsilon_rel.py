@@ -27,7 +27,7 @@ import scenarios  # noqa: E402
 
 from planner import plan, scenario_from_dict  # noqa: E402
 
-CASES = (("circle_swap", 25), ("random_box", 50))
+CASES = (("circle_swap", 25), ("random_box", 50), ("circle_swap", 64))
 VALUES = (0.0, 1e-4, 1e-3)
 #: Iteration cap of every run (ε_rel = 0 may need it).
 MAX_ITERATIONS = 200

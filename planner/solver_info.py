@@ -69,7 +69,8 @@ class DcaInfo(_Outcome):
     resolves: Count | None = None
     """Subproblems solved again because the lazy check found violated rows."""
     penalty_resolves: Count | None = None
-    """Subproblems solved again with τ_max after τ left slack."""
+    """Subproblems solved again with τ_max after τ' left slack (``split``: subproblems in
+    which any group was, only those groups being solved again)."""
     extrapolation_rollbacks: Count | None = None
     """``split``: subproblems solved again at the iterate (recorded only when > 0)."""
     max_cut_rows: Count | None = None
