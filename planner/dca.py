@@ -456,7 +456,7 @@ def _solve_at(
     if loop.extrapolate and loop.previous is not None:
         hat = _extrapolated(hat, loop.previous)
     sol, n_cuts = _solve_subproblem(
-        scenario, manager, run, hat, loop.tau, loop.multipliers, deadline, m, loop.point
+        scenario, manager, run, hat, loop.tau, loop.multipliers, deadline, m
     )
     if hat is not loop.point and _split_rollback(manager, sol):
         # The split mode's planes sit at the linearisation point's midpoints; at an
@@ -572,16 +572,14 @@ def _solve_subproblem(
     multipliers: np.ndarray | None,
     deadline: Deadline,
     m: int,
-    anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[SubproblemSolution, int]:
     """Solve iteration ``m``'s subproblem (with τ' in the adaptive tail, see
-    :func:`solver_tau`); a :class:`SolverError` names the iteration. ``anchor``: the split
-    mode's plane offsets (the current iterate; default ``hat``)."""
+    :func:`solver_tau`); a :class:`SolverError` names the iteration."""
     tau_solve = solver_tau(scenario, tau, multipliers)
     try:
         if isinstance(manager, SplitPairs):
             # The split mode re-solves only the groups left with slack (see SplitPairs.solve).
-            sol, n_cuts = manager.solve(hat, tau_solve, deadline, tau_full=tau, anchor=anchor)
+            sol, n_cuts = manager.solve(hat, tau_solve, deadline, tau_full=tau)
             run.penalty_resolves += int(manager.last_penalty_groups > 0)
             return sol, n_cuts
         sol, n_cuts = manager.solve(hat, tau_solve, deadline)

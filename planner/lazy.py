@@ -233,7 +233,6 @@ class PairScreen:
         active: PairSteps,
         hat: tuple[np.ndarray, np.ndarray, np.ndarray],
         new: tuple[np.ndarray, np.ndarray, np.ndarray],
-        anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> Screened:
         """Rows of the full problem, not in ``active``, whose cut at ``hat`` fails at ``new``.
 
@@ -241,7 +240,6 @@ class PairScreen:
             active: rows already in the subproblem.
             hat: (p, v, f) of the linearisation point x̂, each (N, K, 3).
             new: (p, v, f) of the subproblem's solution x.
-            anchor: split mode: the point whose midpoints place the planes (default ``hat``).
         """
         d = self.scenario.separation_m + self.scenario.planner.margin_m + self.intersample_margin_m
         p0, v0, f0 = hat
@@ -252,11 +250,6 @@ class PairScreen:
         e_i, e_j = disp[full.i, full.k], disp[full.j, full.k]
         # A half moves by at most its own vehicle's displacement from ‖Δ(x̂)‖/2 ≥ LB/2.
         moved = 2.0 * np.maximum(e_i, e_j) if self.split else e_i + e_j
-        if self.split and anchor is not None and anchor is not hat:
-            # A plane through the midpoint at the anchor sits up to half the two vehicles'
-            # displacements (x̂ → anchor) away from the midpoint at x̂.
-            shift = self._displacement(hat, anchor)
-            moved = moved + shift[full.i, full.k] + shift[full.j, full.k]
         safe = lb - moved >= d + VIOLATION_TOL_M
         suspect = ~safe & ~self._membership(active)
         rows = full.subset(suspect)
@@ -272,8 +265,7 @@ class PairScreen:
         cuts = CutSet(self.scenario, self.intersample, check.rows, self.intersample_margin_m)
         lin: Linearisation = cuts.linearise(p0, v0, f0, check.sigma_s)
         if self.split:
-            planes = cuts.midpoint_offsets(lin, *(hat if anchor is None else anchor))
-            halves = cuts.half_values(lin, planes, p1, v1, f1)
+            halves = cuts.half_values(lin, cuts.midpoint_offsets(lin, p0, v0, f0), p1, v1, f1)
             failed = np.any(halves < 0.5 * lin.target_m[:, None] - VIOLATION_TOL_M, axis=1)
         else:
             failed = cuts.cut_values(lin, p1, v1, f1) < lin.target_m - VIOLATION_TOL_M

@@ -308,7 +308,6 @@ class SplitPairs:
         tau: float,
         deadline: Deadline,
         tau_full: float | None = None,
-        anchor: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> tuple[SubproblemSolution, int]:
         """Solve the split subproblem linearised at ``hat``; returns ``(solution, rows)``.
 
@@ -316,16 +315,8 @@ class SplitPairs:
         adaptive tail's τ' < τ, :func:`planner.dca.solver_tau`), a group whose solution keeps
         slack is solved again with ``tau_full``: the groups' subproblems are independent, so a
         group with zero slack at τ' already solves its part of ``P_τ``, and only the others
-        need the full weight.
-
-        The planes' normals come from ``hat``, their offsets from the midpoints at
-        ``anchor`` (default ``hat``). Any offset keeps the implication of the cut; the
-        adaptive tail linearises at an extrapolated point and anchors the planes at the
-        current iterate, which then meets every half-space wherever it meets the cut (planes
-        through the extrapolated midpoints may cut it off when a pair drifts sideways).
-        Past ``deadline`` no round starts (status ``TIME_LIMIT``).
+        need the full weight. Past ``deadline`` no round starts (status ``TIME_LIMIT``).
         """
-        anchor = hat if anchor is None else anchor
         n = self.scenario.n_vehicles
         chosen = self.screen.select(*hat)
         grouping = self._grouping(chosen.rows)
@@ -340,7 +331,7 @@ class SplitPairs:
         for _round in range(self.MAX_ROUNDS):
             if deadline.expired():
                 return _timed_out(wall), len(chosen.rows)
-            rows = self._build(chosen, hat, anchor, grouping)
+            rows = self._build(chosen, hat, grouping)
             t0 = time.perf_counter()
             results = self.pool.solve(self._tasks(rows, todo, group_tau, deadline))
             wall += time.perf_counter() - t0
@@ -357,7 +348,7 @@ class SplitPairs:
             retry = _slack_groups(todo, results, group_tau, full)
             group_tau[retry] = full
             self.last_penalty_groups += len(retry)
-            extra = self.screen.violated(chosen.rows, hat, (p, v, f), anchor)
+            extra = self.screen.violated(chosen.rows, hat, (p, v, f))
             if not len(extra.rows) and not len(retry):
                 break
             if len(extra.rows):
@@ -379,14 +370,12 @@ class SplitPairs:
         self,
         chosen: Screened,
         hat: tuple[np.ndarray, np.ndarray, np.ndarray],
-        anchor: tuple[np.ndarray, np.ndarray, np.ndarray],
         grouping: Grouping,
     ) -> _Rows:
-        """Linearise ``chosen`` at x̂ and lay out every group's rows (planes through the
-        midpoints at ``anchor``)."""
+        """Linearise ``chosen`` at x̂ and lay out every group's rows."""
         cuts = CutSet(self.scenario, self.intersample, chosen.rows, SPLIT_INTERSAMPLE_MARGIN_M)
         lin = cuts.linearise(*hat, sigma=chosen.sigma_s)
-        return _rows(cuts, lin, cuts.midpoint_offsets(lin, *anchor), grouping)
+        return _rows(cuts, lin, cuts.midpoint_offsets(lin, *hat), grouping)
 
     def _grouping(self, rows: PairSteps) -> Grouping:
         """Groups for this subproblem: the pairs' last multipliers, else their row counts."""

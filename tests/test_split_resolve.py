@@ -1,4 +1,4 @@
-"""The split mode's partial re-solves: by group for the penalty, planes at the iterate."""
+"""The split mode's partial re-solves: only the groups that need it, and still every cut."""
 
 from __future__ import annotations
 
@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import plan, scenario_from_dict
+from planner import scenario_from_dict
 from planner.cuts import CutSet, straight_line_state
 from planner.dca import initial_point
 from planner.dca_run import SLACK_TOL_M
 from planner.dynamics import objective_terms
 from planner.limits import Deadline
-from planner.scenario import Coupling, PlannerOptions, Scenario
+from planner.scenario import Coupling, Scenario
 from planner.split import SPLIT_INTERSAMPLE_MARGIN_M, SplitPairs
 from planner.subproblem import SubproblemSolution
 
@@ -30,10 +30,6 @@ def split_scenario(family: str, n: int, **options: object) -> Scenario:
     sc = scenario_from_dict(make(family, n, model="default"))
     opts = {"coupling": Coupling.SPLIT, "workers": 1, **options}
     return sc.model_copy(update={"planner": sc.planner.model_copy(update=opts)})
-
-
-def planner_after(sc: Scenario, iterations: int) -> PlannerOptions:
-    return sc.planner.model_copy(update={"max_iterations": iterations})
 
 
 def warm_point(sc: Scenario) -> State:
@@ -73,15 +69,14 @@ def test_only_the_groups_left_with_slack_get_the_full_penalty() -> None:
     assert f_mixed == pytest.approx(f_full, rel=1e-6)
 
 
-def test_planes_at_the_iterate_keep_every_cut_of_the_extrapolated_point() -> None:
-    """Linearised at an extrapolated point with the planes anchored at the iterate, the
-    solution has zero slack and meets the cut of every pair-step of the full problem (the
-    rows left out of the subproblems included)."""
-    sc = split_scenario("random_box", 20)
-    runs = [plan(sc.model_copy(update={"planner": planner_after(sc, m)})) for m in (5, 6)]
-    prev, cur = ((r.positions_m, r.velocities_m_s, r.forces_n) for r in runs)
-    hat = tuple(c + (c - b) for c, b in zip(cur, prev, strict=True))
-    _, sol = solve_once(sc, hat, TAU_FULL, anchor=cur)
+def test_every_cut_of_the_full_problem_holds_after_a_split_solve() -> None:
+    """Linearised at the warm start (where the first solve moves vehicles far), the split
+    solution has zero slack and meets the cut of every pair-step of the full problem: the
+    rows left out of the first round were found and added."""
+    sc = split_scenario("circle_swap", 10)
+    hat = warm_point(sc)
+    manager, sol = solve_once(sc, hat, TAU_FULL)
+    assert manager.resolves > 0
     p, v, f, slack = sol.arrays()
     assert slack.max() <= SLACK_TOL_M
     cuts = CutSet(sc, True, CutSet.full_rows(sc, True), SPLIT_INTERSAMPLE_MARGIN_M)
