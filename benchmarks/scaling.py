@@ -51,6 +51,7 @@ for _p in (str(REPO), str(HERE)):
         sys.path.insert(0, _p)
 
 import scenarios  # noqa: E402
+from memory import PssSampler  # noqa: E402
 from split_report import split_section  # noqa: E402
 
 from planner.scenario import PlannerOptions  # noqa: E402
@@ -151,7 +152,8 @@ def _validate_split(res) -> dict[str, Any]:
 def _run_dcaswarm(sc, cap_s: float, validate: bool = False) -> dict[str, Any]:
     from planner import plan
 
-    res = plan(sc, time_limit_s=cap_s)
+    with PssSampler() as pss:
+        res = plan(sc, time_limit_s=cap_s)
     info = res.solver_info.to_dict()
     obj = res.objective
     extra = _validate_split(res) if validate and res.trajectories else {}
@@ -170,6 +172,7 @@ def _run_dcaswarm(sc, cap_s: float, validate: bool = False) -> dict[str, Any]:
         "resolves": info.get("resolves"),
         "max_slack_m": info.get("max_slack_m", 0.0),
         "reason": info.get("reason"),
+        "plan_peak_pss_mib": pss.peak_mib,
     }
 
 
@@ -602,8 +605,9 @@ def _other_machines(runs: list[dict], cpu: str) -> list[str]:
 
 
 def _peak(r: dict) -> float | None:
-    """Peak memory [MiB]: the process, plus its worker processes where it had any."""
-    return r.get("peak_mem_total_mib") or r.get("peak_mem_mib")
+    """Peak memory [MiB]: the planning run's PSS with its worker processes where sampled
+    (:mod:`memory`), else the process's max RSS plus its workers' (an upper bound)."""
+    return r.get("plan_peak_pss_mib") or r.get("peak_mem_total_mib") or r.get("peak_mem_mib")
 
 
 def _ratio_cell(idx: dict, fam: str, n: int, method: str, ratio: float | None) -> str:

@@ -75,9 +75,11 @@ def split_section(
         "Same scenarios, same run. *Joint*: `coupling: joint` (one SOCP per DCA iteration). "
         "*Split*: `coupling: split` (group SOCPs of ≤ 8, then ≤ 16 vehicles, joined by "
         "separating planes; 2 worker processes). *Gap* = split objective above joint. "
-        "*Validate*: the split plan replayed in pybullet (track mode, 20 Hz). Peak memory of "
-        "split rows counts the worker processes too (upper bound: main + workers × the "
-        "largest worker).",
+        "*Validate*: the split plan replayed in pybullet (track mode, 20 Hz). Peak memory: "
+        "the planning run's proportional set size (PSS) with its worker processes, sampled "
+        "every 0.2 s while it plans (shared pages counted once; validation excluded), where "
+        "recorded; rows without it show the max RSS of the job plus workers × the largest "
+        "worker's, an upper bound.",
         "",
     ]
     for fam in families:
