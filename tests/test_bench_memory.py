@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -25,38 +26,40 @@ def _hold(
     del block
 
 
-def test_a_child_allocation_is_counted() -> None:
+def _peak_with_child(target: Callable[..., None]) -> float:
+    """Peak PSS [MiB] of this process tree while a forked child runs ``target(ready, done)``,
+    taken once the child is ready."""
     ctx = multiprocessing.get_context("fork")
     ready, done = ctx.Event(), ctx.Event()
-    with PssSampler(interval_s=0.05) as idle:
-        pass
-    with PssSampler(interval_s=0.05) as busy:
-        child = ctx.Process(target=_hold, args=(ready, done))
+    with PssSampler(interval_s=0.05) as sampler:
+        child = ctx.Process(target=target, args=(ready, done))
         child.start()
         assert ready.wait(30)
-        busy.sample()
+        sampler.sample()
         done.set()
         child.join(30)
-    assert busy.peak_mib - idle.peak_mib >= 0.9 * BLOCK_MIB
+    return sampler.peak_mib
+
+
+def _idle_peak() -> float:
+    with PssSampler(interval_s=0.05) as sampler:
+        pass
+    return sampler.peak_mib
+
+
+def test_a_child_allocation_is_counted() -> None:
+    idle = _idle_peak()
+    assert _peak_with_child(_hold) - idle >= 0.9 * BLOCK_MIB
 
 
 def test_pages_shared_after_fork_are_counted_once() -> None:
     """A block the parent touched before forking is shared by the child: the tree's PSS grows
     by far less than a second copy (max RSS would count it twice)."""
     block = np.ones(BLOCK_MIB * MIB // 8)
-    ctx = multiprocessing.get_context("fork")
-    ready, done = ctx.Event(), ctx.Event()
-    with PssSampler(interval_s=0.05) as alone:
-        pass
-    with PssSampler(interval_s=0.05) as shared:
-        child = ctx.Process(target=_noop_wait, args=(ready, done))
-        child.start()
-        assert ready.wait(30)
-        shared.sample()
-        done.set()
-        child.join(30)
+    alone = _idle_peak()
+    shared = _peak_with_child(_noop_wait)
     assert float(block.sum()) == block.size
-    assert shared.peak_mib - alone.peak_mib < 0.5 * BLOCK_MIB
+    assert shared - alone < 0.5 * BLOCK_MIB
 
 
 def _noop_wait(
