@@ -578,9 +578,14 @@ def _solve_subproblem(
     tau_solve = solver_tau(scenario, tau, multipliers)
     try:
         if isinstance(manager, SplitPairs):
-            # The split mode re-solves only the groups left with slack (see SplitPairs.solve).
+            # The split mode re-solves only the groups left with slack (see SplitPairs.solve);
+            # a group that failed outright at τ' gets the whole subproblem solved at τ.
             sol, n_cuts = manager.solve(hat, tau_solve, deadline, tau_full=tau)
-            run.penalty_resolves += int(manager.last_penalty_groups > 0)
+            again = manager.last_penalty_groups > 0
+            if tau_solve < tau and not sol.usable and sol.status is not SubproblemStatus.TIME_LIMIT:
+                sol, n_cuts = manager.solve(hat, tau, deadline)
+                again = True
+            run.penalty_resolves += int(again)
             return sol, n_cuts
         sol, n_cuts = manager.solve(hat, tau_solve, deadline)
         retry = sol.status is not SubproblemStatus.TIME_LIMIT and not (
