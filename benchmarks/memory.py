@@ -17,7 +17,7 @@ from pathlib import Path
 PROC = Path("/proc")
 
 
-def _pss_kib(pid: int) -> int:
+def pss_kib(pid: int) -> int:
     """PSS [KiB] of one process (0 if it is gone or unreadable)."""
     try:
         text = (PROC / str(pid) / "smaps_rollup").read_text()
@@ -54,7 +54,7 @@ def tree_pss_kib(root: int) -> int:
         kids = [pid for pid, ppid in parents.items() if ppid == parent and pid not in tree]
         tree.update(kids)
         frontier.extend(kids)
-    return sum(_pss_kib(pid) for pid in tree)
+    return sum(pss_kib(pid) for pid in tree)
 
 
 class PssSampler:
