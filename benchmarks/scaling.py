@@ -1,8 +1,9 @@
 """Scaling benchmark: dcaswarm's penalty DCA against a naive DCA and cvxgrp's dccp.
 
 For each congested scenario (:mod:`scenarios`: ``circle_swap`` and ``random_box``) and swarm
-size this runs, each in its own subprocess (peak memory = that process's max RSS, wall-time
-cap, 8 GiB address-space limit, one BLAS thread):
+size this runs, each in its own subprocess (peak memory = that process's max RSS, or for
+dcaswarm runs since 2026-12-20 the planning run's PSS over the process and its workers,
+:mod:`memory`; wall-time cap, 8 GiB address-space limit, one BLAS thread):
 
 * ``dcaswarm``        — default backend (Clarabel, lazy pairs), paper model;
 * ``dcaswarm_cvxpy``  — ``backend: cvxpy, pairs: all``, paper model (N ≤ 15);
@@ -488,7 +489,9 @@ def write_markdown(doc: dict[str, Any], path: Path) -> None:
         *_other_machines(runs, mach["cpu"]),
         "",
         "Each run is a separate subprocess (one BLAS thread, 8 GiB address-space cap); peak "
-        "memory is that process's max RSS (it includes ~100–200 MiB of Python/cvxpy imports). "
+        "memory is that process's max RSS (it includes ~100–200 MiB of Python/cvxpy imports), "
+        "or, in rows measured with it (so far the 200-UAV split rows), the planning run's "
+        "proportional set size summed over the process and its workers (`benchmarks/memory.py`). "
         "Time is the method's own wall time (problem building + all solves), not process "
         "start-up. Caps: 300 s per run (dcaswarm stops after the iteration that passes it). "
         "Naive and "
