@@ -201,6 +201,47 @@ class CutSet:
         return np.stack([qi - offsets_m, offsets_m - qj], axis=1)
 
 
+class RowCuts(CutSet):
+    """Rows of two vehicles or of one, in the form the conic layouts read.
+
+    A row of :class:`CutSet` is the difference of two vehicles' states; here a row may also
+    hold one vehicle only (coefficient +1, and 1/m on the force): the split mode's half-spaces
+    (:mod:`planner.vehicle_solve`) and the obstacle rows (:mod:`planner.obstacle_cuts`).
+
+    Args:
+        scenario: the problem (or a group's part of it).
+        velocity: rows have velocity and force terms (intersample cuts, obstacle rows).
+        first: (M,) vehicle entering each row with ``+``.
+        second: (M,) vehicle entering with ``−``, or −1 (a one-vehicle row).
+        k: (M,) plan point of each row.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        velocity: bool,
+        first: np.ndarray,
+        second: np.ndarray,
+        k: np.ndarray,
+    ) -> None:
+        steps = scenario.horizon.steps
+        m = len(k)
+        self.scenario = scenario
+        self.intersample = velocity
+        self.rows = PairSteps(np.asarray(first), np.asarray(second), np.asarray(k))
+        self.i, self.j, self.k = self.rows.i, self.rows.j, self.rows.k
+        pair = self.j >= 0
+        rows = np.concatenate([np.arange(m), np.flatnonzero(pair)])
+        veh = np.concatenate([self.i, self.j[pair]])
+        sign = np.concatenate([np.ones(m), -np.ones(int(pair.sum()))])
+        cols = veh * steps + np.concatenate([self.k, self.k[pair]])
+        shape = (m, scenario.n_vehicles * steps)
+        self.diff = sp.csr_matrix((sign, (rows, cols)), shape=shape)
+        scaled = sign / scenario.mass_kg[veh]
+        self.diff_scaled = sp.csr_matrix((scaled, (rows, cols)), shape=shape)
+        self.force_coef = force_coefficient(scenario)
+
+
 def force_coefficient(scenario: Scenario) -> float:
     """``c`` of the cut rows' force term ``c σ² f/m``: 1/2 for zoh, 0 for euler."""
     return 0.5 if scenario.discretization is Discretization.ZOH else 0.0

@@ -38,6 +38,15 @@ from planner.dynamics import objective_terms
 from planner.errors import SolverError, SubproblemTooLargeError
 from planner.lazy import CUT_MARGIN_FRACTION, KEEP_MARGIN_FRACTION, PairScreen, Screened, merge
 from planner.limits import MAX_CUT_ROWS, Deadline
+from planner.obstacle_clearance import closest_obstacle_approach
+from planner.obstacle_cuts import (
+    ObstacleRows,
+    ObstacleScreen,
+    empty_rows,
+    join_linearisations,
+    join_rows,
+    with_obstacle_rows,
+)
 from planner.plan import IterationRecord, PlanResult, PlanStatus
 from planner.scenario import (
     Coupling,
@@ -179,15 +188,23 @@ _TIMED_OUT = SubproblemSolution(SubproblemStatus.TIME_LIMIT, "deadline", 0.0)
 
 
 class _AllPairs:
-    """Every pair-step in every subproblem (the paper; required for ``accumulate``)."""
+    """Every pair-step in every subproblem (the paper; required for ``accumulate``), and every
+    vehicle-step of every obstacle."""
 
     def __init__(self, scenario: Scenario, intersample: bool) -> None:
         rows = CutSet.full_rows(scenario, intersample)
-        _check_rows(scenario, len(rows))  # one block; accumulate stacks one per iteration
+        self.obstacles = ObstacleScreen(scenario, all_rows=True)
+        extra = (
+            len(self.obstacles.obstacles) * 3 * scenario.n_vehicles * (scenario.horizon.steps - 1)
+        )
+        _check_rows(scenario, len(rows) + extra)  # one block; accumulate stacks one per iteration
         self.cuts = CutSet(scenario, intersample=intersample, rows=rows)
-        self.sub = make_subproblem(scenario, self.cuts)
+        self.sub: Subproblem | None = None
         self.accumulate = scenario.planner.cuts is CutPolicy.ACCUMULATE
+        self.pair_lins: list[Linearisation] = []
+        """The pair cuts' linearisations kept (every visited one with ``accumulate``)."""
         self.lins: list[Linearisation] = []
+        """The blocks of the next solve: pair cuts, then the latest obstacle rows."""
         self.resolves = 0
 
     def solve(
@@ -197,12 +214,23 @@ class _AllPairs:
         rows in the problem)``."""
         if deadline.expired():
             return _TIMED_OUT, 0
+        # Every vehicle-step of every obstacle, always in the same order (one fixed row set).
+        obstacle_rows = self.obstacles.select(hat[0], hat[1]) if self.obstacles else empty_rows()
+        cuts = with_obstacle_rows(self.cuts, obstacle_rows)
+        if self.sub is None:
+            self.sub = make_subproblem(cuts.scenario, cuts)
         if len(self.cuts):
-            self.lins.append(self.cuts.linearise(*hat))
+            self.pair_lins.append(self.cuts.linearise(*hat))
             if not self.accumulate:
-                self.lins = self.lins[-1:]
+                self.pair_lins = self.pair_lins[-1:]
+        # Obstacle planes are never accumulated: planes met at different iterates may face
+        # different sides of an obstacle, and together they would forbid every way around.
+        # Every block repeats the latest ones.
+        self.lins = [join_linearisations(lin, obstacle_rows.lin) for lin in self.pair_lins]
+        if not self.lins and len(obstacle_rows):
+            self.lins = [obstacle_rows.lin]
         sol = self.sub.solve(self.lins, tau, deadline.solver_limit_s())
-        return sol, len(self.cuts) * max(1, len(self.lins))
+        return sol, len(cuts) * max(1, len(self.lins))
 
 
 class _ScreenedPairs:
@@ -226,17 +254,23 @@ class _ScreenedPairs:
             cut_margin_m=CUT_MARGIN_FRACTION * scenario.separation_m,
             keep_margin_m=_keep_fraction(intersample) * scenario.separation_m,
         )
+        self.obstacles = ObstacleScreen(scenario, all_rows=not lazy)
         self.resolves = 0
         self.max_active = 0
         self.max_pair_steps = 0
         self._cached: tuple[bytes, CutSet, Subproblem] | None = None
 
-    def _subproblem(self, chosen: Screened) -> tuple[CutSet, Subproblem]:
-        """The subproblem for these rows; reused (only data updated) when the rows repeat."""
+    def _subproblem(
+        self, chosen: Screened, obstacle_rows: ObstacleRows
+    ) -> tuple[CutSet, Subproblem]:
+        """The pair cuts and the subproblem for these rows; the subproblem is reused (only
+        data updated) when the rows repeat."""
         key = np.stack([chosen.rows.i, chosen.rows.j, chosen.rows.k]).tobytes()
+        key += np.stack([obstacle_rows.vehicle, obstacle_rows.k]).tobytes()
         if self._cached is None or self._cached[0] != key:
             cuts = CutSet(self.scenario, self.intersample, chosen.rows)
-            self._cached = (key, cuts, make_subproblem(self.scenario, cuts))
+            sub = make_subproblem(self.scenario, with_obstacle_rows(cuts, obstacle_rows))
+            self._cached = (key, cuts, sub)
         return self._cached[1], self._cached[2]
 
     def solve(
@@ -248,29 +282,40 @@ class _ScreenedPairs:
         ``TIME_LIMIT`` (an unchecked lazy solution is not an iterate of the full problem).
         """
         chosen = _canonical(self.screen.select(*hat))
+        obstacle_rows = self.obstacles.select(hat[0], hat[1]) if self.obstacles else empty_rows()
         for _ in range(self.MAX_ROUNDS):
+            n_rows = len(chosen.rows) + len(obstacle_rows)
             if deadline.expired():
-                return _TIMED_OUT, len(chosen.rows)
-            _check_rows(self.scenario, len(chosen.rows))
-            cuts, sub = self._subproblem(chosen)
+                return _TIMED_OUT, n_rows
+            _check_rows(self.scenario, n_rows)
+            cuts, sub = self._subproblem(chosen, obstacle_rows)
             lin = cuts.linearise(*hat, sigma=chosen.sigma_s)
-            sol = sub.solve([lin], tau, deadline.solver_limit_s())
+            sol = sub.solve(
+                [join_linearisations(lin, obstacle_rows.lin)], tau, deadline.solver_limit_s()
+            )
             if not sol.usable:
                 break
             if deadline.expired():
-                return _TIMED_OUT, len(chosen.rows)
-            extra = self.screen.violated(chosen.rows, hat, sol.arrays()[:3])
-            if not len(extra.rows):
+                return _TIMED_OUT, n_rows
+            new = sol.arrays()[:3]
+            extra = self.screen.violated(chosen.rows, hat, new)
+            more = (
+                self.obstacles.violated(obstacle_rows, hat[:2], new[:2])
+                if self.obstacles
+                else empty_rows()
+            )
+            if not len(extra.rows) and not len(more):
                 break
             self.resolves += 1
             chosen = _canonical(merge(chosen, extra))
+            obstacle_rows = join_rows(obstacle_rows, more)
         else:
             raise SolverError(
                 solver_name(self.scenario), "lazy pairs: violated rows kept appearing"
             )
-        self.max_active = max(self.max_active, len(chosen.rows))
+        self.max_active = max(self.max_active, len(chosen.rows) + len(obstacle_rows))
         self.max_pair_steps = max(self.max_pair_steps, self.screen.hold(chosen.rows))
-        return sol, len(chosen.rows)
+        return sol, len(chosen.rows) + len(obstacle_rows)
 
 
 def _check_rows(scenario: Scenario, rows: int) -> None:
@@ -307,6 +352,16 @@ def _continuous_gap(scenario: Scenario, p: np.ndarray, v: np.ndarray, f: np.ndar
     )
     clearance = scenario.separation_m + scenario.planner.margin_m
     return clearance - continuous_min_separation(traj)[0]
+
+
+def _obstacle_gap(scenario: Scenario, p: np.ndarray, v: np.ndarray, f: np.ndarray) -> float:
+    """How far [m] the continuous trajectories of an iterate fall short of an obstacle's
+    clearance plus ``margin_m`` (≤ 0: every obstacle kept at that distance at every instant)."""
+    traj = SwarmTrajectory(
+        scenario.ids, scenario.horizon.dt_s, scenario.discretization, p, v, f, scenario.mass_kg
+    )
+    approach = closest_obstacle_approach(traj, scenario.convex_obstacles())
+    return approach.shortfall_m + scenario.planner.margin_m
 
 
 def solve_dca(
@@ -552,6 +607,8 @@ def _converged(
     # With intersample cuts the iterate must also be safe between plan points; the cuts move
     # to the new closest approaches, so keep iterating until it is.
     if opts.intersample is Intersample.ON and _continuous_gap(scenario, *point) > SLACK_TOL_M:
+        return False
+    if scenario.obstacles and _obstacle_gap(scenario, *point) > SLACK_TOL_M:
         return False
     return not (isinstance(manager, SplitPairs) and manager.widen())
 

@@ -12,7 +12,7 @@ import tempfile
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import ValidationError
@@ -28,6 +28,9 @@ from planner.solver_info import (
     SolverInfo,
     solver_info_from_dict,
 )
+
+if TYPE_CHECKING:
+    from planner.obstacle_clearance import ObstacleApproach
 
 #: Separation shortfall [m] still counted as meeting ``separation_m`` (solver accuracy).
 SEPARATION_TOL_M = 1e-6
@@ -178,6 +181,27 @@ class PlanResult:
         return sep is not None and sep >= self.scenario.separation_m - SEPARATION_TOL_M
 
     @property
+    def obstacle_approach(self) -> ObstacleApproach | None:
+        """The closest approach to the scenario's obstacles over continuous time (exact per
+        step, :mod:`planner.obstacle_clearance`); None without trajectories or obstacles."""
+        if not self.has_trajectories or not self.scenario.obstacles:
+            return None
+        from planner.obstacle_clearance import closest_obstacle_approach
+        from planner.trajectory import SwarmTrajectory
+
+        traj = SwarmTrajectory.from_plan(self)
+        return closest_obstacle_approach(traj, self.scenario.convex_obstacles())
+
+    @property
+    def obstacle_clear(self) -> bool:
+        """Every vehicle keeps every obstacle's clearance (within 1e-6 m) at every instant;
+        True without obstacles."""
+        if not self.scenario.obstacles:
+            return True
+        approach = self.obstacle_approach
+        return approach is not None and approach.shortfall_m <= SEPARATION_TOL_M
+
+    @property
     def feasible(self) -> bool:
         """Every pair at least ``separation_m`` apart (within 1e-6 m) at every plan point."""
         sep = self.min_separation_m
@@ -185,9 +209,11 @@ class PlanResult:
 
     @property
     def flyable(self) -> bool:
-        """A plan planning stands behind: ``feasible``, and its status is not ``infeasible``
-        (positive final slack) or ``solver_error``. Later stages only accept these."""
-        return self.feasible and self.status not in (PlanStatus.INFEASIBLE, PlanStatus.SOLVER_ERROR)
+        """A plan planning stands behind: ``feasible``, clear of every obstacle
+        (:attr:`obstacle_clear`), and its status is not ``infeasible`` (positive final slack)
+        or ``solver_error``. Later stages only accept these."""
+        bad = (PlanStatus.INFEASIBLE, PlanStatus.SOLVER_ERROR)
+        return self.feasible and self.obstacle_clear and self.status not in bad
 
     # -- file form --------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -210,6 +236,7 @@ class PlanResult:
             "wall_time_s": self.wall_time_s,
             "min_separation_m": None if sep is None or math.isinf(sep) else sep,
             "min_separation_continuous_m": None if sep_c is None or math.isinf(sep_c) else sep_c,
+            "obstacle_clearance": _approach_doc(self.obstacle_approach, self.scenario.ids),
             "vehicles": [
                 {
                     "id": t.id,
@@ -352,6 +379,20 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _approach_doc(approach: ObstacleApproach | None, ids: list[str]) -> dict[str, Any] | None:
+    """``plan.json``'s ``obstacle_clearance`` (None without obstacles or trajectories)."""
+    if approach is None or approach.vehicle is None:
+        return None
+    return {
+        "min_distance_m": approach.distance_m,
+        "min_margin_m": -approach.shortfall_m,
+        "vehicle": ids[approach.vehicle],
+        "obstacle": approach.obstacle,
+        "t_s": approach.t_s,
+        "lower_bound_m": approach.lower_bound_m,
+    }
 
 
 def _history_doc(h: IterationRecord) -> dict[str, Any]:

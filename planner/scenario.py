@@ -13,83 +13,37 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
+from pydantic import BeforeValidator, Field, ValidationError
 
 from planner import limits
 from planner.documents import read_document
 from planner.errors import DocumentError, ScenarioError
+from planner.fields import (
+    Clearance,
+    Duration,
+    ForceLimit,
+    Growth,
+    HomeAltitude,
+    Mass,
+    Name,
+    Position3,
+    RelativeTolerance,
+    Separation,
+    SpeedLimit,
+    StrictModel,
+    Tau,
+    Tolerance,
+    Vec3,
+    Weight,
+    Workers,
+)
+from planner.obstacle_geometry import ConvexObstacle
+from planner.obstacles import ObstacleClearance, ObstacleList, check_obstacles, to_convex
 
 #: Relative tolerance used when checking user geometry against limits (not a solver tolerance).
 _GEOMETRY_RTOL = 1e-9
 #: An unknown key is named as ``.key`` when it looks like this, else as ``['key']`` (repr).
 _PLAIN_KEY = re.compile(r"[A-Za-z0-9_-]+")
-
-
-def _three_numbers(value: Any) -> Any:
-    if isinstance(value, (list, tuple)) and len(value) != 3:
-        raise ValueError(f"must be a list of 3 numbers, got {len(value)}")
-    if not isinstance(value, (list, tuple)):
-        raise ValueError("must be a list of 3 numbers")
-    return value
-
-
-def _not_a_path(value: str) -> str:
-    # Names and ids become folder and file names: "." and ".." would leave out/<name>/.
-    if value.strip(".") == "":
-        raise ValueError(f"{value!r} is not a name (it is a path component)")
-    return value
-
-
-# Strict, finite floats in a range. Each alias is a literal ``Annotated[...]`` (not built by a
-# function) so that type checkers can use it as a type; pydantic reads the same constraints.
-Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]
-PositiveReal = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0)]
-Coordinate = Annotated[
-    float,
-    Field(
-        strict=True, allow_inf_nan=False, ge=-limits.MAX_COORDINATE_M, le=limits.MAX_COORDINATE_M
-    ),
-]
-Vec3 = Annotated[tuple[Real, Real, Real], BeforeValidator(_three_numbers)]
-Position3 = Annotated[tuple[Coordinate, Coordinate, Coordinate], BeforeValidator(_three_numbers)]
-Name = Annotated[
-    str,
-    Field(
-        strict=True, min_length=1, max_length=limits.MAX_NAME_LENGTH, pattern=r"^[A-Za-z0-9_.-]+$"
-    ),
-    AfterValidator(_not_a_path),
-]
-# Mass is also ≥ MIN_MASS_KG, see _check_physics.
-Mass = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_MASS_KG)]
-SpeedLimit = Annotated[
-    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_SPEED_LIMIT_M_S)
-]
-ForceLimit = Annotated[
-    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_FORCE_LIMIT_N)
-]
-Weight = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=limits.MAX_WEIGHT)]
-Tau = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_TAU)]
-Duration = Annotated[
-    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_DURATION_S)
-]
-HomeAltitude = Annotated[
-    float,
-    Field(strict=True, allow_inf_nan=False, ge=limits.MIN_HOME_ALT_M, le=limits.MAX_HOME_ALT_M),
-]
-Growth = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=1.0, le=limits.MAX_MU)]
-Tolerance = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_EPSILON)]
-RelativeTolerance = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=1.0)]
-Workers = Annotated[int, Field(strict=True, ge=1, le=limits.MAX_PLANNER_WORKERS)]
-Clearance = Annotated[
-    float, Field(strict=True, allow_inf_nan=False, ge=0.0, le=limits.MAX_SEPARATION_M)
-]
-Separation = Annotated[
-    float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=limits.MAX_SEPARATION_M)
-]
-
-
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class Discretization(str, Enum):
@@ -177,7 +131,7 @@ class InitialPoint(str, Enum):
     REPULSION = "repulsion"
 
 
-class Horizon(_Model):
+class Horizon(StrictModel):
     """Time grid of the plan: K points k = 1..K spaced ``dt_s`` apart."""
 
     steps: Annotated[int, Field(strict=True, ge=2, le=limits.MAX_STEPS)]
@@ -191,7 +145,7 @@ class Horizon(_Model):
         return (self.steps - 1) * self.dt_s
 
 
-class Bounds(_Model):
+class Bounds(StrictModel):
     """Axis-aligned geofence box, ENU metres."""
 
     min: Position3
@@ -200,7 +154,7 @@ class Bounds(_Model):
     """Upper corner [m]."""
 
 
-class Weights(_Model):
+class Weights(StrictModel):
     """Objective weights of the paper's eq. (6)."""
 
     force: Weight = 1.0
@@ -209,7 +163,7 @@ class Weights(_Model):
     """a in ρ^k = a·k, cost per metre of distance to goal at step k [1/m]."""
 
 
-class VehicleLimits(_Model):
+class VehicleLimits(StrictModel):
     """Physical parameters shared by all vehicles unless overridden per vehicle."""
 
     mass_kg: Mass = 1.0
@@ -220,7 +174,7 @@ class VehicleLimits(_Model):
     """Force limit ‖f‖₂ [N]."""
 
 
-class Home(_Model):
+class Home(StrictModel):
     """Geodetic origin of the ENU frame."""
 
     lat_deg: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-90.0, le=90.0)]
@@ -231,7 +185,7 @@ class Home(_Model):
     """Altitude above mean sea level [m]."""
 
 
-class VehicleSpec(_Model):
+class VehicleSpec(StrictModel):
     """One UAV: identity, boundary states and optional limit overrides."""
 
     id: Name
@@ -258,7 +212,7 @@ class VehicleSpec(_Model):
     origin. A delivery config (``--origins``) overrides it."""
 
 
-class PlannerOptions(_Model):
+class PlannerOptions(StrictModel):
     """Penalty DCA settings (paper Section V)."""
 
     tau0: Tau = 1.0
@@ -298,7 +252,7 @@ class PlannerOptions(_Model):
     the plan does not depend on it)."""
 
 
-class Scenario(_Model):
+class Scenario(StrictModel):
     """A complete planning problem. See the README for the file format."""
 
     name: Name
@@ -322,6 +276,11 @@ class Scenario(_Model):
     """The swarm, 1 to :data:`planner.limits.MAX_VEHICLES` vehicles."""
     planner: PlannerOptions = PlannerOptions()
     """DCA settings."""
+    obstacle_clearance_m: ObstacleClearance | None = None
+    """Distance every vehicle keeps from every obstacle at every instant [m], unless the
+    obstacle sets its own ``clearance_m``; None: ``separation_m / 2``."""
+    obstacles: ObstacleList = []
+    """Static obstacles and no-fly volumes (:mod:`planner.obstacles`), ENU [m]."""
 
     # -- resolved per-vehicle arrays (index i follows ``vehicles``) ------------------------------
     @property
@@ -367,6 +326,18 @@ class Scenario(_Model):
     def goal_velocities_m_s(self) -> np.ndarray:
         """(N, 3) goal velocities, ENU [m/s]."""
         return np.array([v.goal_velocity_m_s for v in self.vehicles], dtype=float)
+
+    @property
+    def default_obstacle_clearance_m(self) -> float:
+        """``obstacle_clearance_m``, or ``separation_m / 2`` when not given [m]."""
+        if self.obstacle_clearance_m is None:
+            return 0.5 * self.separation_m
+        return self.obstacle_clearance_m
+
+    def convex_obstacles(self) -> tuple[ConvexObstacle, ...]:
+        """The obstacles in the planner's form (footprint × altitudes, own clearances)."""
+        default = self.default_obstacle_clearance_m
+        return tuple(to_convex(spec, default) for spec in self.obstacles)
 
     @property
     def ids(self) -> list[str]:
@@ -492,6 +463,11 @@ def _check_physics_unguarded(sc: Scenario) -> None:
                 f"vehicles[{j}].{name}",
                 f"{diff[i, j]:.3f} m from vehicles[{i}].{name}, closer than separation_m {d:g}",
             )
+    check_obstacles(
+        sc.obstacles,
+        sc.default_obstacle_clearance_m,
+        [(v.id, np.asarray(v.start_m, float), np.asarray(v.goal_m, float)) for v in sc.vehicles],
+    )
     opts = sc.planner
     if opts.tau_max < opts.tau0:
         raise ScenarioError("planner.tau_max", "must be at least planner.tau0")

@@ -48,6 +48,7 @@ from planner.dca_run import SLACK_TOL_M
 from planner.errors import SolverError
 from planner.lazy import PairScreen, Screened, merge
 from planner.limits import Deadline
+from planner.obstacle_cuts import ObstacleRows, ObstacleScreen, empty_rows, join_rows
 from planner.scenario import Backend, Coupling, CutPolicy, Scenario
 from planner.subproblem import SubproblemSolution, SubproblemStatus
 from planner.trajectory import PairSteps
@@ -186,8 +187,9 @@ def partition(
 class _Rows:
     """The rows of every group subproblem for one row set, flattened and sorted by group.
 
-    Slots: row r's joint cut or i-half is slot r, its j-half slot M + r (so the subproblem's
-    slack and multiplier vectors have 2M entries; a joint cut's second slot stays 0).
+    Slots: row r's joint cut or i-half is slot r, its j-half slot M + r, obstacle row q slot
+    2M + q (so the subproblem's slack and multiplier vectors have 2M + Q entries; a joint cut's
+    second slot stays 0).
     """
 
     grouping: Grouping
@@ -205,9 +207,16 @@ class _Rows:
     """(groups + 1,) entry range of each group."""
 
 
-def _rows(cuts: CutSet, lin: Linearisation, offsets_m: np.ndarray, grouping: Grouping) -> _Rows:
-    """The entries of every group: joint cuts inside groups, half-spaces across them."""
-    m = len(cuts)
+def _rows(
+    cuts: CutSet,
+    lin: Linearisation,
+    offsets_m: np.ndarray,
+    grouping: Grouping,
+    obstacle_rows: ObstacleRows,
+) -> _Rows:
+    """The entries of every group: joint cuts inside groups, half-spaces across them, and each
+    member's obstacle rows (slots 2M + q)."""
+    m, q = len(cuts), len(obstacle_rows)
     g, loc = grouping.group, grouping.local
     internal = g[cuts.i] == g[cuts.j]
     cross = np.flatnonzero(~internal)
@@ -216,17 +225,18 @@ def _rows(cuts: CutSet, lin: Linearisation, offsets_m: np.ndarray, grouping: Gro
     take = np.concatenate([inner, cross, cross])
     sign = np.concatenate([np.ones(len(inner) + len(cross)), -np.ones(len(cross))])[:, None]
     target = np.concatenate([lin.target_m[inner], offsets_m[cross] + half, half - offsets_m[cross]])
-    owner = np.concatenate([cuts.i[inner], cuts.i[cross], cuts.j[cross]])
-    second = np.concatenate([loc[cuts.j[inner]], -np.ones(2 * len(cross), dtype=np.int64)])
-    slot = np.concatenate([inner, cross, m + cross])
+    owner = np.concatenate([cuts.i[inner], cuts.i[cross], cuts.j[cross], obstacle_rows.vehicle])
+    second = np.concatenate([loc[cuts.j[inner]], -np.ones(2 * len(cross) + q, dtype=np.int64)])
+    slot = np.concatenate([inner, cross, m + cross, 2 * m + np.arange(q)])
     group = g[owner]
     order = np.argsort(group, kind="stable")
+    ob = obstacle_rows.lin
     both = Linearisation(
-        a_p=(sign * lin.a_p[take])[order],
-        a_v=(sign * lin.a_v[take])[order],
-        a_f=(sign * lin.a_f[take])[order],
-        sigma_s=lin.sigma_s[take][order],
-        target_m=target[order],
+        a_p=np.concatenate([sign * lin.a_p[take], ob.a_p])[order],
+        a_v=np.concatenate([sign * lin.a_v[take], ob.a_v])[order],
+        a_f=np.concatenate([sign * lin.a_f[take], ob.a_f])[order],
+        sigma_s=np.concatenate([lin.sigma_s[take], ob.sigma_s])[order],
+        target_m=np.concatenate([target, ob.target_m])[order],
     )
     bounds = np.searchsorted(group[order], np.arange(len(grouping.members) + 1))
     return _Rows(
@@ -235,7 +245,7 @@ def _rows(cuts: CutSet, lin: Linearisation, offsets_m: np.ndarray, grouping: Gro
         group[order],
         loc[owner][order],
         second[order],
-        cuts.k[take][order],
+        np.concatenate([cuts.k[take], obstacle_rows.k])[order],
         both,
         slot[order],
         bounds,
@@ -281,6 +291,7 @@ class SplitPairs:
             split=True,
             intersample_margin_m=SPLIT_INTERSAMPLE_MARGIN_M,
         )
+        self.obstacles = ObstacleScreen(scenario, all_rows=not lazy)
         self.pool = GroupPool(scenario, intersample, workers)
         self.resolves = 0
         self.max_active = 0
@@ -319,6 +330,7 @@ class SplitPairs:
         """
         n = self.scenario.n_vehicles
         chosen = self.screen.select(*hat)
+        obstacle_rows = self.obstacles.select(hat[0], hat[1]) if self.obstacles else empty_rows()
         grouping = self._grouping(chosen.rows)
         p, v, f = (np.array(a, dtype=float) for a in hat)
         todo = np.arange(len(grouping.members))
@@ -331,7 +343,7 @@ class SplitPairs:
         for _round in range(self.MAX_ROUNDS):
             if deadline.expired():
                 return _timed_out(wall), len(chosen.rows)
-            rows = self._build(chosen, hat, grouping)
+            rows = self._build(chosen, hat, grouping, obstacle_rows)
             t0 = time.perf_counter()
             results = self.pool.solve(self._tasks(rows, todo, group_tau, deadline))
             wall += time.perf_counter() - t0
@@ -349,33 +361,42 @@ class SplitPairs:
             group_tau[retry] = full
             self.last_penalty_groups += len(retry)
             extra = self.screen.violated(chosen.rows, hat, (p, v, f))
-            if not len(extra.rows) and not len(retry):
+            more = (
+                self.obstacles.violated(obstacle_rows, hat[:2], (p, v))
+                if self.obstacles
+                else empty_rows()
+            )
+            if not len(extra.rows) and not len(more) and not len(retry):
                 break
-            if len(extra.rows):
+            if len(extra.rows) or len(more):
                 self.resolves += 1
-            touched = grouping.group[np.concatenate([extra.rows.i, extra.rows.j])]
-            todo = np.unique(np.concatenate([touched, retry]))
+            vehicles = np.concatenate([extra.rows.i, extra.rows.j, more.vehicle])
+            todo = np.unique(np.concatenate([grouping.group[vehicles], retry]))
             chosen = merge(chosen, extra)
+            obstacle_rows = join_rows(obstacle_rows, more)
         else:
             raise SolverError("CLARABEL", "split: violated rows kept appearing")
-        slack, mult = _slot_values(rows, solved, 2 * len(chosen.rows))
+        slack, mult = _slot_values(rows, solved, 2 * len(chosen.rows) + len(obstacle_rows))
         self._remember(chosen.rows, rows.internal, mult, n)
         self.max_active = max(self.max_active, len(chosen.rows))
         self.max_pair_steps = max(self.max_pair_steps, self.screen.hold(chosen.rows))
-        self.last_stats = SplitStats(len(chosen.rows), len(grouping.members), solves, slowest)
+        n_rows = len(chosen.rows) + len(obstacle_rows)
+        self.last_stats = SplitStats(n_rows, len(grouping.members), solves, slowest)
         sol = SubproblemSolution(status, status.value, wall, p, v, f, slack, mult)
-        return sol, len(chosen.rows)
+        return sol, n_rows
 
     def _build(
         self,
         chosen: Screened,
         hat: tuple[np.ndarray, np.ndarray, np.ndarray],
         grouping: Grouping,
+        obstacle_rows: ObstacleRows,
     ) -> _Rows:
-        """Linearise ``chosen`` at x̂ and lay out every group's rows."""
+        """Linearise ``chosen`` at x̂ and lay out every group's rows (and obstacle rows)."""
         cuts = CutSet(self.scenario, self.intersample, chosen.rows, SPLIT_INTERSAMPLE_MARGIN_M)
         lin = cuts.linearise(*hat, sigma=chosen.sigma_s)
-        return _rows(cuts, lin, cuts.midpoint_offsets(lin, *hat), grouping)
+        offsets = cuts.midpoint_offsets(lin, *hat)
+        return _rows(cuts, lin, offsets, grouping, obstacle_rows)
 
     def _grouping(self, rows: PairSteps) -> Grouping:
         """Groups for this subproblem: the pairs' last multipliers, else their row counts."""
@@ -392,7 +413,7 @@ class SplitPairs:
     def _remember(self, rows: PairSteps, internal: np.ndarray, mult: np.ndarray, n: int) -> None:
         """Keep each vehicle pair's summed cut multipliers of this solve (for the grouping)."""
         m = len(rows)
-        lam_i, lam_j = mult[:m], np.where(internal, mult[:m], mult[m:])
+        lam_i, lam_j = mult[:m], np.where(internal, mult[:m], mult[m : 2 * m])
         per_row = IMBALANCE_WEIGHT * np.abs(lam_i - lam_j) + lam_i + lam_j
         keys, inv = np.unique(rows.i * n + rows.j, return_inverse=True)
         self._pressure = (keys, np.bincount(inv, weights=per_row, minlength=len(keys)))

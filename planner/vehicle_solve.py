@@ -25,14 +25,12 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
 from planner.backend_clarabel import LatestClarabelSubproblem
-from planner.cuts import CutSet, Linearisation, force_coefficient
+from planner.cuts import Linearisation, RowCuts
 from planner.errors import SolverError
 from planner.scenario import Scenario
 from planner.subproblem import SubproblemSolution, SubproblemStatus, solver_failure
-from planner.trajectory import PairSteps
 
 
 @dataclass(frozen=True)
@@ -72,39 +70,6 @@ class GroupSolution:
         return self.solution.status
 
 
-class GroupCuts(CutSet):
-    """Joint and half-space rows of a group scenario, in the form the conic layout reads.
-
-    A row of :class:`~planner.cuts.CutSet` is the difference of two vehicles' states; here a
-    row may also hold one vehicle only (coefficient +1, and 1/m on the force).
-    """
-
-    def __init__(
-        self,
-        scenario: Scenario,
-        intersample: bool,
-        first: np.ndarray,
-        second: np.ndarray,
-        k: np.ndarray,
-    ) -> None:
-        steps = scenario.horizon.steps
-        m = len(k)
-        self.scenario = scenario
-        self.intersample = intersample
-        self.rows = PairSteps(np.asarray(first), np.asarray(second), np.asarray(k))
-        self.i, self.j, self.k = self.rows.i, self.rows.j, self.rows.k
-        pair = self.j >= 0
-        rows = np.concatenate([np.arange(m), np.flatnonzero(pair)])
-        veh = np.concatenate([self.i, self.j[pair]])
-        sign = np.concatenate([np.ones(m), -np.ones(int(pair.sum()))])
-        cols = veh * steps + np.concatenate([self.k, self.k[pair]])
-        shape = (m, scenario.n_vehicles * steps)
-        self.diff = sp.csr_matrix((sign, (rows, cols)), shape=shape)
-        scaled = sign / scenario.mass_kg[veh]
-        self.diff_scaled = sp.csr_matrix((scaled, (rows, cols)), shape=shape)
-        self.force_coef = force_coefficient(scenario)
-
-
 def group_scenario(scenario: Scenario, vehicles: np.ndarray) -> Scenario:
     """``scenario`` with only ``vehicles`` (their own limits kept, nothing re-validated)."""
     members = [scenario.vehicles[i] for i in vehicles.tolist()]
@@ -116,7 +81,8 @@ class _Solver:
 
     def __init__(self, scenario: Scenario, intersample: bool) -> None:
         self.scenario = scenario
-        self.intersample = intersample
+        # Obstacle rows hold the step's middle control point p + ΔT/2·v (planner.obstacle_cuts).
+        self.velocity = intersample or bool(scenario.obstacles)
 
     def solve(self, task: GroupTask) -> GroupSolution:
         t0 = time.perf_counter()
@@ -132,7 +98,7 @@ class _Solver:
 
     def _solve(self, task: GroupTask, t0: float) -> GroupSolution:
         sub_sc = group_scenario(self.scenario, task.vehicles)
-        cuts = GroupCuts(sub_sc, self.intersample, task.first, task.second, task.k)
+        cuts = RowCuts(sub_sc, self.velocity, task.first, task.second, task.k)
         sol = LatestClarabelSubproblem(sub_sc, cuts).solve([task.lin], task.tau, task.time_limit_s)
         return GroupSolution(task.vehicles, sol, time.perf_counter() - t0)
 
