@@ -30,15 +30,16 @@ class ObstacleApproach:
     """The closest approach of any vehicle to any obstacle, over continuous time."""
 
     distance_m: float
-    """Smallest distance from a vehicle to an obstacle [m] (``inf`` without obstacles)."""
+    """Distance [m] of the tightest vehicle–obstacle pair (the one with the least margin over
+    its clearance r) at its closest approach (``inf`` without obstacles)."""
     shortfall_m: float
     """Largest ``r − distance`` over vehicles and obstacles [m] (≤ 0: every clearance kept)."""
     vehicle: int | None
-    """Vehicle index where the shortfall is largest (None without obstacles)."""
+    """Vehicle index of the tightest pair (None without obstacles)."""
     obstacle: str | None
-    """Obstacle id there."""
+    """Obstacle id of the tightest pair."""
     t_s: float | None
-    """Time since the plan's start there [s]."""
+    """When its closest approach happens, since the plan's start [s]."""
     lower_bound_m: float
     """Certified lower bound [m] on every vehicle's distance to every obstacle over the whole
     trajectories (≤ ``distance_m``, within speed × half a sample spacing of it)."""
@@ -140,7 +141,7 @@ def closest_obstacle_approach(
     short = radius[None, :] - dist
     i, o = (int(x) for x in np.unravel_index(int(np.argmax(short)), short.shape))
     return ObstacleApproach(
-        float(dist.min()),
+        float(dist[i, o]),
         float(short[i, o]),
         i,
         obstacles[o].id,

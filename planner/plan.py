@@ -386,7 +386,7 @@ def _approach_doc(approach: ObstacleApproach | None, ids: list[str]) -> dict[str
     if approach is None or approach.vehicle is None:
         return None
     return {
-        "min_distance_m": approach.distance_m,
+        "distance_m": approach.distance_m,
         "min_margin_m": -approach.shortfall_m,
         "vehicle": ids[approach.vehicle],
         "obstacle": approach.obstacle,
