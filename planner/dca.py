@@ -47,6 +47,7 @@ from planner.obstacle_cuts import (
     join_rows,
     with_obstacle_rows,
 )
+from planner.obstacle_start import clear_of_obstacles
 from planner.plan import IterationRecord, PlanResult, PlanStatus
 from planner.scenario import (
     Coupling,
@@ -111,13 +112,16 @@ def initial_point(scenario: Scenario, deadline: Deadline | None = None) -> np.nd
 
     ``straight`` is :func:`initial_guess`; ``repulsion`` bends those lines apart first
     (:func:`planner.warm_start.repulsion_start`, which stops early past ``deadline``), with
-    ``coupling: split`` after a right-hand detour for dense encounters.
+    ``coupling: split`` after a right-hand detour for dense encounters. With obstacles, either
+    is first bent over or around them (:func:`planner.obstacle_start.clear_of_obstacles`;
+    without obstacles nothing changes).
     """
-    straight = initial_guess(scenario)
+    straight = clear_of_obstacles(scenario, initial_guess(scenario))
     if scenario.planner.initial is InitialPoint.STRAIGHT:
         return straight
     split = coupling_of(scenario) is Coupling.SPLIT
-    return repulsion_start(scenario, straight, deadline, detour=split)
+    # The pair repulsion may push a path back towards an obstacle: clear them once more.
+    return clear_of_obstacles(scenario, repulsion_start(scenario, straight, deadline, detour=split))
 
 
 def next_tau(scenario: Scenario, tau: float, max_slack_m: float) -> float:

@@ -113,6 +113,27 @@ class ObstacleScreen:
         n, steps = scenario.n_vehicles, scenario.horizon.steps
         self.shape = (n, steps - 1, len(self.obstacles))
         self.screen_m = SCREEN_STEPS * float(np.max(scenario.max_speed_m_s)) * self.dt_s
+        heading = scenario.goals_m - scenario.starts_m
+        heading[:, 2] = 0.0
+        length = np.linalg.norm(heading, axis=1, keepdims=True)
+        self.heading = np.where(length > 1e-9, heading / np.maximum(length, 1e-300), 0.0)
+        """(N, 3) each vehicle's horizontal start→goal direction (zero for a vertical trip)."""
+        self.faces = [self._usable_faces(o) for o in self.obstacles]
+        """Per obstacle, which faces leave room for a vehicle inside the geofence."""
+
+    def _usable_faces(self, obstacle: ConvexObstacle) -> np.ndarray:
+        """(F,) faces whose outside, ``r`` beyond the face, meets the geofence box (a building's
+        bottom on the ground does not: no path passes under it)."""
+        normals, offsets = obstacle.face_planes()
+        lo, hi = (
+            np.asarray(b, dtype=float)
+            for b in (self.scenario.bounds_m.min, self.scenario.bounds_m.max)
+        )
+        corners = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
+        reach = (corners @ normals.T).max(axis=0) - offsets
+        return reach >= self.target_m(obstacle)
 
     def __bool__(self) -> bool:
         return bool(self.obstacles)
@@ -133,9 +154,10 @@ class ObstacleScreen:
     def _rows(self, o: int, steps: np.ndarray, tri_hat: np.ndarray) -> ObstacleRows:
         """The three rows of each flat vehicle-step ``steps`` for obstacle ``o`` at x̂."""
         obstacle = self.obstacles[o]
-        planes = separating_planes(obstacle, tri_hat.reshape(-1, 3, 3)[steps])
         n_steps = self.shape[1]
         veh, k = steps // n_steps, steps % n_steps
+        tri = tri_hat.reshape(-1, 3, 3)[steps]
+        planes = separating_planes(obstacle, tri, self.heading[veh], self.faces[o])
         key = steps * len(self.obstacles) + o
         c = np.array([0.0, 0.5 * self.dt_s, 0.0])
         normal = np.repeat(planes.normal, 3, axis=0)

@@ -30,6 +30,9 @@ import numpy as np
 CLOSEST_PAIR_ROUNDS = 24
 CLOSEST_PAIR_MAX_ROUNDS = 400
 CLOSEST_PAIR_MOVE_M = 1e-7
+#: Faces whose normal is within acos(this) of the heading are entry/exit faces
+#: (:func:`separating_planes`).
+_ENTRY_COSINE = 0.5
 #: Below this distance [m] a point counts as inside the obstacle (no outward normal).
 _INSIDE_M = 1e-9
 
@@ -181,14 +184,28 @@ def _segment_projection(q: np.ndarray, s: np.ndarray, e: np.ndarray) -> np.ndarr
     return s + np.clip(np.where(length2 > 0.0, t, 0.0), 0.0, 1.0)[:, None] * d
 
 
-def separating_planes(obstacle: ConvexObstacle, tri: np.ndarray) -> Planes:
+def separating_planes(
+    obstacle: ConvexObstacle,
+    tri: np.ndarray,
+    heading: np.ndarray | None = None,
+    faces: np.ndarray | None = None,
+) -> Planes:
     """The best plane found between each triangle ``tri`` (T, 3, 3) and ``obstacle``.
 
     Candidates: the plane through the closest pair found by alternating projections (when the
-    triangle and the obstacle are disjoint) and every flat face's supporting plane, plus for a
+    triangle and the obstacle are disjoint) and the flat faces' supporting planes, plus for a
     cylinder the radial plane towards the triangle's centroid. Each is a valid supporting plane
     of the obstacle; the one that leaves the triangle's nearest control point farthest out is
     returned (for a disjoint pair, up to the projections' accuracy, their distance).
+
+    Args:
+        heading: (T, 3) unit directions of travel: a face whose normal is within 60° of
+            ±heading is not a candidate. Those are the faces a path through the obstacle
+            enters and leaves by; choosing them for consecutive steps inside would ask the
+            path to be on both sides at once. The lateral faces and the top send it around or
+            over instead.
+        faces: (F,) bool, which of :meth:`ConvexObstacle.face_planes` may be candidates
+            (e.g. not the bottom of an obstacle standing on the ground).
     """
     t = len(tri)
     cand_n, cand_b = [], []
@@ -200,22 +217,43 @@ def separating_planes(obstacle: ConvexObstacle, tri: np.ndarray) -> Planes:
     cand_n.append(n_cp)
     cand_b.append(np.where(outside, np.sum(n_cp * o, axis=1), obstacle.z_max_m))
     normals, offsets = obstacle.face_planes()
-    for n_f, b_f in zip(normals, offsets, strict=True):
-        cand_n.append(np.broadcast_to(n_f, (t, 3)))
-        cand_b.append(np.full(t, b_f))
+    usable = np.ones(len(normals), dtype=bool) if faces is None else faces
+    for f in np.flatnonzero(usable):
+        cand_n.append(np.broadcast_to(normals[f], (t, 3)))
+        b_f = np.full(t, offsets[f])
+        if heading is not None:  # an entry/exit face: never better than −inf
+            b_f = np.where(np.abs(heading @ normals[f]) > _ENTRY_COSINE, np.inf, b_f)
+        cand_b.append(b_f)
     if obstacle.center_m is not None:
-        radial = tri.mean(axis=1)[:, :2] - obstacle.center_m
-        norm = np.linalg.norm(radial, axis=1)
-        radial = np.where(norm[:, None] > 1e-12, radial / np.maximum(norm, 1e-300)[:, None], [1, 0])
-        n_r = np.column_stack([radial, np.zeros(t)])
-        cand_n.append(n_r)
-        cand_b.append(radial @ obstacle.center_m + obstacle.radius_m)
+        for radial in _radial_directions(obstacle, tri, heading):
+            cand_n.append(np.column_stack([radial, np.zeros(t)]))
+            cand_b.append(radial @ obstacle.center_m + obstacle.radius_m)
     n_all = np.stack(cand_n, axis=1)  # (T, C, 3)
     b_all = np.stack(cand_b, axis=1)  # (T, C)
     sep = np.min(np.einsum("tcx,tmx->tcm", n_all, tri), axis=2) - b_all
     best = np.argmax(sep, axis=1)
     rows = np.arange(t)
     return Planes(n_all[rows, best], b_all[rows, best], sep[rows, best])
+
+
+def _radial_directions(
+    obstacle: ConvexObstacle, tri: np.ndarray, heading: np.ndarray | None
+) -> list[np.ndarray]:
+    """Unit x–y directions of a cylinder's side planes to try: towards each triangle's centroid
+    and, with a heading, both sideways of it."""
+    t = len(tri)
+    radial = tri.mean(axis=1)[:, :2] - np.asarray(obstacle.center_m)
+    norm = np.linalg.norm(radial, axis=1)
+    out = [np.where(norm[:, None] > 1e-12, radial / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0])]
+    if heading is None:
+        return out
+    side = np.column_stack([heading[:, 1], -heading[:, 0]])
+    length = np.linalg.norm(side, axis=1)
+    moving = length > 1e-9
+    side = np.where(moving[:, None], side / np.maximum(length, 1e-300)[:, None], [1.0, 0.0])
+    entry = np.abs(np.sum(out[0] * heading[:, :2], axis=1)) > _ENTRY_COSINE
+    out[0] = np.where(entry[:, None], side, out[0])  # an entry/exit side: try sideways
+    return [*out, side, -side] if t else out
 
 
 def _closest_pair(obstacle: ConvexObstacle, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
