@@ -3,7 +3,7 @@
 A DCA plan carries a :class:`DcaInfo` (the options in force, row counts, why it stopped), a
 MICP plan a :class:`MicpInfo` (SCIP's status, bounds and gap). Both are written to the same
 JSON keys as before they were typed: a DCA record omits what it does not know, a MICP record
-always writes its nine SCIP facts (``null`` where SCIP has none). Keys a reader does not know
+always writes its ten SCIP facts (``null`` where SCIP has none). Keys a reader does not know
 (written by a newer version, or added by a user) are kept in ``extra`` and written back, so a
 plan file survives a read-write round trip unchanged.
 """
@@ -110,6 +110,9 @@ class MicpInfo(_Outcome):
     """Branch-and-bound nodes explored."""
     binaries: Count = 0
     """Binary variables of the polyhedral collision model."""
+    obstacle_binaries: Count = 0
+    """Binary variables of the obstacle face model (one per face and vehicle-step that can come
+    near an obstacle; not counted in ``binaries``); 0 without obstacles."""
     levels: Count = 2
     """``L`` of the polyhedral approximation."""
     time_limit_s: Seconds = 0.0
@@ -120,7 +123,7 @@ class MicpInfo(_Outcome):
     """Keys this version does not know, kept as read (plain JSON values)."""
 
     def to_dict(self) -> dict[str, Any]:
-        """The ``solver_info`` JSON object: the nine SCIP facts always, the outcome if any."""
+        """The ``solver_info`` JSON object: the ten SCIP facts always, the outcome if any."""
         return {**_recorded(self, facts_always=True), **self.extra}
 
 
