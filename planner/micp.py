@@ -3,7 +3,7 @@
 The convex part (dynamics, boundary states, speed/force/geofence limits, objective eq. (6)) is the
 same as in the DCA planner; the non-convex collision constraint ``‖p_i − p_j‖₂ ≥ d`` is replaced by
 "outside a polytope that contains the ball of radius d", written with one binary per facet and a
-big-M (paper eqs. (12) and (14)).
+big-M (paper eqs. (12) and (14)); static obstacles by face binaries (:mod:`planner.micp_obstacles`).
 
 SCIP runs in a spawned child process: a hard crash inside SCIP (observed: glibc aborts in
 Ipopt/MUMPS on 10- and 15-vehicle instances) becomes :attr:`PlanStatus.SOLVER_ERROR` instead of
@@ -35,6 +35,7 @@ from planner.dynamics import (
     pair_indices,
 )
 from planner.errors import OptionError
+from planner.micp_obstacles import add_obstacle_rows, check_size, obstacle_faces
 from planner.plan import Method, PlanResult, PlanStatus, VehicleTrajectory
 from planner.scenario import Scenario
 from planner.solver_info import MicpInfo
@@ -153,6 +154,7 @@ def _payload(scenario: Scenario, time_limit_s: float, levels: int, mip_gap: floa
         "d": d,
         "big_m": d + float(np.linalg.norm(hi - lo)),
         "normals": facet_normals(levels),
+        "obstacles": obstacle_faces(scenario),
         "time_limit_s": float(time_limit_s),
         "deadline_epoch_s": time.time() + float(time_limit_s),
         "mip_gap": float(mip_gap),
@@ -206,6 +208,7 @@ def _build_and_solve(scip: Any, data: dict) -> dict:
             _check_build_time(data)
             _add_vehicle(scip, model, data, i, (p, v, f))
         binaries = _add_collision_rows(scip, model, data, p)
+        add_obstacle_rows(scip, model, data["obstacles"], (p, v), lambda: _check_build_time(data))
         first = _watch_first_solution(scip, model)
         _check_build_time(data)
         # SCIP's clock starts now: give it what is left of the plan's limit, not all of it.
@@ -408,7 +411,8 @@ def solve_micp(
     ``t ≥ ‖·‖₂`` (second-order cones, nonlinear constraints in SCIP). Collision avoidance at the
     free steps ``k = 1..K−2`` for every pair ``i < j``: one binary ``u`` per facet normal ``a`` of
     :func:`facet_normals` with ``a · (p_i − p_j) ≥ d − M u`` and ``Σ u ≤ F − 1``,
-    ``M = d + ‖bounds.max − bounds.min‖₂``.
+    ``M = d + ‖bounds.max − bounds.min‖₂``. Obstacles: big-M face binaries on each step's three
+    control points, clearance kept in continuous time (:mod:`planner.micp_obstacles`).
 
     Parameters
     ----------
@@ -426,32 +430,35 @@ def solve_micp(
     -------
     PlanResult
         ``method=MICP``; ``iterations`` = branch-and-bound nodes; ``solver_info`` holds
-        ``scip_status, primal_bound, dual_bound, mip_gap, nodes, binaries, levels, time_limit_s,
-        first_solution_s`` and, on failures, ``reason`` (JSON-safe: None for missing/infinite).
+        ``scip_status, primal_bound, dual_bound, mip_gap, nodes, binaries, obstacle_binaries,
+        levels, time_limit_s, first_solution_s`` and, on failures, ``reason`` (JSON-safe: None
+        for missing/infinite).
 
     Raises
     ------
     OptionError
-        ``levels``, ``time_limit_s`` or ``mip_gap`` out of range.
+        Options out of range, or (``WorkLimitError``) too many pair and obstacle binaries.
     """
     _validate(time_limit_s, levels, mip_gap)
-    limits.check_micp_size(scenario.n_vehicles, scenario.horizon.steps, int(levels))
+    n, k_steps = scenario.n_vehicles, scenario.horizon.steps
+    pair_binaries = limits.check_micp_size(n, k_steps, int(levels))
     t0 = time.perf_counter()
     data = _payload(scenario, time_limit_s, int(levels), mip_gap)
-    n, k_steps = scenario.n_vehicles, scenario.horizon.steps
-    n_pairs = n * (n - 1) // 2
+    check_size(pair_binaries, data["obstacles"])
     info = MicpInfo(
-        binaries=n_pairs * max(k_steps - 2, 0) * len(data["normals"]),
+        binaries=pair_binaries,
+        obstacle_binaries=data["obstacles"].binaries,
         levels=int(levels),
         time_limit_s=float(time_limit_s),
     )
     deadline = KILL_MARGIN_REL * time_limit_s + KILL_MARGIN_ABS_S + time_limit_s
     logger.info(
-        "MICP: %d vehicles, K=%d, L=%d, %d binaries, time limit %.1f s",
+        "MICP: %d vehicles, K=%d, L=%d, %d + %d obstacle binaries, time limit %.1f s",
         n,
         k_steps,
         levels,
         info.binaries,
+        info.obstacle_binaries,
         time_limit_s,
     )
     try:
