@@ -74,7 +74,7 @@ def _check_pair(micp: PlanResult, dca: PlanResult) -> None:
 
 def test_box_between_start_and_goal() -> None:
     # measured: MICP optimal 118.99 (gap 0, dual 118.99, 22 nodes, 60 + 72 binaries, ~4 s),
-    # closest approach 2.30 m (r = 1.5 m); DCA converged 111.42 (4 iterations), 1.61 m
+    # closest approach 2.30 m (r = 1.5 m); DCA converged 111.31 (4 iterations), 1.60 m
     sc = _scenario([BOX], HEAD_ON)
     micp, dca = solve_micp(sc, time_limit_s=60.0), plan(sc)
     # 2 vehicles × steps 1..9 near the box (the reach bound drops steps 0 and 10) × its 4
