@@ -2,15 +2,20 @@
 
 Spheres have radius d/2 and the scenario's masses, no damping, no sleeping, and collision group
 and mask 0 so that they pass through each other (``getClosestPoints`` still measures them: it
-ignores collision filters).
+ignores collision filters). The scenario's obstacles, if given, are static bodies of the same
+world (:mod:`sim.obstacle_bodies`), also without collision response.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
+from planner.obstacle_geometry import ConvexObstacle
 from sim.controller import GRAVITY_M_S2
 from sim.errors import PhysicsBackendError
+from sim.obstacle_bodies import ObstacleBody, add_obstacles, centre_distance
 
 
 class World:
@@ -24,10 +29,12 @@ class World:
         v0: np.ndarray,
         physics_hz: float,
         gravity: bool,
+        obstacles: Sequence[ConvexObstacle] = (),
     ) -> None:
         import pybullet
 
         self.pb = pybullet
+        self.radius = radius
         try:
             # (connect writes pybullet's build-time banner to stderr, never to stdout)
             self.cid = pybullet.connect(pybullet.DIRECT)
@@ -59,6 +66,7 @@ class World:
                 pybullet.setCollisionFilterGroupMask(b, -1, 0, 0, **kw)
                 pybullet.resetBaseVelocity(b, v0[i].tolist(), [0.0, 0.0, 0.0], **kw)
                 self.bodies.append(b)
+            self.obstacles: list[ObstacleBody] = add_obstacles(pybullet, self.cid, obstacles)
         except pybullet.error as err:  # pragma: no cover
             self.close()
             raise PhysicsBackendError("setup", str(err)) from err
@@ -85,6 +93,20 @@ class World:
         if not pts:
             return None
         return float(min(pt[8] for pt in pts)) + 2 * radius
+
+    def place(self, positions_m: np.ndarray) -> None:
+        """Put the spheres at ``positions_m`` (N, 3) [m] (to re-measure recorded samples once
+        the flight is over; velocities are left as they are)."""
+        pb, cid = self.pb, self.cid
+        for b, p in zip(self.bodies, positions_m.tolist(), strict=True):
+            pb.resetBasePositionAndOrientation(b, p, [0.0, 0.0, 0.0, 1.0], physicsClientId=cid)
+
+    def obstacle_distance(self, i: int, o: int, around_m: float) -> float | None:
+        """pybullet's signed distance of sphere ``i``'s centre to obstacle ``o`` [m] (see
+        :func:`sim.obstacle_bodies.centre_distance`; ``around_m`` sizes the cut-off)."""
+        return centre_distance(
+            self.pb, self.cid, self.bodies[i], self.radius, self.obstacles[o], around_m
+        )
 
     def close(self) -> None:
         try:
