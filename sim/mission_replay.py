@@ -40,13 +40,15 @@ Flight model, per vehicle and physics step (state machine over the waypoints)
 
 Checks (names as in :mod:`sim.validate`, computed by :func:`sim.validate.evaluate`)
     ``separation`` and ``pybullet_crosscheck`` on every physics step, ``max_speed``,
-    ``geofence``; ``max_force`` on the produced (saturated) force, the unsaturated demand as
-    ``max_demand_ratio``; ``goal_error``: the final distance to the plan's goal ≤ max(0.05 d,
-    0.25 m) *and* every last waypoint reached. ``tracking_error`` is the schedule lag — the
-    distance to the plan's position at the same time — and is informational (missions give up
-    exact timing); ``per_vehicle`` adds each waypoint's reach time and the final arrival delay
-    against the plan's duration. The report's ``stream_sha256`` is the hash of the streams the
-    missions were built from and ``routes_sha256`` (:func:`routes_sha256`) that of the routes.
+    ``geofence``, and with obstacles ``obstacle_clearance`` and ``obstacle_crosscheck``
+    (:mod:`sim.obstacle_check`); ``max_force`` on the produced (saturated) force, the
+    unsaturated demand as ``max_demand_ratio``; ``goal_error``: the final distance to the
+    plan's goal ≤ max(0.05 d, 0.25 m) *and* every last waypoint reached. ``tracking_error`` is
+    the schedule lag — the distance to the plan's position at the same time — and is
+    informational (missions give up exact timing); ``per_vehicle`` adds each waypoint's reach
+    time and the final arrival delay against the plan's duration. The report's
+    ``stream_sha256`` is the hash of the streams the missions were built from and
+    ``routes_sha256`` (:func:`routes_sha256`) that of the routes.
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ from planner.trajectory import SetpointStream, SwarmTrajectory
 from sim.controller import ControllerGains, saturate
 from sim.disturbances import draw
 from sim.errors import ReplayInputError
+from sim.obstacle_check import ObstacleMeasure, measure_obstacles
 from sim.replay import (
     ClosestPointQuery,
     ReplayMode,
@@ -327,6 +330,8 @@ class _MissionFlight:
     """(N, steps) demanded force / max force."""
     queries: list[ClosestPointQuery]
     """The physics engine's closest-point queries (separation evidence)."""
+    obstacle_measure: ObstacleMeasure | None
+    """Closest approaches to the obstacles and pybullet's re-measurements (None without)."""
     reached_s: list[list[float | None]]
     """Per vehicle, the time each waypoint was reached [s] (None: never)."""
 
@@ -356,7 +361,7 @@ def _fly_missions(
     pairs, queries = pair_indices(n), list[ClosestPointQuery]()
     best, end_step, f_prev, half = math.inf, None, np.zeros((n, 3)), (h / (2.0 * m))[:, None]
     p0 = np.stack([r.positions_m[0] for r in routes])
-    world = World(m, d / 2.0, p0, np.zeros((n, 3)), physics_hz, False)
+    world = World(m, d / 2.0, p0, np.zeros((n, 3)), physics_hz, False, sc.convex_obstacles())
     try:
         for s in range(cap_steps + 1):  # noqa: B007 (s is the last sample after the loop)
             pos, vel_b = world.state()
@@ -376,6 +381,7 @@ def _fly_missions(
                 f_now = f_now + draws.noise_n[:, s]
             world.step(0.5 * (f_now + f_prev), pos)
             f_prev = f_now
+        measure = measure_obstacles(world, positions[:, : s + 1])
     finally:
         world.close()
     return _MissionFlight(
@@ -385,6 +391,7 @@ def _fly_missions(
         command_n=command[:, :s],
         demand_ratio=demand[:, :s],
         queries=queries,
+        obstacle_measure=measure,
         reached_s=[a.reached_s for a in pilots],
     )
 
@@ -427,6 +434,7 @@ def _sim_run(
         ),
         queries=flight.queries,
         plan_point_steps=None,
+        obstacle_measure=flight.obstacle_measure,
     )
 
 

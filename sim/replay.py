@@ -6,7 +6,10 @@ World
     gravity unless ``gravity=True`` (then the vehicles must produce ``m g`` of thrust on +z out
     of the same force limit). Sphere-sphere collision response is off (collision group and mask
     0), so overlapping spheres pass through each other and never disturb the check, while
-    ``getClosestPoints`` still measures them (it ignores the filters).
+    ``getClosestPoints`` still measures them (it ignores the filters). The scenario's obstacles
+    are static bodies of the same world, also without collision response
+    (:mod:`sim.obstacle_bodies`); once the flight is over every sample is measured against them
+    (:mod:`sim.obstacle_check`).
 
 Exact zero-order-hold physics on bullet's integrator
     Bullet integrates semi-implicitly, ``v ← v + h F/m; p ← p + h v``, which under a constant
@@ -46,6 +49,7 @@ from sim.controller import (
 )
 from sim.disturbances import Disturbances, draw
 from sim.errors import ReplayInputError
+from sim.obstacle_check import ObstacleMeasure, measure_obstacles
 from sim.world import World
 
 log = logging.getLogger(__name__)
@@ -132,6 +136,9 @@ class SimRun:
     queries: list[ClosestPointQuery] = field(default_factory=list)
     plan_point_steps: np.ndarray | None = None
     """(K,) physics sample index of each plan point (forces mode), else None."""
+    obstacle_measure: ObstacleMeasure | None = None
+    """Every vehicle's closest approach to every obstacle, and pybullet's re-measurements
+    (:mod:`sim.obstacle_check`); None without obstacles."""
 
     @property
     def speeds_m_s(self) -> np.ndarray:
@@ -394,7 +401,7 @@ def replay(
         hover[:, 2] = sc.mass_kg * GRAVITY_M_S2
     sched, noise = _schedule(plan, streams, mode, physics_hz, settle_s, dist, gains, hover)
     t = np.arange(sched.n_steps + 1) * (1.0 / physics_hz)
-    positions, velocities, queries = _fly(
+    positions, velocities, queries, measure = _fly(
         sc, sched, noise, physics_hz, gravity, gains, hover, np.asarray(dist.wind_n, dtype=float)
     )
     reference, _, _ = SwarmTrajectory.from_plan(plan).state_at(t)
@@ -422,6 +429,7 @@ def replay(
         ),
         queries=queries,
         plan_point_steps=sched.plan_steps,
+        obstacle_measure=measure,
     )
 
 
@@ -434,8 +442,9 @@ def _fly(
     gains: ControllerGains,
     hover: np.ndarray,
     wind_n: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, list[ClosestPointQuery]]:
-    """Step the pybullet world through ``sched``; positions, velocities and contact queries.
+) -> tuple[np.ndarray, np.ndarray, list[ClosestPointQuery], ObstacleMeasure | None]:
+    """Step the pybullet world through ``sched``; positions, velocities, contact queries and
+    the obstacle measurements (:func:`sim.obstacle_check.measure_obstacles`).
 
     ``track`` fills in ``sched.command_n`` and ``sched.demand_ratio`` as it goes.
     """
@@ -452,7 +461,8 @@ def _fly(
     f_prev = np.zeros((n, 3))  # physical force of the previous step (0 before t = 0)
     half = (h / (2.0 * m))[:, None]
     wind = wind_n[None, :]
-    world = World(m, d / 2.0, sched.p0_m, sched.v0_m_s, physics_hz, gravity)
+    obstacles = sc.convex_obstacles()
+    world = World(m, d / 2.0, sched.p0_m, sched.v0_m_s, physics_hz, gravity, obstacles)
     try:
         for s in range(n_steps + 1):
             pos, vel_b = world.state()
@@ -473,6 +483,7 @@ def _fly(
                 f_now = f_now + noise_n[:, s]
             world.step(0.5 * (f_now + f_prev) - g_force, pos)
             f_prev = f_now
+        measure = measure_obstacles(world, positions)
     finally:
         world.close()
-    return positions, velocities, queries
+    return positions, velocities, queries, measure

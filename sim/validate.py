@@ -25,6 +25,10 @@ hash of exactly the streams to be sent. Checks, over every physics step of the r
 ``tracking_error``
     distance to the plan's continuous position at the same time ≤ d/4 (``track``; information
     only in ``forces`` mode, where the drift from the plan is the point).
+``obstacle_clearance``, ``obstacle_crosscheck`` (scenarios with obstacles)
+    every vehicle ≥ each obstacle's clearance from it at every physics sample, and pybullet's
+    distances to the obstacle bodies agree with numpy's (:mod:`sim.obstacle_check`); the
+    document's ``obstacle_clearance`` names the worst vehicle, obstacle and time.
 """
 
 from __future__ import annotations
@@ -32,8 +36,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any, NamedTuple
 
@@ -45,8 +49,11 @@ from planner.dynamics import closest_approach
 from planner.plan import SEPARATION_TOL_M, PlanResult
 from planner.scenario import Scenario
 from planner.trajectory import SetpointStream, stream_sha256
+from sim.checks import Check, CheckUnit
+from sim.checks import json_number as _num
 from sim.disturbances import Disturbances
 from sim.errors import ReplayInputError
+from sim.obstacle_check import obstacle_checks, obstacle_document, per_vehicle_rows
 from sim.replay import ReplayMode, ReplayOptions, SimRun, replay
 
 log = logging.getLogger(__name__)
@@ -67,88 +74,6 @@ class ValidationStatus(str, Enum):
     FAILED = "failed"
     #: The physics engine itself failed; nothing was checked.
     ENGINE_ERROR = "engine_error"
-
-
-def _num(x: Any) -> float | int | None:
-    """A JSON-safe float (None for NaN/inf/None)."""
-    if x is None:
-        return None
-    if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
-        return int(x)
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-class CheckUnit(str, Enum):
-    """What a check's value, limit and margin count."""
-
-    #: Metres.
-    METRES = "m"
-    #: A ratio to the vehicle's limit (1 = at the limit).
-    RATIO = "ratio"
-    #: A number of samples, queries or runs.
-    COUNT = "count"
-
-
-@dataclass(frozen=True)
-class Check:
-    """One check of a validation (an element of ``validation.json``'s ``checks``)."""
-
-    name: str
-    """``separation``, ``max_force``, ``max_speed``, ``geofence``, ``goal_error``,
-    ``tracking_error``, ``pybullet_crosscheck`` or ``monte_carlo``."""
-    passed: bool
-    """The check's verdict (always true for an informational check)."""
-    value: float | int | None
-    """The measured value, in :attr:`unit` (None where none exists, e.g. one vehicle)."""
-    limit: float | int | None
-    """What it is compared with, in :attr:`unit`."""
-    margin: float | int | None
-    """How far inside the limit the value is (negative: violated), in :attr:`unit`."""
-    unit: CheckUnit
-    """Unit of value, limit and margin."""
-    informational: bool = False
-    """Reported, not a pass condition (tracking error in forces and mission mode)."""
-    details: Mapping[str, Any] = field(default_factory=dict)
-    """Further facts of this check (``basis``, ``max_excursion_m``, ``queries``, …; JSON)."""
-
-    @classmethod
-    def of(
-        cls,
-        name: str,
-        passed: bool,
-        value: Any,
-        limit: Any,
-        unit: CheckUnit,
-        *,
-        upper: bool,
-        informational: bool = False,
-        **details: Any,
-    ) -> Check:
-        """``upper``: the value must stay below the limit (margin = limit − value)."""
-        v, lim = _num(value), _num(limit)
-        margin = None
-        if v is not None and lim is not None:
-            margin = lim - v if upper else v - lim
-        return cls(name, bool(passed), v, lim, margin, unit, informational, dict(details))
-
-    def with_changes(self, **changes: Any) -> Check:
-        """A copy with fields replaced; ``details`` given here are merged into the old ones."""
-        details = {**self.details, **changes.pop("details", {})}
-        return replace(self, details=details, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The JSON form: the fields, then the details."""
-        return {
-            "name": self.name,
-            "passed": self.passed,
-            "value": self.value,
-            "limit": self.limit,
-            "margin": self.margin,
-            "unit": self.unit.value,
-            "informational": self.informational,
-            **self.details,
-        }
 
 
 class WorstPair(NamedTuple):
@@ -198,6 +123,9 @@ class ValidationReport:
     """The plan's status when it was validated (``converged``, ``optimal``…)."""
     limits: dict[str, Any] | None = None
     """The limits the checks used (:meth:`planner.check_limits.CheckLimits.to_dict`)."""
+    obstacle_clearance: dict[str, Any] | None = None
+    """The closest vehicle–obstacle approach and each obstacle's
+    (:func:`sim.obstacle_check.obstacle_document`); None without obstacles."""
     run: SimRun | None = field(default=None, repr=False, compare=False)
     """The simulated time series (not part of the document)."""
 
@@ -240,6 +168,7 @@ class ValidationReport:
             "scenario_sha256": self.scenario_sha256,
             "plan_status": self.plan_status,
             "limits": self.limits,
+            "obstacle_clearance": self.obstacle_clearance,
         }
 
     def time_series(self) -> dict[str, np.ndarray]:
@@ -404,7 +333,8 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
         at_points = run.positions_m[:, run.plan_point_steps]
         drift = float(np.linalg.norm(at_points - plan.positions_m, axis=-1).max())
     limits = CheckLimits.of(sc)
-    checks = _checks(sep, ext, limits, d, run)
+    measure = run.obstacle_measure
+    checks = _checks(sep, ext, limits, d, run) + obstacle_checks(measure, ids, run.t_s)
     per_vehicle = [
         {
             "id": ids[i],
@@ -414,8 +344,9 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
             "goal_error_m": _num(ext.goal_error_m[i]),
             "max_tracking_error_m": _num(ext.tracking_m[i]),
             "geofence_violations": int(ext.outside[i]),
+            **extra,
         }
-        for i in range(n)
+        for i, extra in enumerate(per_vehicle_rows(measure, n))
     ]
     return ValidationReport(
         passed=all(c.passed for c in checks),
@@ -444,6 +375,7 @@ def evaluate(plan: PlanResult, streams: Sequence[SetpointStream], run: SimRun) -
         scenario_sha256=scenario_sha256(sc),
         plan_status=plan.status.value,
         limits=limits.to_dict(),
+        obstacle_clearance=obstacle_document(measure, ids, run.t_s),
         run=run,
     )
 
@@ -473,6 +405,7 @@ def validate(
 
 
 def _summary(r: int, seed: int, rep: ValidationReport) -> dict[str, Any]:
+    obs = rep.obstacle_clearance
     return {
         "run": r,
         "seed": seed,
@@ -483,6 +416,7 @@ def _summary(r: int, seed: int, rep: ValidationReport) -> dict[str, Any]:
         "max_speed_ratio": _num(rep.max_speed_ratio),
         "max_tracking_error_m": _num(rep.max_tracking_error_m),
         "max_goal_error_m": _num(rep.max_goal_error_m),
+        "obstacle_margin_m": None if obs is None else obs["min_margin_m"],
         "failed_checks": rep.failed_checks,
     }
 
