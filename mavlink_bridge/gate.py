@@ -13,7 +13,10 @@ format ``dcaswarm-validation/1``) is never trusted for its ``passed`` flag alone
    limit the one the bound scenario implies, its value on the right side of that limit,
    ``min_separation_m ≥ required_separation_m = d``, the recorded limits equal to the
    scenario's, the Monte Carlo summary consistent, the plan's status as validated, and the
-   recorded ``stream_sha256`` equal to that of the plan's own streams at ``rate_hz``;
+   recorded ``stream_sha256`` equal to that of the plan's own streams at ``rate_hz``; for a
+   scenario with obstacles also ``obstacle_clearance`` (margin ≥ 0 over the scenario's own
+   clearances) and ``obstacle_crosscheck`` (records of scenarios without obstacles need
+   neither, so older ones still pass);
 6. checks the streams about to leave hash to that ``stream_sha256``.
 
 It binds content, it does not authenticate it: someone who rewrites a record *and* recomputes
@@ -72,6 +75,8 @@ REQUIRED_CHECKS = (
     "tracking_error",
     "pybullet_crosscheck",
 )
+#: Checks a validation must also contain when the plan's scenario has obstacles.
+OBSTACLE_CHECKS = ("obstacle_clearance", "obstacle_crosscheck")
 #: Modes whose tracking error is information only.
 INFORMATIONAL_TRACKING = ("forces", "mission")
 STREAM_MODES = ("track", "forces")
@@ -122,6 +127,8 @@ def _check_limits(doc: ValidationDoc, want: CheckLimits) -> list[Problem]:
         "goal_error": (want.goal_error_m, True, 0.0),
         "tracking_error": (want.tracking_error_m, True, 0.0),
         "pybullet_crosscheck": (0.0, True, 0.0),
+        "obstacle_clearance": (0.0, False, SEPARATION_TOL_M),
+        "obstacle_crosscheck": (0.0, True, 0.0),
         "monte_carlo": (0.0, True, 0.0),
     }
     problems: list[Problem] = []
@@ -173,9 +180,10 @@ def _check_limits(doc: ValidationDoc, want: CheckLimits) -> list[Problem]:
     return problems
 
 
-def _check_set(doc: ValidationDoc) -> list[Problem]:
+def _check_set(doc: ValidationDoc, obstacles: bool) -> list[Problem]:
     names = [c.name for c in doc.checks]
     required = list(REQUIRED_CHECKS) + (["monte_carlo"] if doc.monte_carlo is not None else [])
+    required += list(OBSTACLE_CHECKS) if obstacles else []
     problems = [
         Problem("checks", f"check {name} missing", name, None)
         for name in required
@@ -188,6 +196,39 @@ def _check_set(doc: ValidationDoc) -> list[Problem]:
     ]
     if doc.monte_carlo is None and "monte_carlo" in names:
         problems.append(Problem("monte_carlo", "a monte_carlo check without its summary"))
+    return problems
+
+
+def _check_obstacles(doc: ValidationDoc, plan: PlanResult) -> list[Problem]:
+    """``obstacle_clearance`` measured the scenario's obstacles with their own clearances, and
+    the document's ``obstacle_clearance`` summary agrees with it."""
+    obstacles = plan.scenario.convex_obstacles()
+    found = [c for c in doc.checks if c.name == "obstacle_clearance"]
+    if not obstacles or not found:
+        return []  # a missing check is _check_set's problem
+    problems = []
+    want = {o.id: float(o.clearance_m) for o in obstacles}
+    got = (found[0].model_extra or {}).get("clearances_m")
+    if not (isinstance(got, dict) and _same(got, want)):
+        problems.append(
+            Problem(
+                "checks.obstacle_clearance.clearances_m",
+                f"{got} are not the scenario's obstacle clearances {want}",
+                want,
+                got,
+            )
+        )
+    summary = (doc.model_extra or {}).get("obstacle_clearance")
+    margin = summary.get("min_margin_m") if isinstance(summary, dict) else None
+    if margin is None or not _same(margin, found[0].value):
+        problems.append(
+            Problem(
+                "obstacle_clearance.min_margin_m",
+                f"{margin} differs from the obstacle_clearance check's value {found[0].value}",
+                found[0].value,
+                margin,
+            )
+        )
     return problems
 
 
@@ -327,7 +368,8 @@ def verdict(
                     limits.get(key),
                 )
             )
-    problems += _check_set(doc)
+    problems += _check_set(doc, bool(sc.obstacles))
+    problems += _check_obstacles(doc, plan)
     problems += _check_limits(doc, want)
     problems += _check_summary(doc, plan, d)
     problems += _check_monte_carlo(doc, d)
