@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -19,14 +20,21 @@ from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the "3d" proje
 from numpy.typing import ArrayLike
 
 from planner.dynamics import pair_indices
+from planner.obstacle_geometry import ConvexObstacle
 from planner.plan import IterationRecord, PlanResult, write_bytes_atomic
 from planner.scenario import Bounds
+from planner.trajectory import SwarmTrajectory
 
 #: Pairs drawn individually only below this count, or when they come within ``near_factor·d``.
 _ALL_PAIRS_MAX = 15
 #: Values ≤ this are drawn at this floor on the log axes of the convergence figure.
 _LOG_FLOOR = 1e-9
 _DPI = 120
+#: Sides of the polygon a cylinder's footprint is drawn as (drawing only).
+_DISK_SIDES = 48
+#: Samples per plan step of the plan's obstacle clearance figure.
+_CLEARANCE_SAMPLES_PER_STEP = 10
+_OBSTACLE_COLOUR = "dimgrey"
 
 
 def new_figure(width_in: float, height_in: float) -> Figure:
@@ -200,6 +208,121 @@ def _bounds_arrays(bounds: Bounds | tuple[ArrayLike, ArrayLike]) -> tuple[np.nda
     return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
 
 
+def _footprint(obstacle: ConvexObstacle) -> np.ndarray:
+    """(V, 2) footprint outline to draw: the polygon, or a cylinder's disk as a fine polygon."""
+    if obstacle.polygon_m is not None:
+        return np.asarray(obstacle.polygon_m, dtype=float)
+    assert obstacle.center_m is not None  # a cylinder: disk footprint
+    angle = np.linspace(0.0, 2.0 * np.pi, _DISK_SIDES, endpoint=False)
+    ring = np.column_stack([np.cos(angle), np.sin(angle)])
+    return np.asarray(obstacle.center_m, dtype=float) + obstacle.radius_m * ring
+
+
+def _draw_obstacles_3d(ax: Axes3D, obstacles: Sequence[ConvexObstacle]) -> None:
+    """Each obstacle as a translucent prism: its sides, top and bottom."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    for obstacle in obstacles:
+        ring = _footprint(obstacle)
+        z0, z1 = obstacle.z_min_m, obstacle.z_max_m
+        nxt = np.roll(ring, -1, axis=0)
+        sides = [
+            [(a[0], a[1], z0), (b[0], b[1], z0), (b[0], b[1], z1), (a[0], a[1], z1)]
+            for a, b in zip(ring, nxt, strict=True)
+        ]
+        caps = [[(x, y, z) for x, y in ring] for z in (z0, z1)]
+        ax.add_collection3d(
+            Poly3DCollection(
+                sides + caps,
+                facecolor=_OBSTACLE_COLOUR,
+                edgecolor="black",
+                linewidths=0.2,
+                alpha=0.25,
+            ),
+            autolim=False,  # the axes limits are the geofence's
+        )
+
+
+def _draw_obstacles_top(ax: Any, obstacles: Sequence[ConvexObstacle]) -> None:
+    """Each obstacle's footprint, filled, with its id."""
+    for q, obstacle in enumerate(obstacles):
+        ring = _footprint(obstacle)
+        ax.fill(
+            ring[:, 0],
+            ring[:, 1],
+            facecolor=_OBSTACLE_COLOUR,
+            edgecolor="black",
+            lw=0.6,
+            alpha=0.35,
+            zorder=1,
+            label="obstacles" if q == 0 else None,
+        )
+        cx, cy = ring.mean(axis=0)
+        ax.text(cx, cy, obstacle.id, fontsize=6, ha="center", va="center", zorder=4)
+
+
+def plot_obstacle_clearance(
+    times_s: np.ndarray,
+    positions_m: np.ndarray,
+    obstacles: Sequence[ConvexObstacle],
+    path: str | Path,
+    title: str = "Distance to obstacles",
+    ids: Sequence[str] | None = None,
+    near_factor: float = 3.0,
+) -> Path:
+    """Each obstacle's closest vehicle distance over time, with its clearance line.
+
+    One line per obstacle (the minimum over the vehicles of
+    :meth:`~planner.obstacle_geometry.ConvexObstacle.distance`), drawn for every obstacle when
+    there are at most 10, else only for those some vehicle comes within ``near_factor`` times
+    their clearance; each distinct clearance is a red dashed line (labelled with its obstacles
+    when they differ). The title names the vehicle (``ids``, else its index), the
+    obstacle and the time of least margin.
+
+    Raises
+    ------
+    ValueError
+        No obstacles, or shapes disagree (``positions_m`` not ``(N, len(times_s), 3)``).
+    """
+    t = np.asarray(times_s, dtype=float)
+    p = _check_positions(positions_m, len(t))
+    if not obstacles:
+        raise ValueError("obstacle clearance figure needs at least one obstacle")
+    dist = np.stack([o.distance(p) for o in obstacles])  # (O, N, M)
+    clearance = np.array([o.clearance_m for o in obstacles])
+    closest = dist.min(axis=1)  # (O, M)
+    margin = dist - clearance[:, None, None]
+    o_w, i_w, m_w = (int(x) for x in np.unravel_index(int(np.argmin(margin)), margin.shape))
+    near = closest.min(axis=1) < near_factor * np.maximum(clearance, 1e-9)
+    shown = np.arange(len(obstacles)) if len(obstacles) <= 10 else np.flatnonzero(near)
+
+    fig = new_figure(7.0, 4.2)
+    ax = fig.add_subplot()
+    for c, o in enumerate(shown.tolist()):
+        colour = f"C{c % 10}"
+        ax.plot(t, closest[o], lw=1.0, color=colour, label=obstacles[o].id)
+    levels = np.unique(clearance[shown])
+    for r in levels.tolist():
+        names = [obstacles[o].id for o in shown.tolist() if clearance[o] == r]
+        which = "" if len(levels) == 1 else f" ({', '.join(names[:4])}{', …' * (len(names) > 4)})"
+        ax.axhline(r, color="red", ls="--", lw=1.1, label=f"clearance r = {r:g} m{which}")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("closest vehicle to the obstacle [m]")
+    title += (
+        f"\nleast margin {float(margin[o_w, i_w, m_w]):.3f} m: "
+        f"{ids[i_w] if ids is not None else f'vehicle {i_w}'} to "
+        f"{obstacles[o_w].id} at t = {t[m_w]:.2f} s"
+    )
+    if len(shown) < len(obstacles):
+        title += f" ({len(shown)} of {len(obstacles)} obstacles shown)"
+    ax.set_title(title, fontsize=9)
+    ax.set_ylim(bottom=0.0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="upper right", ncol=1 + len(shown) // 8)
+    fig.tight_layout()
+    return save_png(fig, path)
+
+
 def plot_trajectories(
     positions_m: np.ndarray,
     ids: Sequence[str],
@@ -208,6 +331,7 @@ def plot_trajectories(
     path_top: str | Path,
     starts_m: np.ndarray | None = None,
     goals_m: np.ndarray | None = None,
+    obstacles: Sequence[ConvexObstacle] = (),
 ) -> tuple[Path, Path]:
     """Trajectories in a 3-D view and a top view (x east, y north), paper Fig. 5 style.
 
@@ -219,6 +343,7 @@ def plot_trajectories(
     path_3d, path_top : PNG files to write.
     starts_m, goals_m : (N, 3) start (circle) and goal (star) markers [m]; default: the first and
         last trajectory points.
+    obstacles : static obstacles, drawn as grey prisms (3-D) and footprints (top view).
 
     Returns
     -------
@@ -242,6 +367,7 @@ def plot_trajectories(
 
     fig = new_figure(7.5, 6.0)
     ax = fig.add_subplot(projection="3d")
+    _draw_obstacles_3d(ax, obstacles)
     for i in range(n):
         ax.plot(p[i, :, 0], p[i, :, 1], p[i, :, 2], color=colours[i], lw=1.2, label=ids[i])
     ax.scatter(*starts.T, marker="o", color=colours, s=18, depthshade=False)
@@ -258,6 +384,7 @@ def plot_trajectories(
 
     fig = new_figure(6.5, 6.0)
     ax = fig.add_subplot()
+    _draw_obstacles_top(ax, obstacles)
     for i in range(n):
         ax.plot(p[i, :, 0], p[i, :, 1], color=colours[i], lw=1.2, label=ids[i])
     ax.scatter(starts[:, 0], starts[:, 1], marker="o", color=colours, s=18, zorder=3)
@@ -288,9 +415,11 @@ def _tab20(i: int) -> tuple[float, float, float, float]:
 
 def plot_plan(result: PlanResult, out_dir: str | Path) -> list[Path]:
     """All figures of a plan: ``distance.png`` (if ≥ 2 vehicles), ``convergence.png`` (if there is
-    a history), ``trajectories_3d.png`` and ``trajectories_top.png`` in ``out_dir``.
+    a history), ``trajectories_3d.png`` and ``trajectories_top.png`` (with the obstacles) and,
+    if the scenario has obstacles, ``obstacle_clearance.png`` in ``out_dir``.
 
-    Times are ``k·dt_s`` for the plan points k = 0..K−1 (the first point at t = 0).
+    Times are ``k·dt_s`` for the plan points k = 0..K−1 (the first point at t = 0); the
+    obstacle clearance figure samples the continuous trajectories 10 times per step.
 
     Returns
     -------
@@ -311,6 +440,7 @@ def plot_plan(result: PlanResult, out_dir: str | Path) -> list[Path]:
     p = result.positions_m
     times = np.arange(p.shape[1], dtype=float) * sc.horizon.dt_s
     label = f"{sc.name}, {result.method.value}"
+    obstacles = sc.convex_obstacles()
     written: list[Path] = []
     if sc.n_vehicles >= 2:
         written.append(
@@ -336,6 +466,19 @@ def plot_plan(result: PlanResult, out_dir: str | Path) -> list[Path]:
             out / "trajectories_top.png",
             starts_m=sc.starts_m,
             goals_m=sc.goals_m,
+            obstacles=obstacles,
         )
     )
+    if obstacles:
+        fine = np.linspace(0.0, times[-1], (len(times) - 1) * _CLEARANCE_SAMPLES_PER_STEP + 1)
+        written.append(
+            plot_obstacle_clearance(
+                fine,
+                SwarmTrajectory.from_plan(result).state_at(fine)[0],
+                obstacles,
+                out / "obstacle_clearance.png",
+                title=f"Distance to obstacles — {label}",
+                ids=sc.ids,
+            )
+        )
     return written

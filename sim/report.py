@@ -1,8 +1,10 @@
 """Files of a validation: ``validation.json`` and the figures of the simulated run.
 
 Figures go to ``OUT/figures/``: pairwise distance over time with the d line, speed ratio and
-force ratio per vehicle, and the simulated trajectories in 3-D and from the top. Time series are
-subsampled to at most :data:`MAX_FIGURE_SAMPLES` points (always keeping the worst step).
+force ratio per vehicle, the simulated trajectories in 3-D and from the top (with the
+obstacles), and, when the scenario has obstacles, each obstacle's closest vehicle distance over
+time with its clearance line. Time series are subsampled to at most :data:`MAX_FIGURE_SAMPLES`
+points (always keeping the worst step of each figure).
 matplotlib is used headless (object API, Agg canvas) and imported only when drawing.
 """
 
@@ -16,6 +18,7 @@ import numpy as np
 from planner.dynamics import closest_approach
 from planner.plan import write_json_atomic
 from sim.errors import ReplayInputError
+from sim.obstacle_check import ObstacleMeasure
 from sim.replay import SimRun
 from sim.validate import ValidationReport, time_series
 
@@ -61,6 +64,24 @@ def _ratio_figure(
     ax.legend(fontsize=6, loc="upper right", ncol=1 + len(ids) // 8)
     fig.tight_layout()
     return save_png(fig, path)
+
+
+def _obstacle_figure(run: SimRun, measure: ObstacleMeasure, path: Path) -> Path:
+    """Closest vehicle distance to each obstacle over the physics samples (subsampled, keeping
+    the sample of least margin)."""
+    from planner.figures import plot_obstacle_clearance
+
+    margin = measure.margin_m
+    keep = int(measure.step.flat[int(np.argmin(margin))])
+    idx = subsample(len(run.t_s), keep)
+    return plot_obstacle_clearance(
+        run.t_s[idx],
+        run.positions_m[:, idx],
+        measure.obstacles,
+        path,
+        title=f"Distance to obstacles, pybullet {run.mode.value} replay",
+        ids=run.ids,
+    )
 
 
 def write_figures(source: ValidationReport | SimRun, out_dir: str | Path) -> list[Path]:
@@ -114,6 +135,7 @@ def write_figures(source: ValidationReport | SimRun, out_dir: str | Path) -> lis
             out / "sim_force_ratio.png",
         )
     )
+    measure = run.obstacle_measure
     written.extend(
         plot_trajectories(
             pos[:, idx],
@@ -121,7 +143,10 @@ def write_figures(source: ValidationReport | SimRun, out_dir: str | Path) -> lis
             run.bounds_m,
             out / "sim_trajectories_3d.png",
             out / "sim_trajectories_top.png",
+            obstacles=() if measure is None else measure.obstacles,
         )
     )
+    if measure is not None:
+        written.append(_obstacle_figure(run, measure, out / "sim_obstacle_clearance.png"))
     log.info("wrote %d simulation figures to %s", len(written), out)
     return written
