@@ -3,6 +3,9 @@
 Writes, per vehicle, ``OUT/missions/<id>.plan`` (QGroundControl), ``OUT/missions/<id>.waypoints``
 (QGC WPL 110) and ``OUT/setpoints/<id>.csv`` (local NED), then ``OUT/manifest.json`` (format
 ``dcaswarm-missions/1``) naming every file with its SHA-256 and the validation it came from.
+The ``.plan`` files carry the plan's geofence (:mod:`mavlink_bridge.fence`: the bounds box and,
+as chosen by ``fence_obstacles``, the obstacles' footprints); the manifest's ``geofence`` entry
+says which obstacles were fenced and which left out.
 Nothing is written unless :func:`~mavlink_bridge.gate.require_validated` passes.
 """
 
@@ -23,6 +26,7 @@ from mavlink_bridge.errors import (
     ExportWriteError,
     MissingHomeError,
 )
+from mavlink_bridge.fence import FenceObstacles, GeoFence, plan_geofence
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_validated
 from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_plan_missions
@@ -67,6 +71,8 @@ class ExportResult:
     """Path relative to OUT (posix) → file."""
     missions: dict[str, Mission]
     """Vehicle id → its mission."""
+    fence: GeoFence | None = None
+    """The geofence written into the ``.plan`` files (None when none was written)."""
 
 
 def _resolve_origins(origins: Any, scenario: Scenario, home: GeoPoint) -> dict[str, VehicleOrigin]:
@@ -101,6 +107,7 @@ def export_missions(
     missions: Mapping[str, Mission] | None = None,
     extra_files: Mapping[str, bytes] | None = None,
     manifest_extra: Mapping[str, Any] | None = None,
+    fence_obstacles: FenceObstacles | str = FenceObstacles.AUTO,
 ) -> ExportResult:
     """Write mission files for every vehicle of ``plan`` from its validated ``streams``.
 
@@ -113,6 +120,8 @@ def export_missions(
         extra_files: more files of the export, ``{relative path: bytes}`` (the mission-mode
             validation), written in the same all-or-nothing step.
         manifest_extra: more top-level manifest fields.
+        fence_obstacles: which obstacles the ``.plan`` geofence excludes
+            (:class:`~mavlink_bridge.fence.FenceObstacles`; the bounds box is always included).
 
     Every file is staged in a temporary folder inside ``out_dir`` and swapped into place with
     renames, the manifest last (:class:`~mavlink_bridge.staging.StagedOutputs`): a failure
@@ -128,6 +137,7 @@ def export_missions(
     out = Path(out_dir)
     fmts = _formats(formats)
     autopilot, end = Autopilot(autopilot), EndAction(end)
+    fence_choice = _fence_choice(fence_obstacles)
     record = require_validated(out, streams, plan=plan)
     home, vorigins = _frames(out, plan, streams, origins)
     if missions is None:
@@ -139,6 +149,7 @@ def export_missions(
             str(out), f"missions for {sorted(missions)}, vehicles {sorted(plan.scenario.ids)}"
         )
     _check_finite(missions)
+    fence = plan_geofence(plan, fence_choice) if ExportFormat.PLAN in fmts else None
     header = {
         "autopilot": autopilot.value,
         "end_action": end.value,
@@ -149,11 +160,31 @@ def export_missions(
             "stream_sha256": record.stream_sha256,
             "plan_sha256": record.plan_sha256,
         },
+        **({} if fence is None else {"geofence": _fence_entry(fence)}),
         **dict(manifest_extra or {}),
     }
-    staged = _Staged(plan.scenario, streams, missions, vorigins, fmts, cruise_speed_m_s)
+    staged = _Staged(plan.scenario, streams, missions, vorigins, fmts, cruise_speed_m_s, fence)
     rels = _write_export(out, staged, dict(extra_files or {}), header)
-    return ExportResult(out / MANIFEST_FILE, {rel: out / rel for rel in rels}, dict(missions))
+    files = {rel: out / rel for rel in rels}
+    return ExportResult(out / MANIFEST_FILE, files, dict(missions), fence)
+
+
+def _fence_choice(value: FenceObstacles | str) -> FenceObstacles:
+    try:
+        return FenceObstacles(value)
+    except ValueError:
+        choices = ", ".join(c.value for c in FenceObstacles)
+        raise ExportOptionError("", f"fence_obstacles: {value!r} is not one of {choices}") from None
+
+
+def _fence_entry(fence: GeoFence) -> dict[str, Any]:
+    """The manifest's record of the geofence in the ``.plan`` files."""
+    return {
+        "fence_obstacles": fence.choice.value,
+        "fenced": list(fence.fenced),
+        "left_out": list(fence.left_out),
+        "flown_over": [f.obstacle_id for f in fence.fly_overs],
+    }
 
 
 def _frames(
@@ -183,6 +214,7 @@ class _Staged:
     origins: Mapping[str, VehicleOrigin]
     formats: frozenset[ExportFormat]
     cruise_speed_m_s: float
+    fence: GeoFence | None = None
 
 
 def _write_export(
@@ -252,7 +284,9 @@ def _stage_files(stage: StagedOutputs, staged: _Staged) -> tuple[dict[str, Any],
         mission = missions[vid]
         vfiles: dict[str, str] = {}
         if ExportFormat.PLAN in fmts:
-            doc = plan_document(mission, sc.bounds_m.min, sc.bounds_m.max, cruise_speed_m_s)
+            doc = plan_document(
+                mission, sc.bounds_m.min, sc.bounds_m.max, cruise_speed_m_s, fence=staged.fence
+            )
             vfiles["plan"] = f"missions/{vid}.plan"
             files[vfiles["plan"]] = write_plan(stage.path(vfiles["plan"]), doc)
         if ExportFormat.WAYPOINTS in fmts:

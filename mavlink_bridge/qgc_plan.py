@@ -27,6 +27,14 @@ Field names and values follow QGC's own writers (mavlink/qgroundcontrol):
   ``maxAltitude``), so the box's altitude limits are recorded in the extra key
   ``dcaswarmAltitudeLimits`` (QGC ignores unknown keys); on the vehicle, PX4's
   ``GF_MAX_VER_DIST`` / ArduPilot's ``FENCE_ALT_MAX`` parameters enforce them.
+* Obstacles (:mod:`mavlink_bridge.fence`): after the inclusion box, one exclusion polygon
+  (``"inclusion": false``, footprint clockwise) per fenced box/prism and one exclusion circle
+  per fenced cylinder, ``{"circle": {"center": [lat, lon], "radius": m}, "inclusion": false,
+  "version": 1}``: QGCFenceCircle.cc ``saveToJson`` (``_jsonCurrentVersion = 1``) over
+  QGCMapCircle.cc ``saveToJson`` (centre without altitude). Being altitude-less, an obstacle
+  the plan flies over is fenced only on request (``--fence-obstacles``). Which obstacle each
+  zone is, and which were left out, is the extra key ``dcaswarmObstacles`` (written only for
+  scenarios with obstacles).
 * ``rallyPoints``: ``{"points": [], "version": 2}`` (plan.md).
 """
 
@@ -40,7 +48,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge.frames import GeoPoint, enu_to_geodetic
+from mavlink_bridge.fence import GeoFence, box_polygon_deg
 from mavlink_bridge.missions import Autopilot, Mission, MissionItem
 from planner.plan import write_text_atomic
 
@@ -49,6 +57,8 @@ PLAN_FILE_VERSION = 1
 MISSION_VERSION = 2
 GEOFENCE_VERSION = 2
 FENCE_POLYGON_VERSION = 1
+#: QGCFenceCircle::_jsonCurrentVersion.
+FENCE_CIRCLE_VERSION = 1
 RALLY_VERSION = 2
 #: QGroundControlQmlGlobal::AltitudeModeRelative.
 ALTITUDE_MODE_RELATIVE = 1
@@ -58,6 +68,8 @@ ALTITUDE_MODE_ABSOLUTE = 2
 DEFAULT_CRUISE_SPEED_M_S = 15.0
 #: Extra key (not a QGC field) with the geofence box's altitude limits.
 ALTITUDE_LIMITS_KEY = "dcaswarmAltitudeLimits"
+#: Extra key (not a QGC field) naming the obstacle of each exclusion zone.
+OBSTACLES_KEY = "dcaswarmObstacles"
 
 #: MISSION_ITEM_INT frame → the frame QGC writes in a plan file.
 _PLAN_FRAME = {
@@ -93,13 +105,63 @@ def simple_item(item: MissionItem, do_jump_id: int) -> dict[str, Any]:
     return doc
 
 
-def fence_polygon(bounds_min: Any, bounds_max: Any, home: GeoPoint) -> list[list[float]]:
-    """The 4 corners [[lat, lon], ...] of the plan's box, clockwise seen from above (NW first)."""
-    x0, y0 = float(bounds_min[0]), float(bounds_min[1])
-    x1, y1 = float(bounds_max[0]), float(bounds_max[1])
-    corners = np.array([[x0, y1, 0.0], [x1, y1, 0.0], [x1, y0, 0.0], [x0, y0, 0.0]])
-    lat, lon, _ = enu_to_geodetic(corners, home)
-    return [[float(a), float(b)] for a, b in zip(lat, lon, strict=True)]
+#: The box's corners, clockwise from north-west (:func:`mavlink_bridge.fence.box_polygon_deg`).
+fence_polygon = box_polygon_deg
+
+
+def _geofence(
+    mission: Mission, bounds_min: Any, bounds_max: Any, fence: GeoFence | None
+) -> dict[str, Any]:
+    """The ``geoFence`` section: the inclusion box, then the fence's exclusion zones."""
+    box = fence_polygon(bounds_min, bounds_max, mission.home)
+    polygons: list[dict[str, Any]] = [
+        {"inclusion": True, "polygon": box, "version": FENCE_POLYGON_VERSION}
+    ]
+    circles: list[dict[str, Any]] = []
+    vh = mission.vehicle_home
+    doc: dict[str, Any] = {
+        "circles": circles,
+        "polygons": polygons,
+        "version": GEOFENCE_VERSION,
+        ALTITUDE_LIMITS_KEY: {
+            "min_amsl_m": mission.home.alt_m + float(bounds_min[2]),
+            "max_amsl_m": mission.home.alt_m + float(bounds_max[2]),
+            "min_rel_home_m": mission.home.alt_m + float(bounds_min[2]) - vh.alt_m,
+            "max_rel_home_m": mission.home.alt_m + float(bounds_max[2]) - vh.alt_m,
+            "note": "plan box altitude limits; QGC fences have no altitude field, set "
+            "GF_MAX_VER_DIST (PX4) or FENCE_ALT_MAX (ArduPilot) on the vehicle",
+        },
+    }
+    if fence is None or not (fence.fenced or fence.left_out):
+        return doc
+    ids: dict[str, list[str]] = {"polygons": [], "circles": []}
+    for zone in fence.zones:
+        if zone.obstacle_id is None:
+            continue
+        if zone.center_deg is not None:
+            center = [zone.center_deg[0], zone.center_deg[1]]
+            circle = {"center": center, "radius": zone.radius_m}
+            circles.append({"circle": circle, "inclusion": False, "version": FENCE_CIRCLE_VERSION})
+            ids["circles"].append(zone.obstacle_id)
+        else:
+            vertices = [[lat, lon] for lat, lon in zone.polygon_deg]
+            polygons.append(
+                {"inclusion": False, "polygon": vertices, "version": FENCE_POLYGON_VERSION}
+            )
+            ids["polygons"].append(zone.obstacle_id)
+    doc[OBSTACLES_KEY] = {
+        "fence_obstacles": fence.choice.value,
+        "polygons": ids["polygons"],
+        "circles": ids["circles"],
+        "left_out": list(fence.left_out),
+        "flown_over": [
+            {"obstacle": f.obstacle_id, "vehicle": f.vehicle_id, "t_s": f.t_s}
+            for f in fence.fly_overs
+        ],
+        "note": "exclusion zones are the obstacles' footprints (polygons[1:] and circles, in "
+        "this order); QGC fences have no altitude, so they forbid the footprint at every height",
+    }
+    return doc
 
 
 def plan_document(
@@ -108,8 +170,11 @@ def plan_document(
     bounds_max: Any,
     cruise_speed_m_s: float = DEFAULT_CRUISE_SPEED_M_S,
     hover_speed_m_s: float | None = None,
+    fence: GeoFence | None = None,
 ) -> dict[str, Any]:
     """The ``.plan`` document of one vehicle's mission.
+
+    ``fence`` adds its obstacles' exclusion zones to the bounds box (none: the box only).
 
     ``hover_speed_m_s`` defaults to the mission's mean planned speed (path length / duration);
     QGC uses it only for time estimates, the DO_CHANGE_SPEED items set the real speeds.
@@ -124,25 +189,7 @@ def plan_document(
     vh = mission.vehicle_home
     return {
         "fileType": "Plan",
-        "geoFence": {
-            "circles": [],
-            "polygons": [
-                {
-                    "inclusion": True,
-                    "polygon": fence_polygon(bounds_min, bounds_max, mission.home),
-                    "version": FENCE_POLYGON_VERSION,
-                }
-            ],
-            "version": GEOFENCE_VERSION,
-            ALTITUDE_LIMITS_KEY: {
-                "min_amsl_m": mission.home.alt_m + float(bounds_min[2]),
-                "max_amsl_m": mission.home.alt_m + float(bounds_max[2]),
-                "min_rel_home_m": mission.home.alt_m + float(bounds_min[2]) - vh.alt_m,
-                "max_rel_home_m": mission.home.alt_m + float(bounds_max[2]) - vh.alt_m,
-                "note": "plan box altitude limits; QGC fences have no altitude field, set "
-                "GF_MAX_VER_DIST (PX4) or FENCE_ALT_MAX (ArduPilot) on the vehicle",
-            },
-        },
+        "geoFence": _geofence(mission, bounds_min, bounds_max, fence),
         "groundStation": GROUND_STATION,
         "mission": {
             "cruiseSpeed": float(cruise_speed_m_s),

@@ -24,6 +24,7 @@ from mavlink_bridge.errors import (
     ValidationMissingError,
     ValidationUnreadableError,
 )
+from mavlink_bridge.fence import FenceObstacles
 from mavlink_bridge.missions import Autopilot, EndAction
 from planner.documents import DocumentFormat, read_document
 from planner.errors import DocumentError
@@ -218,6 +219,8 @@ class MissionOptionsDoc(_Record):
     """Deviation bound [m], or None."""
     origins: dict[str, Any] | None
     """Per-vehicle origins (delivery config), or None."""
+    fence_obstacles: FenceObstacles = FenceObstacles.AUTO
+    """Which obstacles the geofence excludes (absent in older manifests: the default)."""
 
 
 class ManifestDoc(_Record):
