@@ -417,7 +417,13 @@ class MissionMismatchError(UploadError):
     """
 
     def __init__(
-        self, vehicle_id: str, seq: int, field: str, sent: object, received: object
+        self,
+        vehicle_id: str,
+        seq: int,
+        field: str,
+        sent: object,
+        received: object,
+        what: str = "mission",
     ) -> None:
         self.seq = seq
         self.field = field
@@ -425,9 +431,18 @@ class MissionMismatchError(UploadError):
         self.received = received
         super().__init__(
             vehicle_id,
-            f"downloaded mission differs at seq {seq}, field {field}: "
+            f"downloaded {what} differs at seq {seq}, field {field}: "
             f"sent {sent!r}, received {received!r}",
         )
+
+
+class FenceMismatchError(MissionMismatchError):
+    """The geofence downloaded back differs from the one uploaded (attributes as the base's)."""
+
+    def __init__(
+        self, vehicle_id: str, seq: int, field: str, sent: object, received: object
+    ) -> None:
+        super().__init__(vehicle_id, seq, field, sent, received, what="fence")
 
 
 class StreamError(BridgeError):

@@ -11,8 +11,10 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
+
+from mavlink_bridge.missions import MissionItem
 
 log = logging.getLogger(__name__)
 
@@ -91,3 +93,28 @@ def route_mavsdk_log(logger_name: str = "mavsdk") -> None:
 
         log_subscribe(forward)
         _routed = True
+
+
+def raw_mission_items(items: Sequence[MissionItem], mission_type: int = 0) -> list[Any]:
+    """MAVSDK ``mission_raw`` items of MISSION_ITEM_INT ``items`` (``mission_type`` 0 mission,
+    1 fence)."""
+    from mavsdk.plugins.mission_raw import MissionItem as RawItem
+
+    return [
+        RawItem(
+            seq=int(it.seq),
+            frame=int(it.frame),
+            command=int(it.command),
+            current=int(it.current),
+            autocontinue=int(it.autocontinue),
+            param1=float(it.param1),
+            param2=float(it.param2),
+            param3=float(it.param3),
+            param4=float(it.param4),
+            x=int(it.x),
+            y=int(it.y),
+            z=float(it.z),
+            mission_type=mission_type,
+        )
+        for it in items
+    ]

@@ -9,6 +9,8 @@ mission upload (MISSION_COUNT → MISSION_ITEM_INT for every MISSION_REQUEST_INT
 → MISSION_ACK ACCEPTED) and download-back (MISSION_REQUEST_LIST → MISSION_COUNT →
 MISSION_REQUEST_INT each → MISSION_ITEM_INT → our MISSION_ACK), compared with
 :func:`mavlink_bridge.mission_compare.first_mismatch` (ArduPilot's home item: seq and command only).
+A geofence, when given (:func:`mavlink_bridge.fence.fence_items`), is then uploaded and verified
+the same way with ``mission_type`` = ``MAV_MISSION_TYPE_FENCE``.
 
 Timeouts follow the mission protocol: an unanswered message is resent after
 :data:`ITEM_TIMEOUT_S` up to :data:`MAX_RETRIES` times; everything one vehicle does is bounded
@@ -33,13 +35,15 @@ from mavlink_bridge.clock import SYSTEM_CLOCK, Clock
 from mavlink_bridge.endpoints import open_connection
 from mavlink_bridge.errors import (
     DiscoveryTimeoutError,
+    FenceMismatchError,
     MissionProtocolError,
     UploadError,
     UploadTimeoutError,
 )
 from mavlink_bridge.mission_compare import first_mismatch, verified_prefix
 from mavlink_bridge.missions import Mission, MissionItem
-from mavlink_bridge.upload import DEFAULT_DISCOVERY_TIMEOUT_S, UploadResult
+from mavlink_bridge.upload import DEFAULT_DISCOVERY_TIMEOUT_S
+from mavlink_bridge.upload_results import UploadResult
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +54,7 @@ ITEM_TIMEOUT_S = 1.5
 #: Resends of one unanswered message before giving up.
 MAX_RETRIES = 5
 _MISSION = int(mavlink.MAV_MISSION_TYPE_MISSION)
+_FENCE = int(mavlink.MAV_MISSION_TYPE_FENCE)
 
 
 class _Session:
@@ -64,8 +69,12 @@ class _Session:
         deadline: float,
         discovery_timeout_s: float,
         clock: Clock = SYSTEM_CLOCK,
+        fence: Sequence[MissionItem] = (),
     ) -> None:
-        self.vid, self.endpoint, self.items = vid, endpoint, list(items)
+        self.vid, self.endpoint, self.items, self.fence = vid, endpoint, list(items), list(fence)
+        self.mission_type = _MISSION
+        """The list being transferred: MAV_MISSION_TYPE_MISSION, then _FENCE."""
+        self.sending = self.items
         self.clock = clock
         self.key, self.deadline = key, deadline
         self.discovery_timeout_s = discovery_timeout_s
@@ -76,6 +85,8 @@ class _Session:
         self.attempts = 0
         self.items_sent = 0
         self.items_verified = 0
+        self.fence_sent = 0
+        self.fence_verified = 0
 
     # -- plumbing --------------------------------------------------------------------------------
     def _remaining(self) -> float:
@@ -97,7 +108,7 @@ class _Session:
                 continue
             if getattr(m, "target_system", 255) not in (0, 255):
                 continue
-            if int(getattr(m, "mission_type", _MISSION)) != _MISSION:
+            if int(getattr(m, "mission_type", _MISSION)) != self.mission_type:
                 continue
             return m
 
@@ -123,6 +134,19 @@ class _Session:
         self.items_verified = verified_prefix(mismatch, len(self.items))
         if mismatch is not None:
             raise mismatch.error(self.vid)
+        if self.fence:
+            self._transfer_fence()
+
+    def _transfer_fence(self) -> None:
+        self.mission_type, self.sending = _FENCE, self.fence
+        self._upload()
+        self.fence_sent = len(self.fence)
+        log.info("%s: uploaded %d geofence items (signed)", self.vid, self.fence_sent)
+        mismatch = first_mismatch(self.fence, self._download())
+        self.fence_verified = verified_prefix(mismatch, len(self.fence))
+        if mismatch is not None:
+            m = mismatch
+            raise FenceMismatchError(self.vid, m.seq, m.field, m.sent, m.received)
 
     def _discover(self) -> None:
         timeout = max(0.0, min(self.discovery_timeout_s, self._remaining()))
@@ -140,7 +164,7 @@ class _Session:
         )
 
     def _send_item(self, seq: int) -> None:
-        it = self.items[seq]
+        it = self.sending[seq]
         self.conn.mav.mission_item_int_send(
             self.sysid,
             self.compid,
@@ -156,18 +180,18 @@ class _Session:
             int(it.x),
             int(it.y),
             float(it.z),
-            _MISSION,
+            self.mission_type,
         )
 
     def _upload(self) -> None:
-        n = len(self.items)
+        n = len(self.sending)
         started = self.clock.monotonic()
         last_sent: int | None = None  # None: MISSION_COUNT is the message awaiting an answer
 
         def resend() -> None:
             self.attempts += 1
             if last_sent is None:
-                self.conn.mav.mission_count_send(self.sysid, self.compid, n, _MISSION)
+                self.conn.mav.mission_count_send(self.sysid, self.compid, n, self.mission_type)
             else:
                 self._send_item(last_sent)
 
@@ -199,7 +223,9 @@ class _Session:
         started = self.clock.monotonic()
         count = self._exchange(
             "download",
-            lambda: self.conn.mav.mission_request_list_send(self.sysid, self.compid, _MISSION),
+            lambda: self.conn.mav.mission_request_list_send(
+                self.sysid, self.compid, self.mission_type
+            ),
             lambda m: m.get_type() == "MISSION_COUNT",
             started,
         ).count
@@ -208,7 +234,7 @@ class _Session:
             m = self._exchange(
                 "download",
                 lambda s=seq: self.conn.mav.mission_request_int_send(
-                    self.sysid, self.compid, s, _MISSION
+                    self.sysid, self.compid, s, self.mission_type
                 ),
                 lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s,
                 started,
@@ -230,7 +256,7 @@ class _Session:
                 )
             )
         self.conn.mav.mission_ack_send(
-            self.sysid, self.compid, mavlink.MAV_MISSION_ACCEPTED, _MISSION
+            self.sysid, self.compid, mavlink.MAV_MISSION_ACCEPTED, self.mission_type
         )
         return received
 
@@ -291,6 +317,8 @@ def _run_one(session: _Session, out: dict[str, UploadResult]) -> None:
         system_id=session.sysid,
         attempts=session.attempts,
         exception=error,
+        fence_items_sent=session.fence_sent,
+        fence_items_verified=session.fence_verified,
     )
 
 
@@ -302,6 +330,7 @@ def upload_missions_signed(
     *,
     discovery_timeout_s: float = DEFAULT_DISCOVERY_TIMEOUT_S,
     clock: Clock = SYSTEM_CLOCK,
+    fences: Mapping[str, Sequence[MissionItem]] | None = None,
 ) -> dict[str, UploadResult]:
     """Upload and verify every vehicle's mission over signed MAVLink 2, one thread per vehicle.
 
@@ -314,6 +343,7 @@ def upload_missions_signed(
             returns within about this (+ 1 s).
         discovery_timeout_s: bound on waiting for the first autopilot heartbeat [s].
         clock: the time source of every timeout and resend (:mod:`mavlink_bridge.clock`).
+        fences: ``{vehicle_id: fence items}`` uploaded and verified after each mission.
 
     Returns:
         ``{vehicle_id: UploadResult}`` in the order of ``missions``.
@@ -336,8 +366,9 @@ def upload_missions_signed(
             out[vid] = UploadResult(vid, False, 0, 0, str(err), 0.0, exception=err)
             continue
         items = mission.items if isinstance(mission, Mission) else mission
+        fence = (fences or {}).get(vid, ())
         session = _Session(
-            vid, endpoints[vid], items, key, deadline, float(discovery_timeout_s), clock
+            vid, endpoints[vid], items, key, deadline, float(discovery_timeout_s), clock, fence
         )
         t = threading.Thread(
             target=_run_one, args=(session, out), name=f"upload:{vid}", daemon=True

@@ -4,8 +4,11 @@ For each vehicle: open its endpoint on a MAVSDK instance of its own (a ground st
 an autopilot heartbeat (discovery), upload the mission items exactly as given
 (:class:`~mavlink_bridge.missions.MissionItem`, MISSION_ITEM_INT semantics — the same items as
 the ``.plan``; for ArduPilot seq 0 is the home item), download the mission back and compare it
-item by item. Vehicles proceed concurrently (``asyncio.gather``); every wait has a timeout, so a
-call returns within about ``timeout_s`` (+ a few seconds of teardown) whatever the vehicles do.
+item by item; then, when given, the same for its geofence items (``upload_geofence_async`` /
+``download_geofence_async``: the mission protocol with ``MAV_MISSION_TYPE_FENCE``, items from
+:func:`mavlink_bridge.fence.fence_items`). Vehicles proceed concurrently (``asyncio.gather``);
+every wait has a timeout, so a call returns within about ``timeout_s`` (+ a few seconds of
+teardown) whatever the vehicles do.
 
 This module does not apply the validation gate: it receives mission items, not setpoint streams.
 Callers (the CLI) must call :func:`mavlink_bridge.gate.require_validated` first.
@@ -17,7 +20,9 @@ MAVSDK 4.x (the native ``mavsdk`` package, no ``mavsdk_server``) calls used:
   / ``cancel_first_autopilot``, ``System.autopilot_type()``, ``System.get_system_id()``,
   ``Mavsdk.destroy()``;
 * ``mavsdk.plugins.mission_raw.MissionRaw(system)``: ``upload_mission_async(items, cb)``,
-  ``download_mission_async(cb)``, ``cancel_mission_upload()``, ``cancel_mission_download()``;
+  ``download_mission_async(cb)``, ``upload_geofence_async(items, cb)``,
+  ``download_geofence_async(cb)``, ``cancel_mission_upload()``, ``cancel_mission_download()``
+  (MAVSDK has no fence-specific cancel; a timed-out fence transfer is simply abandoned);
   results are ``MissionRawResult`` codes.
 
 The callback (``*_async``) forms are used rather than the ``mavsdk.asyncio`` wrappers: those run
@@ -43,7 +48,6 @@ import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 from mavlink_bridge.endpoints import (
@@ -55,11 +59,18 @@ from mavlink_bridge.errors import (
     AutopilotMismatchError,
     DiscoveryTimeoutError,
     EndpointError,
+    FenceMismatchError,
     MissionProtocolError,
     UploadError,
     UploadTimeoutError,
 )
-from mavlink_bridge.mavsdk_async import in_daemon_thread, resolver, route_mavsdk_log
+from mavlink_bridge.fence import FENCE_MISSION_TYPE
+from mavlink_bridge.mavsdk_async import (
+    in_daemon_thread,
+    raw_mission_items,
+    resolver,
+    route_mavsdk_log,
+)
 from mavlink_bridge.mission_compare import (
     COMPARED_FIELDS,
     ItemMismatch,
@@ -67,6 +78,7 @@ from mavlink_bridge.mission_compare import (
     verified_prefix,
 )
 from mavlink_bridge.missions import Autopilot, Mission, MissionItem
+from mavlink_bridge.upload_results import UploadResult, summarize
 
 log = logging.getLogger(__name__)
 
@@ -106,53 +118,7 @@ CALLBACK_SETTLE_S = 3.0
 CALLBACK_UNWIND_S = 0.05
 
 
-# -- results ------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class UploadResult:
-    """What happened to one vehicle's mission."""
-
-    vehicle_id: str
-    ok: bool
-    """True when the upload succeeded and (if requested) the download-back matched."""
-    items_sent: int
-    """Items in the mission when the upload completed (0 when it did not)."""
-    items_verified: int
-    """Leading items the download-back matched (all of them when ok and verified)."""
-    error: str | None
-    """One line naming the vehicle and the failure, or None."""
-    elapsed_s: float
-    system_id: int | None = None
-    """MAVLink system id of the autopilot found on the endpoint."""
-    attempts: int = 0
-    """Transfer attempts made (uploads + downloads)."""
-    exception: UploadError | None = field(default=None, compare=False, repr=False)
-    """The error with its attributes (a :class:`~mavlink_bridge.errors.UploadError` subclass)."""
-
-
 # -- MAVSDK glue ---------------------------------------------------------------------------------
-def _mavsdk_items(items: Sequence[MissionItem]) -> list[Any]:
-    from mavsdk.plugins.mission_raw import MissionItem as RawItem
-
-    return [
-        RawItem(
-            seq=int(it.seq),
-            frame=int(it.frame),
-            command=int(it.command),
-            current=int(it.current),
-            autocontinue=int(it.autocontinue),
-            param1=float(it.param1),
-            param2=float(it.param2),
-            param3=float(it.param3),
-            param4=float(it.param4),
-            x=int(it.x),
-            y=int(it.y),
-            z=float(it.z),
-            mission_type=0,
-        )
-        for it in items
-    ]
-
-
 _TRANSIENT_NAMES = frozenset({"TIMEOUT", "BUSY", "NO_SYSTEM", "PROTOCOL_ERROR", "UNKNOWN"})
 _TIMEOUT_NAMES = frozenset({"TIMEOUT", "NO_SYSTEM"})
 
@@ -171,8 +137,9 @@ class _Vehicle:
         transfer_timeout_s: float,
         verify: bool,
         strict_home: bool,
+        fence: Sequence[MissionItem] = (),
     ) -> None:
-        self.vid, self.url, self.items = vid, url, list(items)
+        self.vid, self.url, self.items, self.fence = vid, url, list(items), list(fence)
         self.autopilot = autopilot
         self.deadline = deadline
         self.discovery_timeout_s = discovery_timeout_s
@@ -184,6 +151,8 @@ class _Vehicle:
         self.attempts = 0
         self.items_sent = 0
         self.items_verified = 0
+        self.fence_sent = 0
+        self.fence_verified = 0
         self._in_flight = 0
         """Transfers started whose result callback has not returned yet."""
         self._in_flight_lock = threading.Lock()
@@ -211,15 +180,29 @@ class _Vehicle:
         await self._transfer("upload")
         self.items_sent = len(self.items)
         log.info("%s: uploaded %d items to system %d", self.vid, self.items_sent, self.system_id)
+        if self.verify:
+            received = await self._transfer("download")
+            skip_home = self.autopilot is Autopilot.ARDUPILOT and not self.strict_home
+            mismatch = first_mismatch(self.items, received, skip_home=skip_home)
+            self.items_verified = verified_prefix(mismatch, len(self.items))
+            if mismatch is not None:
+                raise mismatch.error(self.vid)
+            log.info("%s: download-back matches all %d items", self.vid, self.items_verified)
+        if self.fence:
+            await self._upload_fence()
+
+    async def _upload_fence(self) -> None:
+        await self._transfer("fence upload")
+        self.fence_sent = len(self.fence)
+        log.info("%s: uploaded %d geofence items", self.vid, self.fence_sent)
         if not self.verify:
             return
-        received = await self._transfer("download")
-        skip_home = self.autopilot is Autopilot.ARDUPILOT and not self.strict_home
-        mismatch = first_mismatch(self.items, received, skip_home=skip_home)
-        self.items_verified = verified_prefix(mismatch, len(self.items))
+        mismatch = first_mismatch(self.fence, await self._transfer("fence download"))
+        self.fence_verified = verified_prefix(mismatch, len(self.fence))
         if mismatch is not None:
-            raise mismatch.error(self.vid)
-        log.info("%s: download-back matches all %d items", self.vid, self.items_verified)
+            m = mismatch
+            raise FenceMismatchError(self.vid, m.seq, m.field, m.sent, m.received)
+        log.info("%s: geofence download-back matches all %d items", self.vid, self.fence_sent)
 
     async def _discover(self) -> Any:
         timeout = min(self.discovery_timeout_s, max(0.0, self.remaining()))
@@ -265,8 +248,15 @@ class _Vehicle:
 
         if stage == "upload":
             self.plugin.upload_mission_async(
-                _mavsdk_items(self.items), lambda result, _ud: done((result, None))
+                raw_mission_items(self.items), lambda result, _ud: done((result, None))
             )
+        elif stage == "fence upload":
+            self.plugin.upload_geofence_async(
+                raw_mission_items(self.fence, FENCE_MISSION_TYPE),
+                lambda result, _ud: done((result, None)),
+            )
+        elif stage == "fence download":
+            self.plugin.download_geofence_async(lambda result, items, _ud: done((result, items)))
         else:
             self.plugin.download_mission_async(lambda result, items, _ud: done((result, items)))
 
@@ -304,7 +294,7 @@ class _Vehicle:
             except asyncio.TimeoutError:
                 cancel = (
                     self.plugin.cancel_mission_upload
-                    if stage == "upload"
+                    if stage.endswith("upload")
                     else self.plugin.cancel_mission_download
                 )
                 await in_daemon_thread(cancel, min(TEARDOWN_TIMEOUT_S, 1.0), f"{self.vid} cancel")
@@ -360,6 +350,8 @@ async def _upload_one(vehicle: _Vehicle, total_s: float) -> UploadResult:
         system_id=vehicle.system_id,
         attempts=vehicle.attempts,
         exception=error,
+        fence_items_sent=vehicle.fence_sent,
+        fence_items_verified=vehicle.fence_verified,
     )
 
 
@@ -395,6 +387,7 @@ async def upload_missions(
     verify: bool = True,
     strict_home: bool = False,
     route_log: bool = True,
+    fences: Mapping[str, Sequence[MissionItem]] | None = None,
 ) -> dict[str, UploadResult]:
     """Upload every vehicle's mission concurrently and verify it by downloading it back.
 
@@ -412,6 +405,8 @@ async def upload_missions(
         verify: download the mission back and compare it.
         strict_home: also compare ArduPilot's seq 0 beyond seq and command.
         route_log: route MAVSDK's own log lines into Python logging (:func:`route_mavsdk_log`).
+        fences: ``{vehicle_id: fence items}`` (:func:`mavlink_bridge.fence.fence_items`) to
+            upload (and verify) after each vehicle's mission; vehicles not named get none.
 
     Returns:
         ``{vehicle_id: UploadResult}`` in the order of ``missions``. Per-vehicle failures are
@@ -461,6 +456,7 @@ async def upload_missions(
                 transfer_timeout_s,
                 verify,
                 strict_home,
+                (fences or {}).get(vid, ()),
             )
         )
     done = await asyncio.gather(*(_upload_one(v, timeout_s) for v in vehicles))
@@ -497,17 +493,3 @@ def upload_missions_sync(
     if "error" in box:
         raise box["error"]
     return box["result"]
-
-
-def summarize(results: Mapping[str, UploadResult]) -> list[str]:
-    """One line per vehicle for the CLI: ``uav1: ok, 9/9 items verified in 1.2 s`` / the error."""
-    lines = []
-    for vid, r in results.items():
-        if r.ok:
-            lines.append(
-                f"{vid}: ok, {r.items_verified}/{r.items_sent} items verified in "
-                f"{r.elapsed_s:.1f} s (system {r.system_id})"
-            )
-        else:
-            lines.append(f"FAILED {r.error} [{r.elapsed_s:.1f} s]")
-    return lines
