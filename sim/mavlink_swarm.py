@@ -399,6 +399,24 @@ class SimSwarm:
         with self._lock:
             return np.array(self._pos, copy=True)
 
+    def move_vehicle(self, index: int, position_enu: ArrayLike) -> None:
+        """Put vehicle ``index`` (0-based) at ``position_enu`` [m, world ENU], at rest, before
+        the next physics step (a test's teleport: e.g. into a fence zone)."""
+        target = np.asarray(position_enu, dtype=float)
+        if target.shape != (3,) or not np.all(np.isfinite(target)):
+            raise SwarmConfigError("position_enu", "need 3 finite numbers")
+        with self._lock:
+            if self._world is None:
+                raise SwarmConfigError("move_vehicle", "the swarm is not running")
+            pos, _ = self._world.state()
+            pos[index] = target
+            self._world.place(pos)
+            body = self._world.bodies[index]
+            self._world.pb.resetBaseVelocity(
+                body, [0, 0, 0], [0, 0, 0], physicsClientId=self._world.cid
+            )
+            self._pos = pos
+
     def stats(self) -> list[dict]:
         """Per vehicle: mode, armed, counters, fault counters, position."""
         with self._lock:

@@ -20,7 +20,9 @@ PX4 behaviour modelled (numbers from PX4 sources/docs, see the module constants)
       above home at the current altitude (at least 2.5 m above home), then lands.
     * Missions (type mission/fence/rally) are uploaded, downloaded and cleared with the MAVLink
       mission protocol (:mod:`sim.mission_server`); AUTO.MISSION flies NAV_WAYPOINT /
-      NAV_TAKEOFF / NAV_LAND items in global frames.
+      NAV_TAKEOFF / NAV_LAND items in global frames; the stored fence is checked every tick
+      and a breach reported with FENCE_STATUS and STATUSTEXT (:mod:`sim.fence_monitor`,
+      ``Vehicle.fence.status``).
 
 Frames
     The world is ENU [m]. Each vehicle has a local origin (its EKF origin, ``origin_enu`` in
@@ -50,6 +52,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlink_bridge.missions import MissionItem
 from sim.controller import ControllerGains, saturate
+from sim.fence_monitor import FenceMonitor
 from sim.mission_server import GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer
 from sim.px4_modes import (
     MAIN_AUTO,
@@ -165,6 +168,7 @@ class Vehicle:
         self._sp_last_s = -math.inf
         self._sp_stream_start_s = -math.inf
         self.mission_server = MissionServer(self.mav, cfg.sysid, self._for_me)
+        self.fence = FenceMonitor(self.mav, cfg.sysid, cfg.home, cfg.origin_enu)
         self._mission_seq = 0
         self._mission_hold_until: float | None = None
         self._next_due: dict[int, float] = {}
@@ -442,6 +446,7 @@ class Vehicle:
         """Advance timers and modes to ``now_s`` and send the telemetry that is due."""
         self.pos, self.vel = pos, vel
         self.mission_server.service(now_s)
+        self.fence.update(self.missions[1], now_s, pos)
         if self.main == MAIN_OFFBOARD and now_s - self._sp_last_s > COM_OF_LOSS_T_S:
             log.warning("vehicle %d: offboard setpoints lost, holding", self.sysid)
             self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
