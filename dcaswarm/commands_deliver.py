@@ -12,6 +12,7 @@ from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_pl
 from dcaswarm.errors import InputError
 from dcaswarm.inputs import check_number, check_out_dir
 from mavlink_bridge.export import ExportFormat, ExportResult
+from mavlink_bridge.fence import FenceObstacles, GeoFence
 from mavlink_bridge.missions import Autopilot, EndAction
 from mavlink_bridge.records import MANIFEST_FILE, MISSION_VALIDATION_FILE
 from mavlink_bridge.signing import load_signing_key_file
@@ -34,6 +35,14 @@ DeviationOpt = Annotated[
     typer.Option("--max-deviation", help="Fewest waypoints within M metres of the plan.", min=0.0),
 ]
 EndOpt = Annotated[EndAction, typer.Option("--end", help="Final item: hold or land.")]
+FenceObstaclesOpt = Annotated[
+    FenceObstacles,
+    typer.Option(
+        "--fence-obstacles",
+        help="Obstacles in the geofence (exclusion zones, no altitude): auto (those no planned "
+        "path passes over), all, or none.",
+    ),
+]
 OriginsOpt = Annotated[
     Path | None,
     typer.Option("--origins", help="JSON/YAML file: per-vehicle local NED origins."),
@@ -74,7 +83,21 @@ def print_export(out: Path, result: ExportResult, report: ValidationReport) -> N
     )
     for rel in sorted(result.files):
         console.print(f"  {out / rel}")
+    if result.fence is not None:
+        print_fence(result.fence)
     console.print(f"manifest {result.manifest}")
+
+
+def print_fence(fence: GeoFence) -> None:
+    """What the geofence holds, and a note per obstacle flown over."""
+    fenced = ", ".join(fence.fenced) or "none"
+    left = f"; left out: {', '.join(fence.left_out)}" if fence.left_out else ""
+    console.print(
+        f"geofence ({fence.choice.value}): bounds box, obstacles fenced: {fenced}{left}",
+        highlight=False,
+    )
+    for note in fence.notes():
+        console.print(f"[yellow]note:[/] {note}", highlight=False)
 
 
 def print_export_failure(out: Path, err: MissionValidationFailed) -> None:
@@ -105,6 +128,7 @@ def export_command(
     max_deviation: DeviationOpt = None,
     end: EndOpt = EndAction.HOLD,
     origins: OriginsOpt = None,
+    fence_obstacles: FenceObstaclesOpt = FenceObstacles.AUTO,
 ) -> None:
     """Write QGC .plan, WPL 110 .waypoints and NED setpoint CSV files for a validated plan."""
     check_out_dir(out, EXPORT_OUTPUTS)
@@ -114,6 +138,7 @@ def export_command(
         waypoint_every_s=waypoint_every,
         max_deviation_m=max_deviation,
         origins=load_origins_file(origins),
+        fence_obstacles=fence_obstacles,
     )
     run_export(out, parse_formats(formats), options)
 
@@ -138,13 +163,22 @@ def upload_command(
             "bytes): upload signed with pymavlink instead of MAVSDK.",
         ),
     ] = None,
+    fence_obstacles: Annotated[
+        FenceObstacles | None,
+        typer.Option(
+            "--fence-obstacles",
+            help="Obstacles in the uploaded geofence: auto, all, none (default: as exported).",
+        ),
+    ] = None,
 ) -> None:
-    """Upload each vehicle's exported mission with MAVSDK and verify it by downloading it back."""
+    """Upload each vehicle's exported mission and the plan's geofence, and verify both by
+    downloading them back."""
     check_number("--timeout", timeout, 0.0, MAX_UPLOAD_TIMEOUT_S)
     check_out_dir(out, [UPLOAD_FILE])
     key = None if signing_key_file is None else load_signing_key_file(signing_key_file)
-    from dcaswarm.delivery import missions_for_upload
+    from dcaswarm.delivery import fence_for_upload, missions_for_upload
     from mavlink_bridge.endpoints import parse_endpoints
+    from mavlink_bridge.fence import fence_items
     from mavlink_bridge.upload import summarize, upload_missions_sync
 
     endpoints = parse_endpoints(vehicle)
@@ -153,13 +187,16 @@ def upload_command(
     if unknown:
         raise InputError(f"--vehicle {unknown[0]}", "not a vehicle of this plan")
     chosen = {vid: missions[vid] for vid in endpoints}
+    fence = fence_for_upload(out, fence_obstacles)
+    print_fence(fence)
+    fences = {vid: fence_items(fence) for vid in chosen}
     fw = autopilot or next(iter(chosen.values())).autopilot
     if key is not None:
         from mavlink_bridge.mission_upload_signed import upload_missions_signed
 
-        results = upload_missions_signed(chosen, endpoints, key, timeout_s=timeout)
+        results = upload_missions_signed(chosen, endpoints, key, timeout_s=timeout, fences=fences)
     else:
-        results = upload_missions_sync(chosen, endpoints, fw, timeout_s=timeout)
+        results = upload_missions_sync(chosen, endpoints, fw, timeout_s=timeout, fences=fences)
     for line in summarize(results):
         console.print(line, highlight=False)
     doc = {
@@ -167,6 +204,8 @@ def upload_command(
             "ok": r.ok,
             "items_sent": r.items_sent,
             "items_verified": r.items_verified,
+            "fence_items_sent": r.fence_items_sent,
+            "fence_items_verified": r.fence_items_verified,
             "error": r.error,
             "elapsed_s": r.elapsed_s,
         }

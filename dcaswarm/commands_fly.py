@@ -12,7 +12,7 @@ from rich.live import Live
 from rich.table import Table
 
 from dcaswarm.app import EXIT_FAILED, app, console, default_out_dir, user_errors
-from dcaswarm.commands_deliver import load_origins_file, run_export
+from dcaswarm.commands_deliver import FenceObstaclesOpt, load_origins_file, run_export
 from dcaswarm.commands_plan import print_plan_summary
 from dcaswarm.commands_validate import RUN_OUTPUTS, print_report, require_home
 from dcaswarm.delivery import MissionOptions, validated_streams
@@ -29,6 +29,7 @@ from dcaswarm.pipeline import ValidateOptions, check_validation_work, run_pipeli
 from dcaswarm.progress import IterationPrinter
 from mavlink_bridge.endpoints import VehicleEndpoint
 from mavlink_bridge.export import ExportFormat
+from mavlink_bridge.fence import FenceObstacles
 from mavlink_bridge.flight_log import FLIGHT_FILE, FlightReport
 from mavlink_bridge.missions import Autopilot, EndAction
 from planner import PlanResult, load_scenario
@@ -262,6 +263,7 @@ def fly_command(
         int, typer.Option("--sim-base-port", help="First UDP port of the --sim vehicles.")
     ] = SIM_BASE_PORT,
     identity_tolerance: IdentityOpt = None,
+    fence_obstacles: FenceObstaclesOpt = FenceObstacles.AUTO,
 ) -> None:
     """Plan → validate → export → stream, stopping at the first failed stage."""
     from mavlink_bridge.endpoints import parse_vehicle_endpoints
@@ -297,7 +299,9 @@ def fly_command(
             print_report(outcome.report, out_dir / "validation.json")
         raise typer.Exit(EXIT_FAILED)
     console.print(f"validation passed: min separation {outcome.report.min_separation_m:.4f} m")
-    options = MissionOptions(autopilot=autopilot, end=end, origins=origin_cfg)
+    options = MissionOptions(
+        autopilot=autopilot, end=end, origins=origin_cfg, fence_obstacles=fence_obstacles
+    )
     try:
         run_export(out_dir, list(ExportFormat), options)
     except typer.Exit:

@@ -9,7 +9,12 @@ import typer
 from rich.table import Table
 
 from dcaswarm.app import EXIT_FAILED, app, console, default_out_dir, user_errors
-from dcaswarm.commands_deliver import EXPORT_OUTPUTS, print_export, print_export_failure
+from dcaswarm.commands_deliver import (
+    EXPORT_OUTPUTS,
+    FenceObstaclesOpt,
+    print_export,
+    print_export_failure,
+)
 from dcaswarm.commands_plan import PLAN_FILE, print_plan_summary
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
 from dcaswarm.errors import InputError
@@ -26,6 +31,7 @@ from dcaswarm.pipeline import (
 )
 from dcaswarm.progress import IterationPrinter
 from mavlink_bridge.export import ExportFormat
+from mavlink_bridge.fence import FenceObstacles
 from mavlink_bridge.missions import Autopilot
 from planner import PlanResult, Scenario, load_scenario
 from planner.errors import ScenarioError
@@ -192,6 +198,7 @@ def run_command(
         Autopilot, typer.Option("--autopilot", help="Firmware of the exported missions.")
     ] = Autopilot.PX4,
     mission_margin: MissionMarginOpt = "auto",
+    fence_obstacles: FenceObstaclesOpt = FenceObstacles.AUTO,
 ) -> None:
     """Plan → sample → validate → export a scenario, stopping at the first failed stage."""
     margin = MissionMargin.parse(mission_margin)
@@ -212,9 +219,8 @@ def run_command(
         if not outcome.report.passed:
             raise typer.Exit(EXIT_FAILED)
         try:
-            result, report = export_plan(
-                out_dir, list(ExportFormat), MissionOptions(autopilot=autopilot)
-            )
+            options_m = MissionOptions(autopilot=autopilot, fence_obstacles=fence_obstacles)
+            result, report = export_plan(out_dir, list(ExportFormat), options_m)
         except MissionValidationFailed as err:
             if not (margin.auto and err.separation_only and attempt < MAX_CLEARANCE_REPLANS):
                 print_export_failure(out_dir, err)

@@ -31,6 +31,7 @@ from mavlink_bridge.export import (
     ExportResult,
     export_missions,
 )
+from mavlink_bridge.fence import FenceObstacles, GeoFence, plan_geofence
 from mavlink_bridge.frames import GeoPoint, load_origins, scenario_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_mission_validated, require_validated
 from mavlink_bridge.missions import (
@@ -130,6 +131,8 @@ class MissionOptions:
     """Fewest waypoints whose legs stay within this distance of the plan (default 0.25 m)."""
     origins: Mapping[str, Any] | None = None
     """Per-vehicle local NED origins (delivery config, see ``mavlink_bridge.frames``)."""
+    fence_obstacles: FenceObstacles = FenceObstacles.AUTO
+    """Which obstacles the geofence (``.plan`` and upload) excludes (``mavlink_bridge.fence``)."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form recorded in the manifest, so upload rebuilds exactly the same missions."""
@@ -139,6 +142,7 @@ class MissionOptions:
             "waypoint_every_s": self.waypoint_every_s,
             "max_deviation_m": self.max_deviation_m,
             "origins": None if self.origins is None else dict(self.origins),
+            "fence_obstacles": self.fence_obstacles.value,
         }
 
 
@@ -280,6 +284,7 @@ def export_plan(
             missions=missions,
             extra_files={MISSION_VALIDATION_FILE: raw},
             manifest_extra=extra,
+            fence_obstacles=options.fence_obstacles,
         )
     else:
         result = None
@@ -320,6 +325,7 @@ def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str,
         waypoint_every_s=mopts.waypoint_every_s,
         max_deviation_m=mopts.max_deviation_m,
         origins=mopts.origins,
+        fence_obstacles=mopts.fence_obstacles,
     )
     missions = build_missions(plan, streams, options)
     routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
@@ -334,3 +340,20 @@ def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str,
         )
     require_mission_validated(out_dir, plan, streams, rebuilt, recorded.sha256)
     return missions
+
+
+def fence_for_upload(out_dir: Path, fence_obstacles: FenceObstacles | None) -> GeoFence:
+    """The geofence ``dcaswarm upload`` writes: derived from OUT's plan after the same gate as
+    the missions (``validation.json`` passed for exactly this plan's streams), with the
+    obstacles chosen by ``fence_obstacles`` (None: as exported, from the manifest).
+
+    Raises:
+        PlanFileError / ValidationGateError / BridgeError: see :func:`missions_for_upload`.
+    """
+    manifest, _ = read_manifest(out_dir)
+    recorded = manifest.mission_options
+    if fence_obstacles is None:
+        fence_obstacles = FenceObstacles.AUTO if recorded is None else recorded.fence_obstacles
+    plan = PlanResult.load(out_dir)
+    validated_streams(plan, out_dir)  # the gate: the fence derives from the validated plan
+    return plan_geofence(plan, fence_obstacles)

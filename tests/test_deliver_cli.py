@@ -244,7 +244,12 @@ def test_upload_to_mavsdk_autopilots(demo_run: Path) -> None:
         report = json.loads((demo_run / "upload.json").read_text())
         assert all(v["ok"] for v in report["vehicles"].values())
         for i, peer in enumerate(peers):
-            received = peer.last_mission()
+            peer.last_mission()
+            # MAVSDK's mission_raw_server reports the geofence upload as an incoming "mission"
+            # too: the fence items are the MAV_CMD_NAV_FENCE_* (5000–5004) ones
+            uploads = [items for _, items in peer.incoming if items]
+            (received,) = [u for u in uploads if u[0].command < 5000]
+            assert [u[0].command for u in uploads if u is not received] == [5001]
             doc = json.loads((demo_run / "missions" / f"uav{i + 1}.plan").read_text())
             assert [it.command for it in received] == [
                 it["command"] for it in doc["mission"]["items"]

@@ -13,6 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mavlink_bridge.errors import BridgeError, DiscoveryTimeoutError
+from mavlink_bridge.fence import FenceObstacles, FenceZone, GeoFence
 from mavlink_bridge.mission_upload_signed import upload_missions_signed
 from mavlink_bridge.missions import MissionItem
 from mavlink_bridge.signing import load_signing_key_file
@@ -115,6 +116,9 @@ def test_cli_upload_with_signing_key_file(tmp_path, monkeypatch):
 
     items = three_items(473977418, 85455939)
     monkeypatch.setattr(dcaswarm.delivery, "missions_for_upload", lambda out, ap: {"uav1": items})
+    corners = ((47.3981, 8.5450), (47.3981, 8.5461), (47.3973, 8.5461), (47.3973, 8.5450))
+    box = GeoFence(FenceObstacles.AUTO, (FenceZone(None, True, polygon_deg=corners),), (), ())
+    monkeypatch.setattr(dcaswarm.delivery, "fence_for_upload", lambda out, choice: box)
     key_file = tmp_path / "key.hex"
     key_file.write_text(KEY.hex())
     with SimSwarm(1, base_port=BASE + 8, signing_key=KEY):
@@ -136,3 +140,4 @@ def test_cli_upload_with_signing_key_file(tmp_path, monkeypatch):
     doc = json.loads((tmp_path / "upload.json").read_text())
     assert doc["vehicles"]["uav1"]["ok"] is True
     assert doc["vehicles"]["uav1"]["items_verified"] == 3
+    assert doc["vehicles"]["uav1"]["fence_items_verified"] == 4  # the bounds box
