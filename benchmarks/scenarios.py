@@ -307,3 +307,68 @@ def conflicts_of(doc: dict[str, Any]) -> int:
     st = np.array([v["start_m"] for v in doc["vehicles"]])
     go = np.array([v["goal_m"] for v in doc["vehicles"]])
     return straight_line_conflicts(st, go, doc["horizon"]["steps"])
+
+
+#: Fraction of a scenario's horizontal area the obstacles of :func:`add_obstacles` cover.
+OBSTACLE_COVER = 0.12
+#: Obstacles keep this much more than their clearance from every start and goal [m].
+OBSTACLE_START_GAP_M = 1.0
+
+
+def add_obstacles(doc: dict[str, Any], count: int, seed: int = 0) -> dict[str, Any]:
+    """``doc`` with ``count`` random obstacles (boxes, some turned, cylinders and prisms, in
+    turn) among its vehicles, covering :data:`OBSTACLE_COVER` of the box's floor together.
+
+    Each obstacle stands on the floor and is 8 m to the box's top tall (so some can be flown
+    over, others only around); none comes within its clearance plus
+    :data:`OBSTACLE_START_GAP_M` of a start or goal (rejection sampling, same generator).
+    """
+    rng = np.random.default_rng(1000 + seed)
+    lo, hi = np.array(doc["bounds_m"]["min"]), np.array(doc["bounds_m"]["max"])
+    area = float(np.prod(hi[:2] - lo[:2]))
+    size = math.sqrt(OBSTACLE_COVER * area / max(count, 1))  # side of one obstacle's footprint
+    clearance = 0.5 * float(doc["separation_m"])
+    ends = np.array([v[k] for v in doc["vehicles"] for k in ("start_m", "goal_m")], dtype=float)
+    out: list[dict[str, Any]] = []
+    while len(out) < count:
+        c = rng.uniform(lo[:2] + size, hi[:2] - size)
+        height = float(rng.uniform(8.0, hi[2]))
+        kind = len(out) % 3
+        reach = 0.75 * size + clearance + OBSTACLE_START_GAP_M  # covers every shape below
+        flat = np.linalg.norm(ends[:, :2] - c, axis=1)
+        if np.any((flat < reach) & (ends[:, 2] < height + reach)):
+            continue
+        oid = f"obs{len(out) + 1}"
+        if kind == 0:
+            half = 0.5 * size * rng.uniform(0.7, 1.3, size=2)
+            out.append(
+                {
+                    "id": oid,
+                    "box": {
+                        "min_m": [float(c[0] - half[0]), float(c[1] - half[1]), 0.0],
+                        "max_m": [float(c[0] + half[0]), float(c[1] + half[1]), height],
+                        "yaw_deg": float(rng.uniform(0.0, 90.0)),
+                    },
+                }
+            )
+        elif kind == 1:
+            radius = 0.5 * size
+            out.append(
+                {
+                    "id": oid,
+                    "cylinder": {
+                        "center_m": [float(c[0]), float(c[1])],
+                        "radius_m": radius,
+                        "z_min_m": 0.0,
+                        "z_max_m": height,
+                    },
+                }
+            )
+        else:
+            angles = np.sort(rng.uniform(0.0, 2.0 * math.pi, size=5))
+            poly = [
+                [float(c[0] + 0.55 * size * math.cos(a)), float(c[1] + 0.55 * size * math.sin(a))]
+                for a in angles
+            ]
+            out.append({"id": oid, "prism": {"polygon_m": poly, "z_min_m": 0.0, "z_max_m": height}})
+    return {**doc, "name": f"{doc['name']}_O{count}", "obstacles": out}

@@ -4,8 +4,8 @@ The DCA's obstacle rows are planes through the closest pair of a step's control 
 an obstacle (:mod:`planner.obstacle_cuts`). A straight line through a building gives steps
 *inside* it, whose planes can only be faces chosen by least penetration, and the first
 iterates then push through walls in arbitrary directions. This module bends the initial
-paths out first, obstacle by obstacle, for every vehicle whose path comes within the
-clearance ``R = r + margin`` (plus :data:`BUFFER_FRACTION` of it) of one:
+paths out first, for every vehicle whose path comes within the clearance ``R = r + margin``
+(plus :data:`BUFFER_FRACTION` of it) of an obstacle, the first such obstacle first:
 
 * **over**: every point of the run that comes near is raised to ``z_max + R`` (only if the
   geofence leaves room);
@@ -13,11 +13,15 @@ clearance ``R = r + margin`` (plus :data:`BUFFER_FRACTION` of it) of one:
   the first offset that leaves the footprint ``R`` away, all to the same side (both sides
   are tried);
 
-and the candidate with the shorter path is kept (ties: around). Before and after the run the
-offset ramps in and out (:data:`RAMP_SPEED_FRACTION`), so the bend is one a vehicle can fly
-rather than a jump. Like the repulsion warm start
-(:mod:`planner.warm_start`) the result is only a linearisation point; it need not be
-dynamically feasible.
+and of these the candidate that leaves the fewest points near *any* obstacle, then the
+shortest, is kept; the path then passes the next obstacle it still comes near, up to
+:data:`MAX_PASSES` bends. Where obstacles stand close together the way round one leads into
+the next, so the shortest horizontal route through the gaps that are wide enough
+(:mod:`planner.obstacle_route`), bent over what it still meets, is a second candidate, and
+the better of the two (fewest points near an obstacle, then shortest) is kept. Before and
+after a bend the offset ramps in and out (:data:`RAMP_SPEED_FRACTION`), so it is one a
+vehicle can fly rather than a jump. Like the repulsion warm start (:mod:`planner.warm_start`)
+the result is only a linearisation point; it need not be dynamically feasible.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from planner.obstacle_geometry import ConvexObstacle
+from planner.obstacle_route import horizontal_route
 from planner.scenario import Scenario
 
 #: Extra room beyond the clearance the initial paths keep, as a fraction of it.
@@ -32,6 +37,11 @@ BUFFER_FRACTION = 0.2
 #: The bend ramps in and out so that each point's offset differs from its neighbour's by at
 #: most this fraction of a step at the vehicle's top speed.
 RAMP_SPEED_FRACTION = 0.5
+#: A point counts against a candidate bend when it is within this fraction of an obstacle's
+#: reach (the bends' ramps may graze the reach; a point this deep is a real conflict).
+BLOCKED_FRACTION = 0.5
+#: Most bends per path (each passes the first obstacle the path still comes near).
+MAX_PASSES = 12
 #: Bisection rounds for the sideways offset (relative accuracy 2^-rounds of the search range).
 OFFSET_ROUNDS = 30
 
@@ -108,39 +118,73 @@ def _side(path: np.ndarray) -> np.ndarray:
     return right / norm if norm > 1e-9 else np.array([0.0, -1.0, 0.0])
 
 
+def _blocked(path: np.ndarray, obstacles: tuple[ConvexObstacle, ...], reach: np.ndarray) -> int:
+    """Inner points of ``path`` deep in some obstacle's reach (within :data:`BLOCKED_FRACTION`
+    of it), counted per obstacle: what a candidate bend is ranked by first."""
+    return sum(
+        int(np.count_nonzero(o.distance(path[1:-1]) < BLOCKED_FRACTION * r))
+        for o, r in zip(obstacles, reach, strict=True)
+    )
+
+
+def _first_near(
+    path: np.ndarray, obstacles: tuple[ConvexObstacle, ...], reach: np.ndarray
+) -> int | None:
+    """The obstacle the path comes near first (by step), or None."""
+    first: tuple[int, int] | None = None
+    for o, (obstacle, r) in enumerate(zip(obstacles, reach, strict=True)):
+        near = np.flatnonzero(obstacle.distance(path[1:-1]) < r)
+        if len(near) and (first is None or near[0] < first[0]):
+            first = (int(near[0]), o)
+    return None if first is None else first[1]
+
+
+def _candidates(
+    path: np.ndarray, obstacle: ConvexObstacle, reach: float, top_m: float, step_m: float
+) -> list[np.ndarray]:
+    right = _side(path)
+    found = [
+        _around(path, obstacle, reach, right, step_m),
+        _around(path, obstacle, reach, -right, step_m),
+        _over(path, obstacle, reach, top_m, step_m),
+    ]
+    return [c for c in found if c is not None]
+
+
 def _reroute(
     path: np.ndarray,
-    obstacle: ConvexObstacle,
-    reach: float,
+    obstacles: tuple[ConvexObstacle, ...],
+    reach: np.ndarray,
     box: tuple[np.ndarray, np.ndarray],
     step_m: float,
 ) -> np.ndarray:
-    """The shorter of over and around (inside the geofence) for one path and one obstacle."""
+    """Bend one path past the obstacles it comes near, the first one first: of over and both
+    ways around, the candidate with the fewest points still near any obstacle, then the
+    shortest, as long as it leaves fewer than the path had."""
     lo, hi = box
-    right = _side(path)
-    options = [
-        _around(path, obstacle, reach, right, step_m),
-        _around(path, obstacle, reach, -right, step_m),
-        _over(path, obstacle, reach, float(hi[2]), step_m),
-    ]
-    best, best_len = path, np.inf
-    for cand in options:
-        if cand is None:
-            continue
-        cand = np.clip(cand, lo, hi)
-        inside = obstacle.distance(cand[1:-1]) < 0.5 * reach
-        length = _path_length(cand) + (np.inf if np.any(inside) else 0.0)
-        if length < best_len:
-            best, best_len = cand, length
-    return best
+    blocked = _blocked(path, obstacles, reach)
+    for _ in range(MAX_PASSES):
+        o = _first_near(path, obstacles, reach)
+        if o is None:
+            break
+        best, best_key = path, (blocked, _path_length(path))
+        for cand in _candidates(path, obstacles[o], float(reach[o]), float(hi[2]), step_m):
+            cand = np.clip(cand, lo, hi)
+            key = (_blocked(cand, obstacles, reach), _path_length(cand))
+            if key < best_key:
+                best, best_key = cand, key
+        if best is path:
+            break
+        path, blocked = best, best_key[0]
+    return path
 
 
 def clear_of_obstacles(scenario: Scenario, p: np.ndarray) -> np.ndarray:
     """``p`` (N, K, 3) [m] with every path bent over or around the obstacles it comes near.
 
-    First and last points never move; the result stays inside the geofence. An obstacle
-    that neither way clears (e.g. hemmed in by the geofence) leaves the path as it was there:
-    the DCA then starts from the face planes of the steps inside it.
+    First and last points never move; the result stays inside the geofence. Where no bend
+    leaves fewer points near an obstacle (e.g. hemmed in by the geofence), the path is left
+    as it was there: the DCA then starts from the face planes of the steps inside.
     """
     obstacles = scenario.convex_obstacles()
     out = np.array(p, dtype=float, copy=True)
@@ -148,12 +192,19 @@ def clear_of_obstacles(scenario: Scenario, p: np.ndarray) -> np.ndarray:
         return out
     box = (np.array(scenario.bounds_m.min, float), np.array(scenario.bounds_m.max, float))
     margin = scenario.planner.margin_m
+    reach = np.array(
+        [max((1.0 + BUFFER_FRACTION) * (o.clearance_m + margin), 1e-3) for o in obstacles]
+    )
     # A ramp point may move by half a step at top speed more than its neighbour.
     step = RAMP_SPEED_FRACTION * scenario.max_speed_m_s * scenario.horizon.dt_s
-    for obstacle in obstacles:
-        reach = (1.0 + BUFFER_FRACTION) * (obstacle.clearance_m + margin)
-        reach = max(reach, 1e-3)
-        for i in range(len(out)):
-            if np.any(obstacle.distance(out[i, 1:-1]) < reach):
-                out[i] = _reroute(out[i], obstacle, reach, box, float(step[i]))
+    steps = out.shape[1]
+    for i in range(len(out)):
+        if not _blocked(out[i], obstacles, reach) and _first_near(out[i], obstacles, reach) is None:
+            continue
+        candidates = [_reroute(out[i], obstacles, reach, box, float(step[i]))]
+        route = horizontal_route(out[i, 0], out[i, -1], steps, obstacles, reach, box)
+        if route is not None:
+            candidates.append(_reroute(route, obstacles, reach, box, float(step[i])))
+        keys = [(_blocked(c, obstacles, reach), _path_length(c)) for c in candidates]
+        out[i] = candidates[keys.index(min(keys))]
     return out

@@ -150,8 +150,11 @@ def test_plan_keeps_clearance_at_every_instant(shape: str, mode: str) -> None:
     assert approach.distance_m == pytest.approx(measured, abs=1e-5)
     assert approach.lower_bound_m <= measured + 1e-9
     assert result.obstacle_clear and result.flyable
-    assert result.min_separation_continuous_m is not None
-    assert result.min_separation_continuous_m >= doc["separation_m"] - 1e-6
+    # Pairs keep d at every instant with intersample cuts, at the plan points without them
+    # (obstacles are kept at every instant either way).
+    continuous = _MODES[mode].get("intersample", "on") == "on"
+    sep = result.min_separation_continuous_m if continuous else result.min_separation_m
+    assert sep is not None and sep >= doc["separation_m"] - 1e-6
 
 
 def test_euler_keeps_clearance() -> None:
