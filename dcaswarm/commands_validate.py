@@ -129,6 +129,9 @@ def print_report(report: ValidationReport, path: Path) -> None:
             f"{worst.vehicle_b} at t = {worst.t_s:.2f} s"
             f" (required {report.required_separation_m:g} m)"
         )
+    obstacles = report.obstacle_clearance
+    if obstacles is not None:
+        console.print(str(obstacles["message"]))
     verdict = "[green]PASSED[/]" if report.passed else "[bold red]FAILED[/]"
     console.print(f"{verdict}  {path}")
 

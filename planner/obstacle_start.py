@@ -38,8 +38,11 @@ BUFFER_FRACTION = 0.2
 #: most this fraction of a step at the vehicle's top speed.
 RAMP_SPEED_FRACTION = 0.5
 #: A point counts against a candidate bend when it is within this fraction of an obstacle's
-#: reach (the bends' ramps may graze the reach; a point this deep is a real conflict).
-BLOCKED_FRACTION = 0.5
+#: reach: within the clearance itself (a bend aims for the reach, so a point inside the
+#: clearance is one the geofence clipped back, or another obstacle's).
+BLOCKED_FRACTION = 1.0 / (1.0 + BUFFER_FRACTION)
+#: Samples per segment when counting a candidate's points near obstacles.
+DENSE_SAMPLES = 4
 #: Most bends per path (each passes the first obstacle the path still comes near).
 MAX_PASSES = 12
 #: Bisection rounds for the sideways offset (relative accuracy 2^-rounds of the search range).
@@ -121,10 +124,19 @@ def _side(path: np.ndarray) -> np.ndarray:
 def _blocked(path: np.ndarray, obstacles: tuple[ConvexObstacle, ...], reach: np.ndarray) -> int:
     """Inner points of ``path`` deep in some obstacle's reach (within :data:`BLOCKED_FRACTION`
     of it), counted per obstacle: what a candidate bend is ranked by first."""
+    dense = _densify(path)
     return sum(
-        int(np.count_nonzero(o.distance(path[1:-1]) < BLOCKED_FRACTION * r))
+        int(np.count_nonzero(o.distance(dense) < BLOCKED_FRACTION * r))
         for o, r in zip(obstacles, reach, strict=True)
     )
+
+
+def _densify(path: np.ndarray) -> np.ndarray:
+    """The path's inner points and :data:`DENSE_SAMPLES` − 1 points within each segment (a
+    narrow gap between two points must count too)."""
+    t = np.linspace(0.0, 1.0, DENSE_SAMPLES, endpoint=False)[:, None, None]
+    seg = path[:-1][None] + t * np.diff(path, axis=0)[None]
+    return seg.reshape(-1, 3)[1:]
 
 
 def _first_near(

@@ -20,6 +20,7 @@ import yaml
 from scipy.optimize import minimize_scalar
 from shapely.geometry import Point, Polygon
 
+from mavlink_bridge.fence import fly_overs
 from planner import PlanResult, PlanStatus, plan, scenario_from_dict
 from planner.errors import ScenarioError
 from planner.obstacle_geometry import hull_lower_bound, separating_planes
@@ -338,3 +339,39 @@ def test_default_and_own_clearance() -> None:
     assert [o.clearance_m for o in sc.convex_obstacles()] == [2.0, 3.0]
     doc["obstacle_clearance_m"] = 1.5
     assert [o.clearance_m for o in scenario_from_dict(doc).convex_obstacles()] == [1.5, 3.0]
+
+
+def test_city_block_runs_end_to_end(tmp_path: Path) -> None:
+    """The shipped obstacle mission: ``dcaswarm run`` plans, validates and exports it."""
+    repo = Path(__file__).resolve().parents[1]
+    out = tmp_path / "city"
+    proc = subprocess.run(
+        [sys.executable, "-m", "dcaswarm", "run", "missions/city_block.yaml", "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=repo,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    plan_doc = json.loads((out / "plan.json").read_text())
+    assert plan_doc["status"] == "converged"
+    assert plan_doc["obstacle_clearance"]["min_margin_m"] >= -1e-6
+    validation = json.loads((out / "validation.json").read_text())
+    checks = {c["name"]: c for c in validation["checks"]}
+    assert validation["passed"] and checks["obstacle_clearance"]["passed"]
+    assert checks["obstacle_crosscheck"]["passed"]
+    fenced = json.loads((out / "missions" / "uav01.plan").read_text())["geoFence"]
+    exclusions = [p for p in fenced["polygons"] if not p["inclusion"]]
+    circles = [c for c in fenced["circles"] if not c["inclusion"]]
+    # The default (auto) fences every obstacle no planned path passes over: the mast as a
+    # circle, the boxes and the prism as polygons; the ones flown over are named as left out.
+    result = PlanResult.load(out / "plan.json")
+    flown = {
+        f.obstacle_id
+        for f in fly_overs(SwarmTrajectory.from_plan(result), result.scenario.convex_obstacles())
+    }
+    polygons = {"hall", "tower", "depot", "annex"} - flown
+    assert len(circles) == int("mast" not in flown)
+    assert len(exclusions) == len(polygons)
+    for name in flown:
+        assert name in proc.stdout
