@@ -195,7 +195,7 @@ def test_split_deterministic_with_workers() -> None:
     np.testing.assert_array_equal(one.positions_m, two.positions_m)
 
 
-def test_wall_across_the_field_is_infeasible_not_an_input_error() -> None:
+def test_wall_across_the_field_is_infeasible_not_an_input_error(tmp_path: Path) -> None:
     doc = _scenario_doc("box", max_iterations=25)
     doc["obstacles"] = [{"id": "wall", "box": {"min_m": [-1, -30, 0], "max_m": [1, 30, 20]}}]
     doc["vehicles"] = doc["vehicles"][:1]  # west → east through the wall
@@ -203,6 +203,20 @@ def test_wall_across_the_field_is_infeasible_not_an_input_error() -> None:
     assert result.status is PlanStatus.INFEASIBLE
     assert result.solver_info.to_dict()["max_slack_m"] > 0.1
     assert not result.flyable
+    # Through the command line: a failed job, written with its status, exit 1.
+    path = tmp_path / "wall.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    proc = subprocess.run(
+        [sys.executable, "-m", "dcaswarm", "plan", str(path), "-o", str(tmp_path / "out")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    written = json.loads((tmp_path / "out" / "plan.json").read_text())
+    assert written["status"] == "infeasible"
+    assert written["solver_info"]["max_slack_m"] > 0.1
 
 
 def test_plan_json_records_clearance(tmp_path: Path) -> None:
