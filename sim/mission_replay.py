@@ -2,41 +2,87 @@
 
 Input
     One :class:`WaypointRoute` per vehicle (plain arrays, planner-agnostic; the caller turns
-    mission items into routes): waypoint targets in order, the first being the start point where
-    the vehicle begins at rest (takeoff is taken as done), the cruise speed of the leg ending at
-    each waypoint, acceptance radii and hold times. All missions start together at t = 0.
+    the mission items into routes): waypoint targets in order, the first being the start point
+    where the vehicle begins at rest (takeoff is taken as done), the cruise speed of the leg
+    ending at each waypoint (its DO_CHANGE_SPEED), acceptance radii (param2) and hold times
+    (param1, as stored in the items). All missions start together at t = 0. A *model*
+    (:class:`sim.mission_params.MissionModel`) says which firmware flies them, with per-vehicle
+    parameters (:mod:`sim.mission_params`); the report records it as ``mission_model`` and each
+    vehicle's parameters as ``per_vehicle[i].nav_params``.
 
 World
     The pybullet DIRECT world of the other modes (:class:`sim.world.World`, d/2 spheres, no
     collision response, no gravity: thrust is taken to cancel it) at a fixed physics rate, with
-    the exact zero-order-hold force scheme of :mod:`sim.replay`.
+    the exact zero-order-hold force scheme of :mod:`sim.replay`. One force law for every model:
+    ``f = sat(m (a_ff + kv (v_want − v)), max_force)`` (saturation scales the vector down).
+    The firmware models generate a target (p*, v*, a*) and track it like a position
+    controller: ``v_want = v* + kx (p* − p)``, ``a_ff = a*`` (kv = 4, kx = 1 /s by default:
+    a critically damped PD loop, ω = 2 rad/s — the same point mass for both firmwares, not
+    their tuned MPC_XY_P / PSC_POSXY_P cascades). Models live in :mod:`sim.mission_models`.
 
-Flight model, per vehicle and physics step (state machine over the waypoints)
-    * One force law throughout, a velocity loop ``f = sat(m kv (v_des − v), max_force)``
-      (saturation scales the vector down), which cannot overshoot: the speed never exceeds the
-      largest commanded speed and the force never the limit. Only ``v_des`` depends on the phase.
-    * *Fly* to waypoint w: with ``e`` the vector to it and ``D = ‖e‖``,
-      ``v_des = min(S_w, sqrt(V_w² + 2 a_b D)) · e/D`` — the leg's commanded speed ``S_w``,
-      capped by a braking profile of deceleration ``a_b = brake_fraction · max_force/m`` down to
-      the waypoint's *pass speed* ``V_w``.
-    * Pass speeds (computed once per route, backwards from the end): ``V = 0`` at the last
-      waypoint and at every waypoint with a hold; elsewhere ``V_w = min(S_w, S_{w+1}, V_turn,
-      sqrt(V_{w+1}² + 2 a_b L_{w+1}))`` with ``L`` the next leg's length, so the vehicle can slow
-      for what comes after in time. ``V_turn = sqrt(a_b R_w / tan(θ/2))`` for a turn by θ
-      between the legs (∞ when straight): the speed at which a turn inscribed in the acceptance
-      circle of radius ``R_w`` needs at most ``a_b`` of centripetal acceleration.
-    * Waypoint w is reached when the vehicle is within its acceptance radius ``R_w`` (several in
-      one step if they are that close). With ``hold_s[w] > 0`` the vehicle then *holds* there
-      for ``hold_s[w]``, then flies on. The start point is reached at t = 0, so ``hold_s[0]``
-      delays the departure. Position hold is the cascade ``v_des = min(S_max, kx D,
-      sqrt(2 a_b D)) · e/D`` (``S_max`` the route's largest commanded speed): in its linear
-      range a PD loop with ``kp = kv kx``, ``kd = kv``, critically damped for ``kx = kv/4``
-      (the defaults 4 and 1 /s: ω = 2 rad/s), and never faster than commanded even when the
-      acceptance radius is large.
-    * At the last waypoint the vehicle is *done*: position hold there (``final_hold``), or,
-      without ``final_hold``, ``v_des = 0`` (it brakes to rest wherever it stops).
-    The run ends ``settle_s`` (2 s) after every vehicle is done, or at the time cap
-    ``2·duration + 30 s``; a vehicle that never reached its last waypoint fails ``goal_error``.
+``px4`` — PX4 multicopter mission (navigator + FlightTaskAuto's ``PositionSmoothing``)
+    * Acceptance: waypoint w is reached when the vehicle is within its param2 horizontally
+      (``NAV_ACC_RAD`` if param2 is 0) and within ``NAV_MC_ALT_RAD`` vertically
+      (``MissionBlock::is_mission_item_reached``). A hold (param1) then waits there.
+    * Speed: the leg's DO_CHANGE_SPEED is the cruise (``MPC_XY_CRUISE`` before any). The
+      velocity setpoint points from the trajectory's position to the target with the speed of
+      ``PositionSmoothing::_getMaxXYSpeed`` = ``computeXYSpeedFromWaypoints<3>``: the speed
+      from which the jerk-limited braking of ``computeMaxSpeedFromDistance``
+      (``MPC_ACC_HOR``, ``MPC_JERK_AUTO``, TrajMath.hpp) still reaches the corner speed
+      ``sqrt(MPC_XY_TRAJ_P·MPC_ACC_HOR·R·tan(α/2))`` of ``computeMaxSpeedInWaypoint`` (α the
+      angle at the waypoint between the legs, R its acceptance radius), zero at the last
+      waypoint, at holds, when the next waypoint is within R, or when the altitude changes by
+      ``NAV_MC_ALT_RAD`` or more at the waypoint. Vertical: ``_getMaxZSpeed`` (stop at each
+      target's altitude, ``MPC_Z_V_AUTO_UP/DN``, ``MPC_ACC_UP/DOWN_MAX``), then
+      ``clampToXYNorm`` / ``clampToZNorm``.
+    * Trajectory: the setpoint velocity follows that target jerk-limited
+      (:func:`sim.scurve.jerk_limited_step`): acceleration ≤ ``MPC_ACC_HOR`` and jerk ≤
+      ``MPC_JERK_AUTO`` as *horizontal vector norms*, vertical ≤ ``MPC_ACC_UP/DOWN_MAX``.
+    * Simplified: PX4's ``VelocitySmoothing`` runs per axis with time-synchronised x/y (its
+      diagonal acceleration may reach √2·MPC_ACC_HOR) and computes exact T1-T3 jerk phases;
+      the model limits the vector norm with a greedy jerk-limited follower. Not modelled: the
+      line-following cross-track correction and crossing point (``_getCrossingPoint``), the
+      trajectory slow-down when the vehicle lags (``MPC_XY_ERR_MAX``), yaw (``MPC_YAW_MODE``).
+      Source read: src/lib/motion_planning/PositionSmoothing.cpp (``_getMaxXYSpeed``,
+      ``_getMaxZSpeed``), TrajectoryConstraints.hpp (``computeStartXYSpeedFromWaypoints``,
+      ``computeXYSpeedFromWaypoints``), src/lib/mathlib/math/TrajMath.hpp.
+
+``ardupilot`` — ArduPilot Copter AUTO (AP_Mission + AC_WPNav S-curves)
+    * param2 is ignored: AP_Mission keeps only param1 (hold, whole seconds as stored) of a
+      Copter NAV_WAYPOINT. Every leg is a rest-to-rest S-curve (:class:`sim.scurve.SCurve`)
+      with the speed, acceleration and jerk ``kinematic_limit``-ed along the leg from the leg's
+      DO_CHANGE_SPEED (``WPNAV_SPEED`` before any) / ``WPNAV_SPEED_UP`` / ``WPNAV_SPEED_DN``,
+      ``WPNAV_ACCEL`` / ``WPNAV_ACCEL_Z`` and ``WPNAV_JERK``.
+    * Corners (``SCurve::advance_target_along_track``): at a waypoint without a hold that is
+      not the last, the next leg's S-curve starts — superposed on this one's deceleration —
+      at the first step where this leg decelerates, its remaining time is at most the next
+      leg's acceleration time, and at the turn's midpoint the target is within
+      ``WPNAV_RADIUS`` of the waypoint, slower than both legs' speed limits, with horizontal
+      acceleration below ``WPNAV_ACCEL_C`` (2·WPNAV_ACCEL if 0) and vertical below
+      ``WPNAV_ACCEL_Z``. Such a waypoint is reached when the blend has passed its middle; a
+      stop waypoint (hold, last) when its S-curve has ended *and* the vehicle is within
+      ``WPNAV_RADIUS`` (``AC_WPNav::advance_wp_target_along_track``).
+    * Simplified: jerk switches instantly (ArduPilot ramps it as a raised cosine limited by
+      the snap from ``ATC_INPUT_TC``); DO_CHANGE_SPEED applies to the whole leg after it
+      (ArduPilot re-plans the running leg in flight); not modelled: the S-curve time scaling
+      when the vehicle lags (``_track_scalar_dt``), arc corners of newer releases, splines,
+      yaw (``WP_YAW_BEHAVIOR``). Source read: libraries/AC_WPNav/AC_WPNav.cpp,
+      libraries/AP_Math/SCurve.cpp (``advance_target_along_track``, ``add_segments``).
+
+``generic`` — firmware-neutral (the API default; evidence for neither firmware)
+    * The velocity law alone (``a_ff = 0``). *Fly* to waypoint w: ``v_want = min(S_w,
+      sqrt(V_w² + 2 a_b D)) · e/D`` (``e`` the vector to it, ``D = ‖e‖``, ``a_b =
+      brake_fraction · max_force/m``) down to the *pass speed* ``V_w`` (computed backwards:
+      0 at the last waypoint and at holds, else ``min(S_w, S_{w+1}, V_turn, sqrt(V_{w+1}² +
+      2 a_b L_{w+1}))``, ``V_turn = sqrt(a_b R_w / tan(θ/2))`` for a turn by θ inscribed in
+      the acceptance circle). Reached within ``R_w``; holds wait; position hold is
+      ``v_want = min(S_max, kx D, sqrt(2 a_b D)) · e/D``.
+
+Every model: the start point is reached at t = 0 (``hold_s[0]`` delays the departure); at the
+last waypoint the vehicle is *done* and holds position (``final_hold``) or, without it, brakes
+to rest wherever it stops. The run ends ``settle_s`` (2 s) after every vehicle is done, or at
+the time cap ``2·duration + 30 s``; a vehicle that never reached its last waypoint fails
+``goal_error``.
 
 Checks (names as in :mod:`sim.validate`, computed by :func:`sim.validate.evaluate`)
     ``separation`` and ``pybullet_crosscheck`` on every physics step, ``max_speed``,
@@ -62,13 +108,21 @@ from typing import Any
 
 import numpy as np
 
-from planner.digest import HashedRecord, arrays_sha256
 from planner.dynamics import pair_indices
 from planner.plan import PlanResult
 from planner.trajectory import SetpointStream, SwarmTrajectory
 from sim.controller import ControllerGains, saturate
 from sim.disturbances import draw
 from sim.errors import ReplayInputError
+from sim.mission_models import Pilot, make_pilot, pass_speeds
+from sim.mission_params import (
+    ArduPilotNavParams,
+    MissionModel,
+    NavParams,
+    Px4NavParams,
+    params_doc,
+)
+from sim.mission_route import MissionGains, WaypointRoute, routes_sha256
 from sim.obstacle_check import ObstacleMeasure, measure_obstacles
 from sim.replay import (
     ClosestPointQuery,
@@ -88,172 +142,34 @@ DEFAULT_SETTLE_S = 2.0
 #: The run is cut at ``CAP_FACTOR · duration + CAP_EXTRA_S``.
 CAP_FACTOR = 2.0
 CAP_EXTRA_S = 30.0
-#: Legs shorter than this have no direction (no turn is measured across them) [m].
-DEGENERATE_LEG_M = 1e-9
 
-_FLY, _HOLD, _DONE = 0, 1, 2
-
-
-@dataclass(frozen=True)
-class MissionGains:
-    """The mission-mode autopilot model."""
-
-    velocity_gain_1_s: float = 4.0
-    """kv of the velocity loop [1/s]: the braking profile is followed with a lag of a_b/kv."""
-    brake_fraction: float = 0.5
-    """a_b as a fraction of the force authority max_force/m (headroom for the velocity loop)."""
-    position_gain_1_s: float = 1.0
-    """kx of position hold [1/s] (kv/4: critically damped)."""
-
-    def __post_init__(self) -> None:
-        for name, top in (
-            ("velocity_gain_1_s", math.inf),
-            ("brake_fraction", 1.0),
-            ("position_gain_1_s", math.inf),
-        ):
-            value = float(getattr(self, name))
-            if not (math.isfinite(value) and 0.0 < value <= top):
-                raise ReplayInputError(f"gains.{name}", f"{value!r} must be in (0, {top:g}]")
-
-
-@dataclass(frozen=True)
-class WaypointRoute:
-    """What one vehicle's mission flies, as plain data in the plan's ENU frame."""
-
-    vehicle_id: str
-    positions_m: np.ndarray
-    """(W, 3) waypoint targets in order, ENU [m]; the first is the start (at rest)."""
-    speeds_m_s: np.ndarray
-    """(W,) commanded cruise speed of the leg ending at waypoint w (index 0 unused) [m/s]."""
-    acceptance_radius_m: np.ndarray
-    """(W,) acceptance radius of each waypoint [m]."""
-    hold_s: np.ndarray
-    """(W,) hold time at each waypoint once reached [s]."""
-    final_hold: bool = True
-    """Hold position at the last waypoint (else brake to rest wherever the vehicle stops)."""
-
-    def __post_init__(self) -> None:
-        where = f"routes[{self.vehicle_id!r}]"
-        for name in ("positions_m", "speeds_m_s", "acceptance_radius_m", "hold_s"):
-            try:
-                arr = np.atleast_1d(np.array(getattr(self, name), dtype=float))
-            except (TypeError, ValueError):
-                arr = np.full(1, np.nan)
-            if name == "positions_m":
-                ok, reason = arr.shape == (len(arr), 3) and len(arr) >= 1, "W ≥ 1 rows of 3"
-            else:
-                positive = name == "acceptance_radius_m"
-                ok = arr.shape == (len(self.positions_m),)
-                reason = f"one number {'>' if positive else '≥'} 0 per waypoint"
-                if ok and name == "speeds_m_s":
-                    arr[0] = 0.0  # unused
-                ok = ok and bool(np.all((arr > 0.0) if positive else (arr >= 0.0)))
-            if not (ok and np.all(np.isfinite(arr))):
-                raise ReplayInputError(f"{where}.{name}", f"need {reason}, all finite")
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
-        if not isinstance(self.final_hold, (bool, np.bool_)):
-            raise ReplayInputError(f"{where}.final_hold", f"{self.final_hold!r} is not a bool")
-        object.__setattr__(self, "final_hold", bool(self.final_hold))
-
-    @property
-    def n_waypoints(self) -> int:
-        """W."""
-        return len(self.positions_m)
-
-
-def routes_sha256(routes: Sequence[WaypointRoute]) -> str:
-    """SHA-256 of the exact routes (ids, order, final_hold and every array as float64)."""
-    return arrays_sha256(
-        b"dcaswarm-routes/1\n",
-        (
-            HashedRecord(
-                f"{r.vehicle_id}\n{r.n_waypoints}\n{int(r.final_hold)}\n",
-                (r.positions_m, r.speeds_m_s, r.acceptance_radius_m, r.hold_s),
-            )
-            for r in routes
-        ),
-    )
+__all__ = [
+    "MISSION_OPTIONS",
+    "MissionGains",
+    "MissionModel",
+    "MissionValidationReport",
+    "WaypointRoute",
+    "pass_speeds",
+    "routes_sha256",
+    "validate_missions",
+]
 
 
 @dataclass
 class MissionValidationReport(ValidationReport):
-    """A :class:`ValidationReport` of ``mission`` mode, tied to its routes."""
+    """A :class:`ValidationReport` of ``mission`` mode, tied to its routes and its model."""
 
     routes_sha256: str = ""
+    mission_model: MissionModel = MissionModel.GENERIC
+    """The mission-mode model the routes were flown with."""
 
     def to_dict(self) -> dict[str, Any]:
-        """The ``validation.json`` document plus ``routes_sha256``."""
-        return {**super().to_dict(), "routes_sha256": self.routes_sha256}
-
-
-def pass_speeds(route: WaypointRoute, brake_m_s2: float) -> np.ndarray:
-    """(W,) speed at which each waypoint may be passed (see the module docstring) [m/s]."""
-    p, s, r, w_n = route.positions_m, route.speeds_m_s, route.acceptance_radius_m, len(route.hold_s)
-    out = np.zeros(w_n)
-    for w in range(w_n - 2, 0, -1):
-        if route.hold_s[w] > 0.0:
-            continue
-        leg = float(np.linalg.norm(p[w + 1] - p[w]))
-        v = min(s[w], s[w + 1], math.sqrt(out[w + 1] ** 2 + 2.0 * brake_m_s2 * leg))
-        back = next(
-            (j for j in range(w - 1, -1, -1) if np.linalg.norm(p[w] - p[j]) > DEGENERATE_LEG_M),
-            None,
-        )
-        ahead = next(
-            (j for j in range(w + 1, w_n) if np.linalg.norm(p[j] - p[w]) > DEGENERATE_LEG_M), None
-        )
-        if back is not None and ahead is not None:
-            u_in, u_out = p[w] - p[back], p[ahead] - p[w]
-            cos = float(u_in @ u_out / (np.linalg.norm(u_in) * np.linalg.norm(u_out)))
-            half = 0.5 * math.acos(min(1.0, max(-1.0, cos)))
-            if half > 1e-9:
-                v = min(v, math.sqrt(brake_m_s2 * r[w] / math.tan(half)))
-        out[w] = v
-    return out
-
-
-class _Autopilot:
-    """One vehicle's mission state machine (see the module docstring)."""
-
-    def __init__(self, route: WaypointRoute, gains: MissionGains, brake_m_s2: float) -> None:
-        self.route, self.brake, self.kx = route, brake_m_s2, gains.position_gain_1_s
-        self.pass_speed = pass_speeds(route, brake_m_s2)
-        top = float(route.speeds_m_s[1:].max()) if route.n_waypoints > 1 else 0.0
-        self.hold_speed = top if top > 0.0 else math.inf
-        self.target, self.phase, self.hold_until = 0, _FLY, 0.0
-        self.reached_s: list[float | None] = [None] * route.n_waypoints
-
-    def desired_velocity(self, t: float, p: np.ndarray) -> np.ndarray:
-        """Advance the state machine to time ``t`` at position ``p``; the velocity wanted."""
-        r = self.route
-        while self.phase != _DONE:
-            w = self.target
-            if (
-                self.phase == _FLY
-                and np.linalg.norm(r.positions_m[w] - p) <= r.acceptance_radius_m[w]
-            ):
-                self.reached_s[w] = t
-                if w == r.n_waypoints - 1:
-                    self.phase = _DONE
-                elif r.hold_s[w] > 0.0:
-                    self.phase, self.hold_until = _HOLD, t + float(r.hold_s[w])
-                else:
-                    self.target = w + 1
-            elif self.phase == _HOLD and t >= self.hold_until - 1e-9:
-                self.phase, self.target = _FLY, w + 1
-            else:
-                break
-        w = self.target
-        e = r.positions_m[w] - p
-        gap = float(np.linalg.norm(e))
-        if self.phase == _FLY:
-            speed = min(r.speeds_m_s[w], math.sqrt(self.pass_speed[w] ** 2 + 2 * self.brake * gap))
-        elif self.phase == _HOLD or r.final_hold:
-            speed = min(self.hold_speed, self.kx * gap, math.sqrt(2.0 * self.brake * gap))
-        else:
-            return np.zeros(3)
-        return e * (speed / gap) if gap > 0.0 else np.zeros(3)
+        """The ``validation.json`` document plus ``routes_sha256`` and ``mission_model``."""
+        return {
+            **super().to_dict(),
+            "routes_sha256": self.routes_sha256,
+            "mission_model": self.mission_model.value,
+        }
 
 
 def _check_routes(plan: PlanResult, routes: Sequence[WaypointRoute]) -> None:
@@ -276,6 +192,8 @@ def validate_missions(
     routes: Sequence[WaypointRoute],
     options: ReplayOptions = MISSION_OPTIONS,
     gains: MissionGains | None = None,
+    model: MissionModel = MissionModel.GENERIC,
+    params: Sequence[NavParams | None] | None = None,
 ) -> MissionValidationReport:
     """Fly ``routes`` in pybullet as missions and check the result (``mode`` ``mission``).
 
@@ -284,7 +202,10 @@ def validate_missions(
             the plan like in the other modes).
         options: ``mode`` must be ``mission``; its physics rate, settle time and disturbances
             apply (wind and force noise; latency and drops have no setpoints to act on).
-        gains: the mission autopilot's gains.
+        gains: the position/velocity loop gains (and the ``generic`` model's braking share).
+        model: which firmware's mission mode to fly (recorded as ``mission_model``).
+        params: per vehicle (plan order), the parameters of ``model``'s firmware, as the
+            vehicle will have them set; None (or a None entry): the firmware's defaults.
 
     Raises:
         ReplayInputError: inconsistent plan, streams or routes, or options of another mode.
@@ -300,12 +221,19 @@ def validate_missions(
     gains = gains or MissionGains()
     if options.disturbances.latency_s > 0.0 or options.disturbances.drop_probability > 0.0:
         log.warning("mission mode flies no setpoints: latency and drops are ignored")
-    flight = _fly_missions(plan, routes, options, gains)
+    nav = _nav_params(plan, model, params)
+    flight = _fly_missions(
+        plan, routes, options, gains, _pilots(plan, routes, options, gains, model, nav)
+    )
     run = _sim_run(plan, streams, options, gains, flight)
     duration = plan.scenario.horizon.duration_s
     report = _mission_report(evaluate(plan, streams, run), routes, flight.reached_s, duration)
+    report.mission_model = model
+    for row, p in zip(report.per_vehicle, nav, strict=True):
+        row["nav_params"] = params_doc(p)
     log.info(
-        "validated mission mode, %d vehicles, %d physics steps in %.2f s: %s",
+        "validated mission mode (%s model), %d vehicles, %d physics steps in %.2f s: %s",
+        model.value,
         plan.scenario.n_vehicles,
         flight.steps,
         time.perf_counter() - start,
@@ -336,8 +264,50 @@ class _MissionFlight:
     """Per vehicle, the time each waypoint was reached [s] (None: never)."""
 
 
+def _nav_params(
+    plan: PlanResult, model: MissionModel, params: Sequence[NavParams | None] | None
+) -> list[NavParams | None]:
+    """Each vehicle's firmware parameters: as given, else the firmware's defaults."""
+    n = plan.scenario.n_vehicles
+    if params is None:
+        params = [_default_params(model)] * n
+    if len(params) != n:
+        raise ReplayInputError("params", f"{len(params)} parameter sets for {n} vehicles")
+    return [p if p is not None else _default_params(model) for p in params]
+
+
+def _default_params(model: MissionModel) -> NavParams | None:
+    if model is MissionModel.PX4:
+        return Px4NavParams()
+    if model is MissionModel.ARDUPILOT:
+        return ArduPilotNavParams()
+    return None
+
+
+def _pilots(
+    plan: PlanResult,
+    routes: Sequence[WaypointRoute],
+    options: ReplayOptions,
+    gains: MissionGains,
+    model: MissionModel,
+    nav: Sequence[NavParams | None],
+) -> list[Pilot]:
+    sc = plan.scenario
+    brake = (
+        gains.brake_fraction
+        * np.asarray(sc.max_force_n, dtype=float)
+        / np.asarray(sc.mass_kg, dtype=float)
+    )
+    h = 1.0 / options.physics_hz
+    return [make_pilot(model, r, nav[i], gains, float(brake[i]), h) for i, r in enumerate(routes)]
+
+
 def _fly_missions(
-    plan: PlanResult, routes: Sequence[WaypointRoute], options: ReplayOptions, gains: MissionGains
+    plan: PlanResult,
+    routes: Sequence[WaypointRoute],
+    options: ReplayOptions,
+    gains: MissionGains,
+    pilots: Sequence[Pilot],
 ) -> _MissionFlight:
     """Fly every route with its autopilot until all are done (+ settle) or the time cap."""
     sc = plan.scenario
@@ -353,8 +323,6 @@ def _fly_missions(
         math.ceil((CAP_FACTOR * sc.horizon.duration_s + CAP_EXTRA_S) * physics_hz - 1e-9)
     )
     settle_steps = int(math.ceil(options.settle_s * physics_hz - 1e-9))
-    brake = gains.brake_fraction * fmax / m
-    pilots = [_Autopilot(r, gains, float(brake[i])) for i, r in enumerate(routes)]
     draws, wind = draw(dist, n, 1, cap_steps), np.asarray(dist.wind_n, dtype=float)[None, :]
     positions, velocities = np.zeros((n, cap_steps + 1, 3)), np.zeros((n, cap_steps + 1, 3))
     command, demand = np.zeros((n, cap_steps, 3)), np.zeros((n, cap_steps))
@@ -368,9 +336,10 @@ def _fly_missions(
             vel = vel_b + half * f_prev
             positions[:, s], velocities[:, s] = pos, vel
             best = measure_separation(world, pos, pairs, d, s, best, queries)
-            v_des = np.stack([a.desired_velocity(s * h, pos[i]) for i, a in enumerate(pilots)])
-            want = m[:, None] * gains.velocity_gain_1_s * (v_des - vel)
-            if end_step is None and all(a.phase == _DONE for a in pilots):
+            cmds = [a.command(s * h, pos[i]) for i, a in enumerate(pilots)]
+            v_des, a_ff = np.stack([c[0] for c in cmds]), np.stack([c[1] for c in cmds])
+            want = m[:, None] * (a_ff + gains.velocity_gain_1_s * (v_des - vel))
+            if end_step is None and all(a.done for a in pilots):
                 end_step = min(cap_steps, s + settle_steps)
             if s == (cap_steps if end_step is None else end_step):
                 break
