@@ -17,7 +17,11 @@ format ``dcaswarm-validation/1``) is never trusted for its ``passed`` flag alone
    scenario with obstacles also ``obstacle_clearance`` (margin ≥ 0 over the scenario's own
    clearances) and ``obstacle_crosscheck`` (records of scenarios without obstacles need
    neither, so older ones still pass);
-6. checks the streams about to leave hash to that ``stream_sha256``.
+6. checks the streams about to leave hash to that ``stream_sha256``;
+7. for missions, also that the record's ``routes_sha256`` is that of the missions about to
+   leave and its ``mission_model`` the one of their firmware (``px4`` / ``ardupilot``): a
+   record of another firmware's model (or of the firmware-neutral ``generic`` one, or none,
+   as in records written before the firmware models) is refused.
 
 It binds content, it does not authenticate it: someone who rewrites a record *and* recomputes
 every hash consistently is not stopped by a hash (that needs a key).
@@ -34,6 +38,7 @@ from mavlink_bridge.errors import (
     PlanMismatchError,
     PlanNotFlyableError,
     Problem,
+    RecordFieldError,
     RecordHashMismatchError,
     StreamMismatchError,
     ValidationFailedError,
@@ -469,16 +474,20 @@ def require_mission_validated(
     streams: Sequence[SetpointStream],
     routes_sha256: str,
     file_sha256: str,
+    mission_model: str | None = None,
 ) -> ValidationRecord:
     """Check ``OUT/mission_validation.json`` is a pass of exactly these missions.
 
     Args:
         routes_sha256: hash of the routes rebuilt from the manifest's mission options.
         file_sha256: the SHA-256 the manifest records for the file.
+        mission_model: the model the missions' firmware needs (``px4``, ``ardupilot``): the
+            record's ``mission_model`` must be it (None: not checked).
 
     Raises:
         RecordMissingError: no file; RecordHashMismatchError: the file or its routes differ
-        from what the manifest / the rebuilt missions say; and as :func:`require_validated`.
+        from what the manifest / the rebuilt missions say; RecordFieldError: validated with
+        another firmware's model (or none recorded); and as :func:`require_validated`.
     """
     out = Path(out_dir)
     path = out / MISSION_VALIDATION_FILE
@@ -493,6 +502,14 @@ def require_mission_validated(
             routes_sha256,
             str(found_routes),
             "the missions rebuilt from the manifest",
+        )
+    found_model = raw.get("mission_model")
+    if mission_model is not None and found_model != mission_model:
+        raise RecordFieldError(
+            str(path),
+            "mission_model",
+            f"validated with the {found_model or 'generic'} mission model, not {mission_model}'s:"
+            f" run `dcaswarm export --autopilot {mission_model}` again",
         )
     _same_streams(record, streams)
     return record

@@ -248,7 +248,12 @@ def test_routes_hash_and_input_errors():
     with pytest.raises(ReplayInputError, match="vehicle_id"):
         validate_missions(plan, streams, routes[::-1])
     with pytest.raises(ReplayInputError, match="acceptance_radius_m"):
-        WaypointRoute("u0", [[0, 0, 0], [1, 0, 0]], [0, 1], [0.5, 0.0], [0, 0])
+        WaypointRoute("u0", [[0, 0, 0], [1, 0, 0]], [0, 1], [0.5, -0.1], [0, 0])
+    # param2 = 0 means "the firmware's default": a route may say so, the generic model (which
+    # has no default) refuses it before flying.
+    no_radius = WaypointRoute("u0", [[-10, 0, Z], [10, 0, Z]], [0, 1], [0.5, 0.0], [0, 0])
+    with pytest.raises(ReplayInputError, match="generic model"):
+        validate_missions(plan, streams, [no_radius, routes[1]])
     with pytest.raises(ReplayInputError, match="speeds_m_s"):
         WaypointRoute("u0", [[0, 0, 0], [1, 0, 0]], [0, -1], [0.5, 0.5], [0, 0])
     with pytest.raises(ReplayInputError, match="positions_m"):
