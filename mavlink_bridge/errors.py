@@ -445,6 +445,49 @@ class FenceMismatchError(MissionMismatchError):
         super().__init__(vehicle_id, seq, field, sent, received, what="fence")
 
 
+class ParamRefusedError(UploadError):
+    """A vehicle did not take a parameter: no answer (it has no such parameter, or the link
+    failed) or it holds a different value after the set (it clamped or refused it).
+
+    Attributes:
+        name: the firmware parameter name.
+        sent: the value set.
+        received: the value the vehicle reports afterwards (None when it gave none).
+        detail: MAVSDK's result of the set ("" if none).
+    """
+
+    def __init__(
+        self, vehicle_id: str, name: str, sent: float, received: float | None, detail: str = ""
+    ) -> None:
+        self.name = name
+        self.sent = sent
+        self.received = received
+        self.detail = detail
+        why = f" ({detail})" if detail else ""
+        if received is None:
+            reason = f"parameter {name}: set to {sent:g} but the vehicle never reported it{why}"
+        else:
+            reason = f"parameter {name}: set to {sent:g} but the vehicle holds {received:g}{why}"
+        super().__init__(vehicle_id, reason)
+
+
+class ParamFileError(BridgeError, InputError):
+    """A parameter file breaks the rules of the ground station that loads it.
+
+    Attributes:
+        path: the file ("" when parsing text).
+        line: 1-based line number (0 for the file as a whole).
+        reason: what is wrong.
+    """
+
+    def __init__(self, path: str, line: int, reason: str) -> None:
+        self.path = path
+        self.line = line
+        self.reason = reason
+        where = f"{path}:{line}" if path and line else path or (f"line {line}" if line else "")
+        super().__init__(_about(where, reason))
+
+
 class StreamError(BridgeError):
     """Streaming setpoints to the swarm (``mavlink_bridge.stream``) failed or was refused.
 

@@ -1,7 +1,10 @@
 """Export validated setpoint streams as mission files plus a manifest.
 
 Writes, per vehicle, ``OUT/missions/<id>.plan`` (QGroundControl), ``OUT/missions/<id>.waypoints``
-(QGC WPL 110) and ``OUT/setpoints/<id>.csv`` (local NED), then ``OUT/manifest.json`` (format
+(QGC WPL 110), ``OUT/setpoints/<id>.csv`` (local NED) and ``OUT/params/<id>.params`` (PX4,
+QGroundControl's format) or ``OUT/params/<id>.param`` (ArduPilot, Mission Planner's): the
+autopilot parameters the validation assumed (:mod:`mavlink_bridge.param_export`), then
+``OUT/manifest.json`` (format
 ``dcaswarm-missions/1``) naming every file with its SHA-256 and the validation it came from.
 The ``.plan`` files carry the plan's geofence (:mod:`mavlink_bridge.fence`: the bounds box and,
 as chosen by ``fence_obstacles``, the obstacles' footprints); the manifest's ``geofence`` entry
@@ -30,6 +33,7 @@ from mavlink_bridge.fence import FenceObstacles, GeoFence, plan_geofence
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_validated
 from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_plan_missions
+from mavlink_bridge.param_export import PARAMS_FOLDER, VehicleParams, vehicle_params
 from mavlink_bridge.qgc_plan import DEFAULT_CRUISE_SPEED_M_S, plan_document, write_plan
 from mavlink_bridge.setpoint_csv import write_setpoint_csv
 from mavlink_bridge.staging import StagedOutputs
@@ -45,7 +49,7 @@ MANIFEST_FORMAT = "dcaswarm-missions/1"
 MANIFEST_FILE = "manifest.json"
 GENERATOR = "dcaswarm"
 #: Folders an export owns: each holds exactly the last export's files.
-OWNED_FOLDERS = ("missions", "setpoints")
+OWNED_FOLDERS = ("missions", "setpoints", PARAMS_FOLDER)
 
 
 class ExportFormat(str, Enum):
@@ -57,6 +61,9 @@ class ExportFormat(str, Enum):
     WAYPOINTS = "waypoints"
     #: Setpoint stream in local NED, ``setpoints/<id>.csv``.
     CSV = "csv"
+    #: Autopilot parameters the validation assumed, ``params/<id>.params`` (PX4, QGC's format)
+    #: or ``params/<id>.param`` (ArduPilot, Mission Planner's format).
+    PARAMS = "params"
 
 
 ALL_FORMATS = frozenset(ExportFormat)
@@ -125,8 +132,8 @@ def export_missions(
 
     Every file is staged in a temporary folder inside ``out_dir`` and swapped into place with
     renames, the manifest last (:class:`~mavlink_bridge.staging.StagedOutputs`): a failure
-    (a full disk) leaves the previous export, or nothing. ``missions/`` and ``setpoints/`` hold
-    exactly this export's files afterwards.
+    (a full disk) leaves the previous export, or nothing. ``missions/``, ``setpoints/`` and
+    ``params/`` hold exactly this export's files afterwards.
 
     Raises:
         ValidationGateError: (a subclass) no passed validation for exactly these streams.
@@ -279,6 +286,7 @@ def _stage_files(stage: StagedOutputs, staged: _Staged) -> tuple[dict[str, Any],
     fmts, cruise_speed_m_s = staged.formats, staged.cruise_speed_m_s
     files: dict[str, Path] = {}
     vehicles = []
+    params = _stage_params(stage, staged, files)
     for stream in streams:
         vid = stream.vehicle_id
         mission = missions[vid]
@@ -297,7 +305,11 @@ def _stage_files(stage: StagedOutputs, staged: _Staged) -> tuple[dict[str, Any],
             files[vfiles["csv"]] = write_setpoint_csv(
                 stage.path(vfiles["csv"]), stream, vorigins[vid]
             )
-        vehicles.append(_vehicle_entry(vid, vorigins[vid], mission, vfiles))
+        entry = _vehicle_entry(vid, vorigins[vid], mission, vfiles)
+        if vid in params:
+            vfiles["params"] = params[vid].rel_path
+            entry["params"] = params[vid].manifest_entry()
+        vehicles.append(entry)
         log.info(
             "%s: %d mission items, %d waypoints",
             vid,
@@ -313,6 +325,22 @@ def _stage_files(stage: StagedOutputs, staged: _Staged) -> tuple[dict[str, Any],
         "files": {rel: {"sha256": file_sha256(p)} for rel, p in sorted(files.items())},
     }
     return manifest, sorted(files)
+
+
+def _stage_params(
+    stage: StagedOutputs, staged: _Staged, files: dict[str, Path]
+) -> dict[str, VehicleParams]:
+    """Write every vehicle's parameter file (when asked for) into ``stage``; what was written."""
+    if ExportFormat.PARAMS not in staged.formats or not staged.streams:
+        return {}
+    autopilot = staged.missions[staged.streams[0].vehicle_id].autopilot
+    params = vehicle_params(
+        staged.scenario, staged.streams, staged.missions, staged.origins, autopilot.value
+    )
+    for vp in params.values():
+        write_bytes_atomic(stage.path(vp.rel_path), vp.text().encode("utf-8"))
+        files[vp.rel_path] = stage.path(vp.rel_path)
+    return params
 
 
 def _vehicle_entry(
