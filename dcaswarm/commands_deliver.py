@@ -11,6 +11,7 @@ from dcaswarm.app import EXIT_FAILED, app, console, err_console, user_errors
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
 from dcaswarm.errors import InputError
 from dcaswarm.inputs import check_number, check_out_dir
+from mavlink_bridge.autopilot_params import FirmwareParam
 from mavlink_bridge.export import ExportFormat, ExportResult
 from mavlink_bridge.fence import FenceObstacles, GeoFence
 from mavlink_bridge.missions import Autopilot, EndAction
@@ -19,13 +20,25 @@ from mavlink_bridge.signing import load_signing_key_file
 from sim.validate import ValidationReport
 
 #: What ``export`` writes in OUT (a folder in a file's place is refused before the gate).
-EXPORT_OUTPUTS = (MISSION_VALIDATION_FILE, MANIFEST_FILE, "missions/", "setpoints/")
+EXPORT_OUTPUTS = (MISSION_VALIDATION_FILE, MANIFEST_FILE, "missions/", "setpoints/", "params/")
 UPLOAD_FILE = "upload.json"
 #: Longest per-vehicle ``--timeout`` of ``upload`` [s].
 MAX_UPLOAD_TIMEOUT_S = 3600.0
 
 AutopilotOpt = Annotated[Autopilot, typer.Option("--autopilot", help="Target firmware.")]
-FormatsOpt = Annotated[str, typer.Option("--formats", help="Comma-separated: plan,waypoints,csv.")]
+FormatsOpt = Annotated[
+    str, typer.Option("--formats", help="Comma-separated: plan,waypoints,csv,params.")
+]
+SetParamsOpt = Annotated[
+    bool,
+    typer.Option(
+        "--set-params",
+        help="Before each mission, set the exported OUT/params/<id>.params (PX4) or .param "
+        "(ArduPilot) on the vehicle with MAVSDK's param plugin and read every value back; a "
+        "vehicle that does not take one fails, naming the parameter (not with "
+        "--signing-key-file).",
+    ),
+]
 EveryOpt = Annotated[
     float | None,
     typer.Option("--waypoint-every", help="A waypoint every S seconds of the stream.", min=0.0),
@@ -122,7 +135,7 @@ def run_export(out: Path, formats: list[ExportFormat], options: MissionOptions) 
 @user_errors
 def export_command(
     out: Annotated[Path, typer.Argument(help="Folder with plan.json and a passed validation.")],
-    formats: FormatsOpt = "plan,waypoints,csv",
+    formats: FormatsOpt = "plan,waypoints,csv,params",
     autopilot: AutopilotOpt = Autopilot.PX4,
     waypoint_every: EveryOpt = None,
     max_deviation: DeviationOpt = None,
@@ -130,7 +143,8 @@ def export_command(
     origins: OriginsOpt = None,
     fence_obstacles: FenceObstaclesOpt = FenceObstacles.AUTO,
 ) -> None:
-    """Write QGC .plan, WPL 110 .waypoints and NED setpoint CSV files for a validated plan."""
+    """Write QGC .plan, WPL 110 .waypoints, NED setpoint CSV and autopilot parameter files
+    (QGC .params for PX4, Mission Planner .param for ArduPilot) for a validated plan."""
     check_out_dir(out, EXPORT_OUTPUTS)
     options = MissionOptions(
         autopilot=autopilot,
@@ -141,6 +155,27 @@ def export_command(
         fence_obstacles=fence_obstacles,
     )
     run_export(out, parse_formats(formats), options)
+
+
+def params_for_upload(
+    out: Path, vehicle_ids: list[str], autopilot: Autopilot, signed: bool
+) -> dict[str, tuple[FirmwareParam, ...]]:
+    """The exported parameter files of ``vehicle_ids`` (``--set-params``), checked against the
+    manifest; bad input when they cannot be set as asked."""
+    from mavlink_bridge.param_export import read_param_files
+    from mavlink_bridge.records import read_manifest
+
+    if signed:
+        raise InputError("--set-params", "not available with --signing-key-file (MAVSDK only)")
+    manifest, _ = read_manifest(out)
+    if manifest.autopilot is not autopilot:
+        raise InputError(
+            "--set-params",
+            f"the parameter files are for {manifest.autopilot.value}; "
+            f"export again with --autopilot {autopilot.value}",
+        )
+    recorded = {rel: str(doc.get("sha256", "")) for rel, doc in manifest.files.items()}
+    return read_param_files(out, vehicle_ids, autopilot.value, recorded)
 
 
 @app.command("upload")
@@ -170,9 +205,10 @@ def upload_command(
             help="Obstacles in the uploaded geofence: auto, all, none (default: as exported).",
         ),
     ] = None,
+    set_params: SetParamsOpt = False,
 ) -> None:
     """Upload each vehicle's exported mission and the plan's geofence, and verify both by
-    downloading them back."""
+    downloading them back; with --set-params first set and read back its parameters."""
     check_number("--timeout", timeout, 0.0, MAX_UPLOAD_TIMEOUT_S)
     check_out_dir(out, [UPLOAD_FILE])
     key = None if signing_key_file is None else load_signing_key_file(signing_key_file)
@@ -191,12 +227,15 @@ def upload_command(
     print_fence(fence)
     fences = {vid: fence_items(fence) for vid in chosen}
     fw = autopilot or next(iter(chosen.values())).autopilot
+    params = params_for_upload(out, list(chosen), fw, key is not None) if set_params else None
     if key is not None:
         from mavlink_bridge.mission_upload_signed import upload_missions_signed
 
         results = upload_missions_signed(chosen, endpoints, key, timeout_s=timeout, fences=fences)
     else:
-        results = upload_missions_sync(chosen, endpoints, fw, timeout_s=timeout, fences=fences)
+        results = upload_missions_sync(
+            chosen, endpoints, fw, timeout_s=timeout, fences=fences, params=params
+        )
     for line in summarize(results):
         console.print(line, highlight=False)
     doc = {
@@ -206,6 +245,7 @@ def upload_command(
             "items_verified": r.items_verified,
             "fence_items_sent": r.fence_items_sent,
             "fence_items_verified": r.fence_items_verified,
+            "params_verified": r.params_verified,
             "error": r.error,
             "elapsed_s": r.elapsed_s,
         }

@@ -1,7 +1,8 @@
 """Upload missions to several vehicles at once with MAVSDK's ``mission_raw`` plugin, and verify.
 
 For each vehicle: open its endpoint on a MAVSDK instance of its own (a ground station), wait for
-an autopilot heartbeat (discovery), upload the mission items exactly as given
+an autopilot heartbeat (discovery), when given set its parameters and read each back
+(:mod:`mavlink_bridge.param_upload`), upload the mission items exactly as given
 (:class:`~mavlink_bridge.missions.MissionItem`, MISSION_ITEM_INT semantics — the same items as
 the ``.plan``; for ArduPilot seq 0 is the home item), download the mission back and compare it
 item by item; then, when given, the same for its geofence items (``upload_geofence_async`` /
@@ -50,6 +51,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from mavlink_bridge.autopilot_params import FirmwareParam
 from mavlink_bridge.endpoints import (
     normalize_connection_url,
     parse_endpoint_arg,
@@ -78,6 +80,7 @@ from mavlink_bridge.mission_compare import (
     verified_prefix,
 )
 from mavlink_bridge.missions import Autopilot, Mission, MissionItem
+from mavlink_bridge.param_upload import set_and_verify
 from mavlink_bridge.upload_results import UploadResult, summarize
 
 log = logging.getLogger(__name__)
@@ -138,8 +141,10 @@ class _Vehicle:
         verify: bool,
         strict_home: bool,
         fence: Sequence[MissionItem] = (),
+        params: Sequence[FirmwareParam] = (),
     ) -> None:
         self.vid, self.url, self.items, self.fence = vid, url, list(items), list(fence)
+        self.params, self.params_verified = list(params), 0
         self.autopilot = autopilot
         self.deadline = deadline
         self.discovery_timeout_s = discovery_timeout_s
@@ -174,6 +179,10 @@ class _Vehicle:
         system = await self._discover()
         self.system_id = int(system.get_system_id())
         self._check_autopilot(system)
+        if self.params:
+            self.params_verified = await set_and_verify(
+                self.vid, system, self.params, self.remaining
+            )
         from mavsdk.plugins.mission_raw import MissionRaw
 
         self.plugin = MissionRaw(system)
@@ -352,6 +361,7 @@ async def _upload_one(vehicle: _Vehicle, total_s: float) -> UploadResult:
         exception=error,
         fence_items_sent=vehicle.fence_sent,
         fence_items_verified=vehicle.fence_verified,
+        params_verified=vehicle.params_verified,
     )
 
 
@@ -388,6 +398,7 @@ async def upload_missions(
     strict_home: bool = False,
     route_log: bool = True,
     fences: Mapping[str, Sequence[MissionItem]] | None = None,
+    params: Mapping[str, Sequence[FirmwareParam]] | None = None,
 ) -> dict[str, UploadResult]:
     """Upload every vehicle's mission concurrently and verify it by downloading it back.
 
@@ -407,6 +418,7 @@ async def upload_missions(
         route_log: route MAVSDK's own log lines into Python logging (:func:`route_mavsdk_log`).
         fences: ``{vehicle_id: fence items}`` (:func:`mavlink_bridge.fence.fence_items`) to
             upload (and verify) after each vehicle's mission; vehicles not named get none.
+        params: ``{vehicle_id: parameters}`` to set and read back before each mission.
 
     Returns:
         ``{vehicle_id: UploadResult}`` in the order of ``missions``. Per-vehicle failures are
@@ -457,6 +469,7 @@ async def upload_missions(
                 verify,
                 strict_home,
                 (fences or {}).get(vid, ()),
+                (params or {}).get(vid, ()),
             )
         )
     done = await asyncio.gather(*(_upload_one(v, timeout_s) for v in vehicles))

@@ -36,6 +36,8 @@ class UploadResult:
     """Geofence items uploaded (0 when no fence was given or its upload did not complete)."""
     fence_items_verified: int = 0
     """Leading geofence items the download-back matched."""
+    params_verified: int = 0
+    """Parameters set and read back (``--set-params``; 0 when none were given)."""
 
 
 def summarize(results: Mapping[str, UploadResult]) -> list[str]:
@@ -46,6 +48,7 @@ def summarize(results: Mapping[str, UploadResult]) -> list[str]:
             fence = f", fence {r.fence_items_verified}/{r.fence_items_sent}" * bool(
                 r.fence_items_sent
             )
+            fence += f", {r.params_verified} params" * bool(r.params_verified)
             lines.append(
                 f"{vid}: ok, {r.items_verified}/{r.items_sent} items{fence} verified in "
                 f"{r.elapsed_s:.1f} s (system {r.system_id})"
