@@ -23,6 +23,10 @@ PX4 behaviour modelled (numbers from PX4 sources/docs, see the module constants)
       NAV_TAKEOFF / NAV_LAND items in global frames; the stored fence is checked every tick
       and a breach reported with FENCE_STATUS and STATUSTEXT (:mod:`sim.fence_monitor`,
       ``Vehicle.fence.status``).
+    * Parameters (PARAM_REQUEST_LIST/READ, PARAM_SET → PARAM_VALUE) from a store with PX4's or,
+      with ``VehicleConfig.firmware = "ardupilot"``, ArduPilot's defaults (:mod:`sim.param_server`,
+      which also sets the heartbeat's autopilot); waypoints are accepted with the stored
+      NAV_ACC_RAD (param2 0) or WPNAV_RADIUS.
 
 Frames
     The world is ENU [m]. Each vehicle has a local origin (its EKF origin, ``origin_enu`` in
@@ -54,6 +58,7 @@ from mavlink_bridge.missions import MissionItem
 from sim.controller import ControllerGains, saturate
 from sim.fence_monitor import FenceMonitor
 from sim.mission_server import GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer
+from sim.param_server import ParamServer
 from sim.px4_modes import (
     MAIN_AUTO,
     MAIN_OFFBOARD,
@@ -96,6 +101,7 @@ PROTECTED_MSG_IDS = frozenset(
         M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
         M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
         M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST,
+        M.MAVLINK_MSG_ID_PARAM_SET,  # nor change a parameter
     }
 )
 
@@ -112,6 +118,8 @@ class VehicleConfig:
     max_force_n: float = 2.0
     max_speed_m_s: float = 5.0
     rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+    firmware: str = "px4"
+    """"px4" or "ardupilot": parameter defaults and encoding, the heartbeat's autopilot."""
 
 
 @dataclass
@@ -169,6 +177,7 @@ class Vehicle:
         self._sp_stream_start_s = -math.inf
         self.mission_server = MissionServer(self.mav, cfg.sysid, self._for_me)
         self.fence = FenceMonitor(self.mav, cfg.sysid, cfg.home, cfg.origin_enu)
+        self.params = ParamServer(self.mav, cfg.sysid, self._for_me, cfg.firmware)
         self._mission_seq = 0
         self._mission_hold_until: float | None = None
         self._next_due: dict[int, float] = {}
@@ -198,7 +207,7 @@ class Vehicle:
             if handler is not None:
                 handler(m, now_s)
             else:
-                self.mission_server.handle(m, now_s)
+                self.mission_server.handle(m, now_s) or self.params.handle(m, now_s)
 
     @property
     def missions(self) -> dict[int, list[MissionItem]]:
@@ -423,7 +432,7 @@ class Vehicle:
                 self._disarm()
                 self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
             return
-        accept = item.param2 if waypoint and item.param2 > 0 else WAYPOINT_ACCEPT_M
+        accept = self.params.acceptance_radius_m(item.param2) if waypoint else WAYPOINT_ACCEPT_M
         if np.linalg.norm(self.target - self.pos) > accept:
             return
         hold = item.param1 if waypoint else 0.0

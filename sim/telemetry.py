@@ -42,7 +42,7 @@ def send_telemetry(v: Vehicle, msg_id: int, now_s: float) -> None:
         )
         mav.heartbeat_send(
             M.MAV_TYPE_QUADROTOR,
-            M.MAV_AUTOPILOT_PX4,
+            v.params.mav_autopilot,
             base,
             px4_custom_mode(v.main, v.sub),
             M.MAV_STATE_ACTIVE if v.armed else M.MAV_STATE_STANDBY,
