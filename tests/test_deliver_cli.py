@@ -38,7 +38,7 @@ def test_run_exports_all_three_formats_with_manifest(demo_run: Path) -> None:
     ids = ["uav1", "uav2", "uav3"]
     assert [v["id"] for v in manifest["vehicles"]] == ids
     expected = {f"missions/{v}.plan" for v in ids} | {f"missions/{v}.waypoints" for v in ids}
-    expected |= {f"setpoints/{v}.csv" for v in ids}
+    expected |= {f"setpoints/{v}.csv" for v in ids} | {f"params/{v}.params" for v in ids}
     assert set(manifest["files"]) == expected
     for rel, entry in manifest["files"].items():  # every file is what the manifest says
         assert hashlib.sha256((demo_run / rel).read_bytes()).hexdigest() == entry["sha256"]
@@ -202,7 +202,7 @@ def _replan_for_missions(
     exported, report = export_plan(out, options=options)  # default spacing: passes
     assert report.passed and report.min_separation_m >= 5.0
     n = roomy.n_vehicles
-    assert len(exported.files) == 3 * n and len(exported.missions) == n
+    assert len(exported.files) == 4 * n and len(exported.missions) == n  # + params/<id>
     return out, exported
 
 

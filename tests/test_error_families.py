@@ -48,6 +48,7 @@ INPUT_ERRORS = {
         "StreamInputError",
         "KeyFileError",
         "OutputNotWritableError",
+        "ParamFileError",
     },
     "dcaswarm": {"InputError", "OutputLocationError"},
 }
