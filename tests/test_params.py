@@ -274,3 +274,17 @@ def test_cli_upload_set_params(tmp_path: Path) -> None:
         proc = run("upload", out, *args, "--set-params", "--timeout", "40", cwd=ROOT)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "FAILED uav2: parameter NAV_ACC_RAD" in " ".join(proc.stdout.split())
+
+
+def test_set_params_refused_when_it_cannot_be_done_as_asked(tmp_path: Path) -> None:
+    """Signed uploads go through pymavlink, not MAVSDK; files of another firmware do not fit."""
+    from dcaswarm.commands_deliver import params_for_upload
+    from dcaswarm.errors import InputError
+
+    _export(tmp_path, Autopilot.PX4)
+    ids = ["uav1", "uav2"]
+    with pytest.raises(InputError, match="not available with --signing-key-file"):
+        params_for_upload(tmp_path, ids, Autopilot.PX4, signed=True)
+    with pytest.raises(InputError, match="the parameter files are for px4"):
+        params_for_upload(tmp_path, ids, Autopilot.ARDUPILOT, signed=False)
+    assert len(params_for_upload(tmp_path, ids, Autopilot.PX4, signed=False)["uav2"]) == 15
