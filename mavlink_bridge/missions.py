@@ -12,6 +12,12 @@ origin this equals the plan's ENU ``z`` up to Earth curvature, ``d²/(2R)`` at a
 distance ``d`` from home (0.8 mm at 100 m); an origin raised by ``Δz`` lowers every ``z`` by
 ``Δz``, so the vehicle still flies the plan's absolute altitudes.
 
+Firmwares: ArduPilot's missions start with its home (seq 0), carry 0 instead of NaN in param4
+and hold in whole seconds, rounded up (:mod:`mavlink_bridge.ardupilot_items`: what AP_Mission
+stores); PX4 gets NaN param4 ("keep the current yaw mode") and the planned hold to the float.
+The mission-mode validation builds its routes from these items, so it replays the holds as
+written.
+
 MAVLink numbers are pymavlink's ``common`` dialect constants (NAV_WAYPOINT 16, NAV_LOITER_UNLIM
 17, NAV_LAND 21, NAV_TAKEOFF 22, DO_CHANGE_SPEED 178; frames GLOBAL 0, MISSION 2,
 GLOBAL_RELATIVE_ALT_INT 6; SPEED_TYPE_GROUNDSPEED 1), checked against the installed dialect.
@@ -29,6 +35,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_bridge import ardupilot_items
 from mavlink_bridge.errors import MissionBuildError
 from mavlink_bridge.frames import GeoPoint, VehicleOrigin, enu_to_geodetic, vehicle_home
 from mavlink_bridge.waypoint_selection import (
@@ -137,7 +144,8 @@ class Mission:
     item_times_s: np.ndarray
     """(len(items),) planned time each item completes [s, stream time]: takeoff 0, a waypoint its
     arrival (for a hold waypoint, the end of the hold), DO_CHANGE_SPEED the start of its leg, the
-    final hold the goal time; NaN for ArduPilot's home item and for NAV_LAND."""
+    final hold the goal time; NaN for ArduPilot's home item and for NAV_LAND. These are the
+    plan's times: an ArduPilot hold, rounded up to whole seconds, ends up to 1 s later."""
     waypoint_enu_m: np.ndarray
     """(W, 3) plan-frame positions of the takeoff point and every waypoint, goal last [m]."""
     waypoint_sample: np.ndarray
@@ -302,71 +310,64 @@ class _Row(NamedTuple):
     """Planned completion time [s, stream time]; NaN where there is none."""
 
 
+def _home_row(v_home: GeoPoint) -> _Row:
+    """ArduPilot's seq 0: the vehicle's home, NAV_WAYPOINT in frame GLOBAL (AMSL altitude)."""
+    return _Row(
+        int(mavlink.MAV_FRAME_GLOBAL),
+        int(mavlink.MAV_CMD_NAV_WAYPOINT),
+        (0.0, 0.0, 0.0, 0.0),
+        round(v_home.lat_deg * 1e7),
+        round(v_home.lon_deg * 1e7),
+        v_home.alt_m,
+        float("nan"),
+    )
+
+
 def _rows(
     legs: _Legs, home: GeoPoint, v_home: GeoPoint, autopilot: Autopilot, end: EndAction, vid: str
 ) -> list[_Row]:
-    """The mission's items in order: [ArduPilot home], takeoff, speed changes and waypoints, end."""
+    """The mission's items in order: [ArduPilot home], takeoff, speed changes and waypoints, end.
+
+    Besides the home, the firmwares differ in param4 and holds
+    (:mod:`mavlink_bridge.ardupilot_items`): PX4 gets NaN ("keep the current yaw mode") and the
+    planned hold; ArduPilot, which stores no param4 of these commands and keeps holds as whole
+    seconds, gets 0 and the hold rounded up to a whole second.
+    """
     lat, lon, alt = enu_to_geodetic(legs.enu_m, home)
     rel_alt = alt - v_home.alt_m
     xs = np.round(lat * 1e7).astype(np.int64)
     ys = np.round(lon * 1e7).astype(np.int64)
     check_takeoff_altitude(vid, float(rel_alt[0]))
-    nan = float("nan")
+    ardupilot = autopilot is Autopilot.ARDUPILOT
+    yaw = ardupilot_items.PARAM4 if ardupilot else float("nan")
     rel = int(mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
     wt = legs.times_s
-    rows: list[_Row] = []
+    rows: list[_Row] = [_home_row(v_home)] if ardupilot else []
 
-    def nav(
-        cmd: int, params: tuple[float, float, float, float], w: int, z: float, t: float
-    ) -> None:
-        rows.append(_Row(rel, cmd, params, int(xs[w]), int(ys[w]), float(z), t))
+    def nav(cmd: int, p1: float, p2: float, w: int, z: float, t: float) -> None:
+        rows.append(_Row(rel, cmd, (p1, p2, 0.0, yaw), int(xs[w]), int(ys[w]), float(z), t))
 
-    if autopilot is Autopilot.ARDUPILOT:  # ArduPilot: seq 0 is home, absolute altitude
-        rows.append(
-            _Row(
-                int(mavlink.MAV_FRAME_GLOBAL),
-                int(mavlink.MAV_CMD_NAV_WAYPOINT),
-                (0.0, 0.0, 0.0, 0.0),
-                round(v_home.lat_deg * 1e7),
-                round(v_home.lon_deg * 1e7),
-                v_home.alt_m,
-                nan,
-            )
-        )
-    nav(int(mavlink.MAV_CMD_NAV_TAKEOFF), (0.0, 0.0, 0.0, nan), 0, rel_alt[0], float(wt[0]))
+    nav(int(mavlink.MAV_CMD_NAV_TAKEOFF), 0.0, 0.0, 0, rel_alt[0], float(wt[0]))
     commanded: float | None = None
     for k in range(len(legs.length_m)):
-        w = k + 1
         hold = 0.0
-        if legs.length_m[k] < MIN_LEG_M:
-            hold = float(legs.duration_s[k])  # standing still: wait at the (same) point instead
+        if legs.length_m[k] < MIN_LEG_M:  # standing still: wait at the (same) point instead
+            planned = float(legs.duration_s[k])
+            hold = ardupilot_items.hold_s(vid, planned) if ardupilot else planned
         elif commanded is None or abs(legs.flown_m_s[k] - commanded) > SPEED_CHANGE_TOL_M_S:
             commanded = float(legs.flown_m_s[k])
-            rows.append(
-                _Row(
-                    int(mavlink.MAV_FRAME_MISSION),
-                    int(mavlink.MAV_CMD_DO_CHANGE_SPEED),
-                    (float(mavlink.SPEED_TYPE_GROUNDSPEED), commanded, -1.0, 0.0),
-                    0,
-                    0,
-                    0.0,
-                    float(wt[k]),
-                )
-            )
-        radius = float(legs.radius_m[w])
-        nav(
-            int(mavlink.MAV_CMD_NAV_WAYPOINT), (hold, radius, 0.0, nan), w, rel_alt[w], float(wt[w])
-        )
+            speed = (float(mavlink.SPEED_TYPE_GROUNDSPEED), commanded, -1.0, 0.0)
+            frame = int(mavlink.MAV_FRAME_MISSION)
+            change = int(mavlink.MAV_CMD_DO_CHANGE_SPEED)
+            rows.append(_Row(frame, change, speed, 0, 0, 0.0, float(wt[k])))
+        waypoint = int(mavlink.MAV_CMD_NAV_WAYPOINT)
+        nav(waypoint, hold, float(legs.radius_m[k + 1]), k + 1, rel_alt[k + 1], float(wt[k + 1]))
     goal = len(legs.enu_m) - 1
     if end is EndAction.HOLD:
-        # The one item that differs between firmwares besides the home: ArduPilot rejects NaN
-        # in LOITER_UNLIM's param4 (AP_Mission::sanity_check_params allows NaN only in param4
-        # of NAV_WAYPOINT/LAND/TAKEOFF); PX4 reads NaN as "keep the current yaw mode".
-        yaw = 0.0 if autopilot is Autopilot.ARDUPILOT else nan
         loiter = int(mavlink.MAV_CMD_NAV_LOITER_UNLIM)
-        nav(loiter, (0.0, 0.0, 0.0, yaw), goal, rel_alt[goal], float(wt[goal]))
+        nav(loiter, 0.0, 0.0, goal, rel_alt[goal], float(wt[goal]))
     else:
-        nav(int(mavlink.MAV_CMD_NAV_LAND), (0.0, 0.0, 0.0, nan), goal, 0.0, nan)
+        nav(int(mavlink.MAV_CMD_NAV_LAND), 0.0, 0.0, goal, 0.0, float("nan"))
     return rows
 
 
