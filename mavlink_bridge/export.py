@@ -34,7 +34,7 @@ from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenari
 from mavlink_bridge.gate import VALIDATION_FILE, require_validated
 from mavlink_bridge.missions import Autopilot, EndAction, Mission, build_plan_missions
 from mavlink_bridge.param_export import PARAMS_FOLDER, VehicleParams, vehicle_params
-from mavlink_bridge.qgc_plan import DEFAULT_CRUISE_SPEED_M_S, plan_document, write_plan
+from mavlink_bridge.qgc_plan import plan_document, write_plan
 from mavlink_bridge.setpoint_csv import write_setpoint_csv
 from mavlink_bridge.staging import StagedOutputs
 from mavlink_bridge.waypoints import write_waypoints
@@ -110,7 +110,7 @@ def export_missions(
     end: EndAction | str = EndAction.HOLD,
     waypoint_every_s: float | None = None,
     max_deviation_m: float | None = None,
-    cruise_speed_m_s: float = DEFAULT_CRUISE_SPEED_M_S,
+    cruise_speed_m_s: float | None = None,
     missions: Mapping[str, Mission] | None = None,
     extra_files: Mapping[str, bytes] | None = None,
     manifest_extra: Mapping[str, Any] | None = None,
@@ -220,7 +220,7 @@ class _Staged:
     missions: Mapping[str, Mission]
     origins: Mapping[str, VehicleOrigin]
     formats: frozenset[ExportFormat]
-    cruise_speed_m_s: float
+    cruise_speed_m_s: float | None
     fence: GeoFence | None = None
 
 

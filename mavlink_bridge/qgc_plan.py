@@ -7,7 +7,13 @@ Field names and values follow QGC's own writers (mavlink/qgroundcontrol):
 * ``mission``: ``version`` 2, ``firmwareType`` (MAV_AUTOPILOT), ``vehicleType`` (MAV_TYPE),
   ``cruiseSpeed``, ``hoverSpeed``, ``plannedHomePosition`` [lat, lon, AMSL alt], ``items``:
   src/MissionManager/MissionController.cc ``MissionController::save``; ``globalPlanAltitudeMode``
-  is listed as required in plan.md. The home is *not* an item for any firmware: it is
+  is listed as required in plan.md.
+* ``cruiseSpeed`` / ``hoverSpeed`` are JSON *integers* (:func:`qgc_speed`): QGC reads any JSON
+  number (and uses them only for its time estimates: "They do not affect the flight speed for
+  the mission"; the DO_CHANGE_SPEED items do), but Mission Planner's ``.plan`` reader
+  (``MissionPlanner.Utilities.MissionFile.Mission``) declares both ``int`` and Newtonsoft.Json
+  refuses ``15.0`` there. Both are the mission's top commanded speed rounded up, at least 1 m/s,
+  not QGC's 15 m/s fixed-wing default. The home is *not* an item for any firmware: it is
   ``plannedHomePosition``; QGC itself inserts it at seq 0 when uploading to ArduPilot
   (``sendHomePositionToVehicle()`` true; MissionManager/PlanManager ``writeMissionItems``).
 * ``SimpleItem``: ``type``, ``frame``, ``command``, ``autoContinue``, ``doJumpId``, ``params``
@@ -45,7 +51,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_bridge.fence import GeoFence, box_polygon_deg
@@ -64,8 +69,10 @@ RALLY_VERSION = 2
 ALTITUDE_MODE_RELATIVE = 1
 #: QGroundControlQmlGlobal::AltitudeModeAbsolute.
 ALTITUDE_MODE_ABSOLUTE = 2
-#: QGC's default cruise speed (fixed-wing only; unused by a quadrotor) [m/s].
-DEFAULT_CRUISE_SPEED_M_S = 15.0
+#: Smallest ``cruiseSpeed``/``hoverSpeed`` written [m/s].
+MIN_PLAN_SPEED_M_S = 1
+#: A speed within this above a whole m/s is written as that whole m/s [m/s].
+PLAN_SPEED_TOL_M_S = 1e-3
 #: Extra key (not a QGC field) with the geofence box's altitude limits.
 ALTITUDE_LIMITS_KEY = "dcaswarmAltitudeLimits"
 #: Extra key (not a QGC field) naming the obstacle of each exclusion zone.
@@ -164,11 +171,26 @@ def _geofence(
     return doc
 
 
+def qgc_speed(speed_m_s: float) -> int:
+    """``speed_m_s`` as a ``.plan`` speed: the whole m/s at or above it (within
+    :data:`PLAN_SPEED_TOL_M_S`, solver noise on a speed limit), at least
+    :data:`MIN_PLAN_SPEED_M_S`: an integer every reader accepts."""
+    if not math.isfinite(speed_m_s):
+        raise ValueError(f"speed {speed_m_s!r} m/s is not a finite number")
+    return max(MIN_PLAN_SPEED_M_S, math.ceil(speed_m_s - PLAN_SPEED_TOL_M_S))
+
+
+def top_speed_m_s(mission: Mission) -> float:
+    """The fastest speed the mission's DO_CHANGE_SPEED items command (0 with none) [m/s]."""
+    speeds = [it.param2 for it in mission.speed_changes if math.isfinite(it.param2)]
+    return float(max(speeds, default=0.0))
+
+
 def plan_document(
     mission: Mission,
     bounds_min: Any,
     bounds_max: Any,
-    cruise_speed_m_s: float = DEFAULT_CRUISE_SPEED_M_S,
+    cruise_speed_m_s: float | None = None,
     hover_speed_m_s: float | None = None,
     fence: GeoFence | None = None,
 ) -> dict[str, Any]:
@@ -176,26 +198,26 @@ def plan_document(
 
     ``fence`` adds its obstacles' exclusion zones to the bounds box (none: the box only).
 
-    ``hover_speed_m_s`` defaults to the mission's mean planned speed (path length / duration);
-    QGC uses it only for time estimates, the DO_CHANGE_SPEED items set the real speeds.
+    ``cruise_speed_m_s`` and ``hover_speed_m_s`` default to the mission's top commanded speed
+    (:func:`top_speed_m_s`); either is written as :func:`qgc_speed` of it. QGC uses them only
+    for time estimates where no DO_CHANGE_SPEED applies; the items set the real speeds.
     """
     items = list(mission.items)
     if mission.autopilot is Autopilot.ARDUPILOT:
         items = items[1:]  # seq 0 is home: QGC holds it in plannedHomePosition instead
-    if hover_speed_m_s is None:
-        dur = float(mission.arrival_times_s[-1] - mission.arrival_times_s[0])
-        length = float(np.sum(np.linalg.norm(np.diff(mission.waypoint_enu_m, axis=0), axis=1)))
-        hover_speed_m_s = length / dur if dur > 0 else 1.0
+    top = top_speed_m_s(mission)
+    cruise = qgc_speed(top if cruise_speed_m_s is None else float(cruise_speed_m_s))
+    hover = qgc_speed(top if hover_speed_m_s is None else float(hover_speed_m_s))
     vh = mission.vehicle_home
     return {
         "fileType": "Plan",
         "geoFence": _geofence(mission, bounds_min, bounds_max, fence),
         "groundStation": GROUND_STATION,
         "mission": {
-            "cruiseSpeed": float(cruise_speed_m_s),
+            "cruiseSpeed": cruise,
             "firmwareType": mission.autopilot.mav_autopilot,
             "globalPlanAltitudeMode": ALTITUDE_MODE_RELATIVE,
-            "hoverSpeed": float(hover_speed_m_s),
+            "hoverSpeed": hover,
             "items": [simple_item(it, i + 1) for i, it in enumerate(items)],
             "plannedHomePosition": vh.as_list(),
             "vehicleType": int(mavlink.MAV_TYPE_QUADROTOR),
