@@ -201,8 +201,8 @@ def check_plan_structure(doc: dict[str, Any]) -> None:
     m = doc["mission"]
     assert m["version"] == 2 and m["firmwareType"] in (3, 12) and m["vehicleType"] == 2
     assert m["globalPlanAltitudeMode"] == 1
-    for key in ("cruiseSpeed", "hoverSpeed"):
-        assert isinstance(m[key], float) and m[key] > 0
+    for key in ("cruiseSpeed", "hoverSpeed"):  # integers: Mission Planner's reader has int
+        assert type(m[key]) is int and m[key] >= 1
     home = m["plannedHomePosition"]
     assert len(home) == 3 and all(isinstance(v, float) for v in home)
     assert m["items"], "a plan needs at least one mission item"
@@ -354,9 +354,12 @@ def test_px4_and_ardupilot_differ_by_the_home_item(streams):
         (ap.vehicle_home.lat_deg, ap.vehicle_home.lon_deg), abs=1e-7
     )
     for a, p in zip(ap.items[1:], px4.items, strict=True):
-        if p.command == 17:  # ArduPilot rejects NaN there: the one documented difference
+        if p.command in (16, 17, 21, 22):  # ArduPilot stores no param4 (ardupilot_items): 0
             assert math.isnan(p.param4) and a.param4 == 0.0
             a = dataclasses.replace(a, param4=p.param4)
+        if p.command == 16:  # ArduPilot holds whole seconds, rounded up
+            assert a.param1 == math.ceil(p.param1 - 1e-6)
+            a = dataclasses.replace(a, param1=p.param1)
         assert _same(dataclasses.replace(a, seq=a.seq - 1, current=p.current), p)
     assert px4.items[0].command == 22
     # relative altitudes are above the vehicle's (raised) home
@@ -488,10 +491,8 @@ def test_waypoints_reread_by_mavwp(exported, streams, tmp_path):
             assert w.frame == {6: 3, 5: 0}.get(it.frame, it.frame)
             for a, b in zip((w.param1, w.param2, w.param3, w.param4), it.params, strict=True):
                 assert (math.isnan(a) and math.isnan(b)) or a == pytest.approx(b, abs=1e-6)
-            if it.frame != 2:
-                # mavwp writes %f: 6 decimals of a degree (rounding ≤ 5e-7 deg)
-                assert abs(w.x - it.lat_deg) <= 5e-7 + 1e-12
-                assert abs(w.y - it.lon_deg) <= 5e-7 + 1e-12
+            # 7 decimals of a degree: the item's 1e-7 deg integers exactly
+            assert (round(w.x * 1e7), round(w.y * 1e7)) == (it.x, it.y)
             assert w.z == pytest.approx(it.z, abs=1e-3)
 
 
