@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import DcaInfo, PlanStatus, dca, plan, scenario_from_dict
+from planner import DcaInfo, PlanStatus, plan, row_managers, scenario_from_dict
 from planner.dynamics import closest_approach
 from planner.lazy import PairScreen
 from planner.scenario import PairSelection
@@ -79,7 +79,7 @@ def test_cut_margin_changes_the_subproblems_not_the_plan(
     iteration apart (see :mod:`planner.lazy`); the plan's objective still agrees."""
     sc = scenario_from_dict(make(family, n, model=model))
     lean = plan(sc)
-    monkeypatch.setattr(dca, "CUT_MARGIN_FRACTION", 1.0)
+    monkeypatch.setattr(row_managers, "CUT_MARGIN_FRACTION", 1.0)
     wide = plan(sc)
     assert lean.status is wide.status is PlanStatus.CONVERGED
     assert lean.solver_info.max_cut_rows < wide.solver_info.max_cut_rows
@@ -100,17 +100,17 @@ def test_keep_margin_reuses_solvers_and_keeps_the_iterates(
     repeat, so fewer subproblems are set up, and the iterates are those without it."""
     sc = scenario_from_dict(make(family, n, model=model))
     builds: list[int] = []
-    real = dca.make_subproblem
+    real = row_managers.make_subproblem
 
     def counting(*args, **kwargs):
         builds.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(dca, "make_subproblem", counting)
+    monkeypatch.setattr(row_managers, "make_subproblem", counting)
     held = plan(sc)
     n_held = len(builds)
     builds.clear()
-    monkeypatch.setattr(dca, "KEEP_MARGIN_FRACTION", dca.CUT_MARGIN_FRACTION)
+    monkeypatch.setattr(row_managers, "KEEP_MARGIN_FRACTION", row_managers.CUT_MARGIN_FRACTION)
     plain = plan(sc)
     assert held.status is plain.status is PlanStatus.CONVERGED
     assert n_held < len(builds)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from planner import PlanResult, PlanStatus, dca, load_scenario, plan
+from planner import PlanResult, PlanStatus, load_scenario, plan, row_managers
 from planner import micp as micp_module
 from planner.backend_clarabel import LatestClarabelSubproblem
 from planner.errors import SolverError
@@ -110,7 +110,7 @@ def test_cvxpy_backend_is_named_as_such(monkeypatch: pytest.MonkeyPatch) -> None
 def test_too_many_cut_rows_is_a_solver_error(
     monkeypatch: pytest.MonkeyPatch, cuts: CutPolicy
 ) -> None:
-    monkeypatch.setattr(dca, "MAX_CUT_ROWS", 5)
+    monkeypatch.setattr(row_managers, "MAX_CUT_ROWS", 5)
     sc = _demo()
     result = plan(sc.model_copy(update={"planner": sc.planner.model_copy(update={"cuts": cuts})}))
     _assert_solver_error(
