@@ -144,27 +144,43 @@ def px4_xy_speed(
     p: Px4NavParams,
 ) -> float:
     """``PositionSmoothing::_getMaxXYSpeed``: ``computeXYSpeedFromWaypoints<3>`` over
-    (start, target, next) — the speed at ``start`` from which the target's turn (or stop, when
-    ``nxt`` is the target) is still made within ``MPC_ACC_HOR`` / ``MPC_JERK_AUTO`` [m/s]."""
+    (start, target, next) — the speed at ``start`` from which the turn at the target (a stop
+    when ``nxt`` is the target) is still made within ``MPC_ACC_HOR`` / ``MPC_JERK_AUTO``; the
+    turn circle is anchored at ``min(R, next leg)`` (``computeXYSpeedAtWaypoint``) [m/s]."""
     a, j = p.mpc_acc_hor_m_s2, p.mpc_jerk_auto_m_s3
+    d_next = float(math.hypot(*(target - nxt)[:2]))
     # i = 1: from the target to the next point, stopping there (N = 3: next of next = next).
-    exit_speed = min(
-        cruise_m_s, max_speed_from_distance(j, a, float(np.hypot(*(nxt - target)[:2])), 0.0)
-    )
-    d_next = float(np.hypot(*(target - nxt)[:2]))
+    exit_speed = min(cruise_m_s, max_speed_from_distance(j, a, d_next, 0.0))
     at_target = 0.0
-    if (
-        d_next > 0.001
-        and d_next >= radius_m
-        and abs(target[2] - start[2]) < p.nav_mc_alt_rad_m
-        and abs(nxt[2] - target[2]) < p.nav_mc_alt_rad_m
-    ):
+    if d_next > 0.001:
         cos = float(np.clip(_unit_xy(target - start) @ _unit_xy(target - nxt), -1.0, 1.0))
         alpha = min(math.acos(cos), math.pi - 1.1920929e-07)
-        turn = max_speed_in_turn(alpha, p.mpc_xy_traj_p * a, radius_m)
+        turn = max_speed_in_turn(alpha, p.mpc_xy_traj_p * a, min(radius_m, d_next))
         at_target = min(turn, exit_speed, cruise_m_s)
-    d_start = float(np.hypot(*(start - target)[:2]))
+    d_start = float(math.hypot(*(start - target)[:2]))
     return min(cruise_m_s, max_speed_from_distance(j, a, d_start, at_target))
+
+
+def px4_z_speed(start: np.ndarray, target: np.ndarray, nxt: np.ndarray, p: Px4NavParams) -> float:
+    """``PositionSmoothing::_getMaxZSpeed``: the vertical speed from which the target's altitude
+    is reached at the speed of a turn, in the vertical plane of the path, within
+    ``NAV_MC_ALT_RAD`` at the vertical acceleration limit (0 when the altitude stays the same
+    after the target) [m/s]."""
+    dz = float(target[2] - start[2])
+    v_max = p.mpc_z_v_auto_up_m_s if dz > 0.0 else p.mpc_z_v_auto_dn_m_s
+    acc = p.mpc_acc_up_max_m_s2 if dz > 0.0 else p.mpc_acc_down_max_m_s2
+    arrival = 0.0
+    if abs(float(target[2] - nxt[2])) > 0.001:
+        h_in = float(math.hypot(*(target - start)[:2]))
+        h_out = float(math.hypot(*(nxt - target)[:2]))
+        u_in = np.array([h_in, dz])
+        u_out = np.array([-h_out, float(target[2] - nxt[2])])
+        n_in, n_out = float(np.linalg.norm(u_in)), float(np.linalg.norm(u_out))
+        if n_in > 1e-9 and n_out > 1e-9:
+            cos = float(np.clip(u_in @ u_out / (n_in * n_out), -1.0, 1.0))
+            alpha = min(math.acos(cos), math.pi - 1.1920929e-07)
+            arrival = min(max_speed_in_turn(alpha, acc, p.nav_mc_alt_rad_m), v_max)
+    return min(v_max, max_speed_from_distance(p.mpc_jerk_auto_m_s3, acc, abs(dz), arrival))
 
 
 def _clamp_norm(vec: np.ndarray, limit: float, part: slice) -> np.ndarray:
@@ -180,10 +196,12 @@ def _clamp_norm(vec: np.ndarray, limit: float, part: slice) -> np.ndarray:
 
 
 class _Waypoints:
-    """The acceptance state machine shared by the firmware models (fly → hold → ... → done)."""
+    """The acceptance state machine shared by the firmware models (fly → hold → ... → done),
+    and their position loop."""
 
-    def __init__(self, route: WaypointRoute) -> None:
-        self.route = route
+    def __init__(self, route: WaypointRoute, gains: MissionGains, max_speed_m_s: float) -> None:
+        self.route, self.kx, self.kv = route, gains.position_gain_1_s, gains.velocity_gain_1_s
+        self.v_cap = max_speed_m_s
         self.target, self.phase, self.hold_until = 0, _FLY, 0.0
         self.reached_s: list[float | None] = [None] * route.n_waypoints
 
@@ -191,6 +209,16 @@ class _Waypoints:
     def done(self) -> bool:
         """The last waypoint was reached."""
         return self.phase == _DONE
+
+    def _track(
+        self, p_target: np.ndarray, v_target: np.ndarray, a_target: np.ndarray, p: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The position loop: ``v_want = v* + kx (p* − p) + a*/kv`` (the replay's velocity loop
+        then produces ``m (a* + kv (v* + kx (p* − p) − v))``), capped at the vehicle's speed
+        limit so that, like the generic model's, the vehicle never flies faster."""
+        v = v_target + self.kx * (p_target - p) + a_target / self.kv
+        speed = float(np.linalg.norm(v))
+        return (v * (self.v_cap / speed) if speed > self.v_cap else v), _ZERO
 
     def _reach(self, w: int, t: float) -> None:
         self.reached_s[w] = t
@@ -206,10 +234,15 @@ class Px4Pilot(_Waypoints):
     """PX4 multicopter mission mode (``px4``, see :mod:`sim.mission_replay`)."""
 
     def __init__(
-        self, route: WaypointRoute, params: Px4NavParams, gains: MissionGains, dt_s: float
+        self,
+        route: WaypointRoute,
+        params: Px4NavParams,
+        gains: MissionGains,
+        dt_s: float,
+        max_speed_m_s: float,
     ) -> None:
-        super().__init__(route)
-        self.p, self.kx, self.dt = params, gains.position_gain_1_s, dt_s
+        super().__init__(route, gains, max_speed_m_s)
+        self.p, self.dt = params, dt_s
         r = route.acceptance_radius_m
         self.radius = np.where(r > 0.0, r, params.nav_acc_rad_m)
         s = route.speeds_m_s
@@ -242,10 +275,7 @@ class Px4Pilot(_Waypoints):
         nxt = r.positions_m[w + 1] if flying_on else tgt
         cruise = float(self.cruise[max(w, 1)] if r.n_waypoints > 1 else p.mpc_xy_cruise_m_s)
         xy = px4_xy_speed(self.pos, tgt, nxt, float(self.radius[w]), cruise, p)
-        dz = float(tgt[2] - self.pos[2])
-        z_speed = p.mpc_z_v_auto_up_m_s if dz > 0.0 else p.mpc_z_v_auto_dn_m_s
-        z_accel = p.mpc_acc_up_max_m_s2 if dz > 0.0 else p.mpc_acc_down_max_m_s2
-        z = min(z_speed, max_speed_from_distance(p.mpc_jerk_auto_m_s3, z_accel, abs(dz), 0.0))
+        z = px4_z_speed(self.pos, tgt, nxt, p)
         e = tgt - self.pos
         gap = float(np.linalg.norm(e))
         if gap < 1e-9:
@@ -256,7 +286,7 @@ class Px4Pilot(_Waypoints):
     def command(self, t: float, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance the navigator and the trajectory; track the trajectory's current state."""
         self._advance(t, p)
-        out = (self.vel + self.kx * (self.pos - p), self.acc.copy())
+        out = self._track(self.pos, self.vel, self.acc, p)
         want, pp = self._velocity_target(), self.p
         v_xy, a_xy = jerk_limited_step(
             self.vel[:2],
@@ -293,10 +323,15 @@ class ArduPilotPilot(_Waypoints):
     """ArduPilot Copter AUTO (``ardupilot``, see :mod:`sim.mission_replay`)."""
 
     def __init__(
-        self, route: WaypointRoute, params: ArduPilotNavParams, gains: MissionGains, dt_s: float
+        self,
+        route: WaypointRoute,
+        params: ArduPilotNavParams,
+        gains: MissionGains,
+        dt_s: float,
+        max_speed_m_s: float,
     ) -> None:
-        super().__init__(route)
-        self.p, self.kx, self.dt = params, gains.position_gain_1_s, dt_s
+        super().__init__(route, gains, max_speed_m_s)
+        self.p, self.dt = params, dt_s
         pts = route.positions_m
         self.units, self.legs = [np.zeros(3)], [SCurve(0.0, 1.0, 1.0, 1.0)]
         for w in range(1, route.n_waypoints):
@@ -374,7 +409,7 @@ class ArduPilotPilot(_Waypoints):
         if self.phase == _DONE and not r.final_hold:
             return _ZERO, _ZERO
         if self.phase != _FLY:
-            return self.kx * (r.positions_m[k] - p), _ZERO
+            return self._track(r.positions_m[k], _ZERO, _ZERO, p)
         pos, vel, acc = self._leg_state(k, t - self.leg_t0)
         pos = pos + r.positions_m[k - 1]
         if not math.isnan(self.prev_t0):  # the rest of the previous leg, toward its end
@@ -384,7 +419,7 @@ class ArduPilotPilot(_Waypoints):
         if not math.isnan(self.next_t0):
             p2, v2, a2 = self._leg_state(k + 1, t - self.next_t0)
             pos, vel, acc = pos + p2, vel + v2, acc + a2
-        return vel + self.kx * (pos - p), acc
+        return self._track(pos, vel, acc, p)
 
 
 def make_pilot(
@@ -394,17 +429,19 @@ def make_pilot(
     gains: MissionGains,
     brake_m_s2: float,
     dt_s: float,
+    max_speed_m_s: float = math.inf,
 ) -> Pilot:
     """The pilot of ``model`` for one vehicle (``params`` of the matching firmware, or None
-    for the firmware defaults; ``brake_m_s2`` is used by ``generic`` only)."""
+    for the firmware defaults; ``brake_m_s2`` is used by ``generic`` only, ``max_speed_m_s``
+    (the vehicle's limit, capping the position loop) by the firmware models)."""
     if model is MissionModel.PX4:
         if not isinstance(params, Px4NavParams | None):
             raise ReplayInputError("params", f"the px4 model needs Px4NavParams, not {params!r}")
-        return Px4Pilot(route, params or Px4NavParams(), gains, dt_s)
+        return Px4Pilot(route, params or Px4NavParams(), gains, dt_s, max_speed_m_s)
     if model is MissionModel.ARDUPILOT:
         if not isinstance(params, ArduPilotNavParams | None):
             raise ReplayInputError(
                 "params", f"the ardupilot model needs ArduPilotNavParams, not {params!r}"
             )
-        return ArduPilotPilot(route, params or ArduPilotNavParams(), gains, dt_s)
+        return ArduPilotPilot(route, params or ArduPilotNavParams(), gains, dt_s, max_speed_m_s)
     return GenericPilot(route, gains, brake_m_s2)

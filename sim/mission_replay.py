@@ -13,12 +13,17 @@ Input
 World
     The pybullet DIRECT world of the other modes (:class:`sim.world.World`, d/2 spheres, no
     collision response, no gravity: thrust is taken to cancel it) at a fixed physics rate, with
-    the exact zero-order-hold force scheme of :mod:`sim.replay`. One force law for every model:
-    ``f = sat(m (a_ff + kv (v_want − v)), max_force)`` (saturation scales the vector down).
-    The firmware models generate a target (p*, v*, a*) and track it like a position
-    controller: ``v_want = v* + kx (p* − p)``, ``a_ff = a*`` (kv = 4, kx = 1 /s by default:
-    a critically damped PD loop, ω = 2 rad/s — the same point mass for both firmwares, not
-    their tuned MPC_XY_P / PSC_POSXY_P cascades). Models live in :mod:`sim.mission_models`.
+    the exact zero-order-hold force scheme of :mod:`sim.replay`. One force law for every model,
+    a velocity loop ``f = sat(m kv (v_want − v), max_force)`` (saturation scales the vector
+    down), which cannot overshoot: the speed never exceeds the largest ``v_want``. The firmware
+    models generate a target (p*, v*, a*) and track it like a position controller with
+    feed-forward: ``v_want = v* + kx (p* − p) + a*/kv`` (so ``f = m (a* + kv (v* + kx (p* −
+    p) − v))`` while unsaturated), capped at the vehicle's ``max_speed_m_s``; kv = 4, kx = 1 /s
+    by default (critically damped, ω = 2 rad/s) — the same point mass for both firmwares, not
+    their tuned MPC_XY_P / PSC_POSXY_P cascades. Simplified: both firmwares read DO_CHANGE_SPEED
+    as a *horizontal* speed, so on a climbing leg their 3-D speed may exceed it by 1/cos(slope)
+    (and PX4's position loop may exceed it up to MPC_XY_VEL_MAX); the cap hides that — the
+    missions should command horizontal speeds. Models live in :mod:`sim.mission_models`.
 
 ``px4`` — PX4 multicopter mission (navigator + FlightTaskAuto's ``PositionSmoothing``)
     * Acceptance: waypoint w is reached when the vehicle is within its param2 horizontally
@@ -29,12 +34,18 @@ World
       ``PositionSmoothing::_getMaxXYSpeed`` = ``computeXYSpeedFromWaypoints<3>``: the speed
       from which the jerk-limited braking of ``computeMaxSpeedFromDistance``
       (``MPC_ACC_HOR``, ``MPC_JERK_AUTO``, TrajMath.hpp) still reaches the corner speed
-      ``sqrt(MPC_XY_TRAJ_P·MPC_ACC_HOR·R·tan(α/2))`` of ``computeMaxSpeedInWaypoint`` (α the
-      angle at the waypoint between the legs, R its acceptance radius), zero at the last
-      waypoint, at holds, when the next waypoint is within R, or when the altitude changes by
-      ``NAV_MC_ALT_RAD`` or more at the waypoint. Vertical: ``_getMaxZSpeed`` (stop at each
-      target's altitude, ``MPC_Z_V_AUTO_UP/DN``, ``MPC_ACC_UP/DOWN_MAX``), then
-      ``clampToXYNorm`` / ``clampToZNorm``.
+      ``sqrt(MPC_XY_TRAJ_P·MPC_ACC_HOR·min(R, L)·tan(α/2))`` of ``computeMaxSpeedInWaypoint``
+      (α the angle at the waypoint between the legs, R its acceptance radius, L the next
+      leg's horizontal length: ``computeXYSpeedAtWaypoint``), zero at the last waypoint and at
+      holds. Vertical (``_getMaxZSpeed``): braking within ``MPC_ACC_UP/DOWN_MAX`` and
+      ``MPC_JERK_AUTO`` to the target's altitude, arriving at the speed of a turn of radius
+      ``NAV_MC_ALT_RAD`` in the path's vertical plane when the altitude keeps changing after it
+      (0 when it does not), within ``MPC_Z_V_AUTO_UP/DN``; then ``clampToXYNorm`` /
+      ``clampToZNorm`` (one 3-D direction, the slower axis limiting the other). This is the
+      newer PositionSmoothing as read; PX4 v1.14 stops at every waypoint where the altitude
+      changes by ``NAV_MC_ALT_RAD`` or more (``has_reached_altitude``), which the model does
+      not do. The vertical turn uses the unrolled path (horizontal distance along the legs)
+      where PX4 uses the norms of the positions' horizontal parts.
     * Trajectory: the setpoint velocity follows that target jerk-limited
       (:func:`sim.scurve.jerk_limited_step`): acceleration ≤ ``MPC_ACC_HOR`` and jerk ≤
       ``MPC_JERK_AUTO`` as *horizontal vector norms*, vertical ≤ ``MPC_ACC_UP/DOWN_MAX``.
@@ -298,8 +309,11 @@ def _pilots(
         * np.asarray(sc.max_force_n, dtype=float)
         / np.asarray(sc.mass_kg, dtype=float)
     )
-    h = 1.0 / options.physics_hz
-    return [make_pilot(model, r, nav[i], gains, float(brake[i]), h) for i, r in enumerate(routes)]
+    h, vmax = 1.0 / options.physics_hz, np.asarray(sc.max_speed_m_s, dtype=float)
+    return [
+        make_pilot(model, r, nav[i], gains, float(brake[i]), h, float(vmax[i]))
+        for i, r in enumerate(routes)
+    ]
 
 
 def _fly_missions(
