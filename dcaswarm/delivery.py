@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_bridge import autopilot_params as ap
 from mavlink_bridge.errors import (
     BridgeError,
     ExportError,
@@ -32,7 +33,7 @@ from mavlink_bridge.export import (
     export_missions,
 )
 from mavlink_bridge.fence import FenceObstacles, GeoFence, plan_geofence
-from mavlink_bridge.frames import GeoPoint, load_origins, scenario_origins
+from mavlink_bridge.frames import GeoPoint, VehicleOrigin, load_origins, scenario_origins
 from mavlink_bridge.gate import VALIDATION_FILE, require_mission_validated, require_validated
 from mavlink_bridge.missions import (
     DEFAULT_MAX_DEVIATION_M,
@@ -41,6 +42,7 @@ from mavlink_bridge.missions import (
     Mission,
     build_plan_missions,
 )
+from mavlink_bridge.param_export import vehicle_params
 from mavlink_bridge.records import (
     MISSION_VALIDATION_FILE,
     ValidationDoc,
@@ -52,6 +54,7 @@ from mavlink_bridge.records import (
 from planner import PlanResult
 from planner.plan import write_bytes_atomic
 from planner.trajectory import SetpointStream
+from sim.mission_params import ArduPilotNavParams, MissionModel, NavParams, Px4NavParams
 from sim.mission_replay import WaypointRoute, routes_sha256, validate_missions
 from sim.validate import ValidationReport
 
@@ -99,7 +102,9 @@ class MissionValidationFailed(BridgeError):
         else:  # coarse fixed spacing is the likelier cause: say so first
             hints.insert(0, "try --max-deviation (e.g. 0.25) instead of --waypoint-every")
         hint = "; " + ", or ".join(hints)
-        super().__init__(f"mission-mode validation failed ({failed}){where}{hint}")
+        model = getattr(report, "mission_model", None)
+        by = f" with the {model.value} model" if model is not None else ""
+        super().__init__(f"mission-mode validation{by} failed ({failed}){where}{hint}")
 
     @property
     def separation_only(self) -> bool:
@@ -146,8 +151,54 @@ class MissionOptions:
         }
 
 
+def mission_model(autopilot: Autopilot) -> MissionModel:
+    """The mission-mode model that validates missions for ``autopilot``."""
+    return MissionModel(autopilot.value)
+
+
+def mission_nav_params(
+    plan: PlanResult,
+    streams: Sequence[SetpointStream],
+    missions: Mapping[str, Mission],
+    options: MissionOptions,
+) -> dict[str, NavParams]:
+    """Per vehicle, the firmware parameters the mission-mode model flies with: exactly the
+    values the exported parameter files carry (:func:`mavlink_bridge.param_export.
+    vehicle_params`), and the firmware's defaults for what the files do not set."""
+    origins = _origins(plan, options)
+    fw = options.autopilot.value
+    records = vehicle_params(plan.scenario, streams, missions, origins, fw)
+    return {vid: model_params(vp.params) for vid, vp in records.items()}
+
+
+def model_params(record: ap.NavParams) -> NavParams:
+    """The mission model's view of one vehicle's parameter record (SI units; parameters the
+    record does not hold keep the firmware's default)."""
+    if isinstance(record, ap.Px4NavParams):
+        return Px4NavParams(
+            nav_acc_rad_m=record.nav_acc_rad_m,
+            nav_mc_alt_rad_m=record.nav_mc_alt_rad_m,
+            mpc_xy_cruise_m_s=record.mpc_xy_cruise_m_s,
+            mpc_acc_hor_m_s2=record.mpc_acc_hor_m_s2,
+            mpc_jerk_auto_m_s3=record.mpc_jerk_auto_m_s3,
+            mpc_z_v_auto_up_m_s=record.mpc_z_v_auto_up_m_s,
+            mpc_z_v_auto_dn_m_s=record.mpc_z_v_auto_dn_m_s,
+        )
+    return ArduPilotNavParams(
+        wpnav_speed_m_s=record.wpnav_speed_cm_s / 100.0,
+        wpnav_radius_m=record.wpnav_radius_cm / 100.0,
+        wpnav_accel_m_s2=record.wpnav_accel_cm_s2 / 100.0,
+        wpnav_accel_c_m_s2=record.wpnav_accel_c_cm_s2 / 100.0,
+        wpnav_jerk_m_s3=record.wpnav_jerk_m_s3,
+        wpnav_speed_up_m_s=record.wpnav_speed_up_cm_s / 100.0,
+        wpnav_speed_dn_m_s=record.wpnav_speed_dn_cm_s / 100.0,
+    )
+
+
 def route_from_mission(mission: Mission) -> WaypointRoute:
-    """The mission's waypoints, commanded speeds, acceptance radii and holds for the replay.
+    """The mission's waypoints, commanded speeds, acceptance radii and holds for the replay,
+    read from the items exactly as written (param1 hold, param2 radius: whichever the firmware
+    model uses).
 
     The speed of each leg is the last DO_CHANGE_SPEED before it, exactly as the autopilot
     would fly it (not the plan's ideal leg speed).
@@ -175,6 +226,16 @@ def route_from_mission(mission: Mission) -> WaypointRoute:
     )
 
 
+def _origins(plan: PlanResult, options: MissionOptions) -> dict[str, VehicleOrigin]:
+    sc = plan.scenario
+    if sc.home is None:
+        from mavlink_bridge.errors import MissingHomeError
+
+        raise MissingHomeError(sc.name)
+    home = GeoPoint.from_home(sc.home)
+    return load_origins(options.origins, sc.ids, home, defaults=scenario_origins(sc))
+
+
 def build_missions(
     plan: PlanResult, streams: Iterable[SetpointStream], options: MissionOptions
 ) -> dict[str, Mission]:
@@ -184,13 +245,11 @@ def build_missions(
         from mavlink_bridge.errors import MissingHomeError
 
         raise MissingHomeError(sc.name)
-    home = GeoPoint.from_home(sc.home)
-    origins = load_origins(options.origins, sc.ids, home, defaults=scenario_origins(sc))
     return build_plan_missions(
         plan,
         list(streams),
-        home,
-        origins,
+        GeoPoint.from_home(sc.home),
+        _origins(plan, options),
         options.autopilot,
         options.end,
         options.waypoint_every_s,
@@ -250,8 +309,12 @@ def export_plan(
     routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
     from dcaswarm.pipeline import engine_errors, engine_failure
 
+    model = mission_model(options.autopilot)
+    nav = mission_nav_params(plan, streams, missions, options)
     try:
-        report = validate_missions(plan, streams, routes)
+        report = validate_missions(
+            plan, streams, routes, model=model, params=[nav[s.vehicle_id] for s in streams]
+        )
     except engine_errors() as err:  # nothing written: the previous export stays as it was
         raise engine_failure(out_dir / MISSION_VALIDATION_FILE, err) from err
     doc = report.to_dict()
@@ -267,6 +330,7 @@ def export_plan(
             "routes_sha256": doc["routes_sha256"],
             "passed": doc["passed"],
             "min_separation_m": doc["min_separation_m"],
+            "mission_model": doc["mission_model"],
         },
         "mission_options": options.to_dict(),
     }
@@ -338,7 +402,9 @@ def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str,
             recorded.routes_sha256,
             "the missions rebuilt from mission_options",
         )
-    require_mission_validated(out_dir, plan, streams, rebuilt, recorded.sha256)
+    require_mission_validated(
+        out_dir, plan, streams, rebuilt, recorded.sha256, mission_model(options.autopilot).value
+    )
     return missions
 
 
