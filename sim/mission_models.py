@@ -5,7 +5,8 @@ time and the vehicle's position and returns the velocity it wants and a feed-for
 acceleration; the replay turns them into ``f = sat(m (a_ff + kv (v_want − v)), max_force)``
 (:mod:`sim.mission_replay`). The ``px4`` and ``ardupilot`` pilots generate a jerk-limited
 position/velocity/acceleration *target* the way the firmware's navigator does and track it
-like a position controller: ``v_want = v_target + kx (p_target − p)``, ``a_ff = a_target``.
+like a position controller with feed-forward: ``v_want = v* + kx (p* − p) + a*/kv`` capped
+at the vehicle's speed limit, ``a_ff = 0``.
 See :mod:`sim.mission_replay` for what each model assumes, per parameter.
 """
 
