@@ -7,9 +7,9 @@ holding :class:`~mavlink_bridge.autopilot_params.Px4NavParams` /
 
 * cruise speed: the mission's top commanded speed (its largest DO_CHANGE_SPEED);
 * climb / descent speed: the validated stream's fastest vertical velocity up / down;
-* acceleration: :data:`~mavlink_bridge.missions.CORNER_ACCEL_FRACTION` of the vehicle's force
-  authority ``max_force / mass``, the braking and cornering acceleration the mission-mode
-  model assumes (and that sized the acceptance radii);
+* acceleration: :data:`FIRMWARE_ACCEL_FRACTION` of the vehicle's force authority
+  ``max_force / mass`` (the acceptance radii are sized for half of it), jerk
+  :data:`FIRMWARE_JERK_M_S3`;
 * acceptance radius: the smallest NAV_WAYPOINT param2 of the mission;
 * geofence: the ceiling ``bounds_m.max z`` above the vehicle's home (its origin) and the
   farthest corner of the bounds box from it horizontally (the polygon fence stays the tight one);
@@ -40,7 +40,7 @@ from mavlink_bridge.autopilot_params import (
 )
 from mavlink_bridge.errors import ParamFileError
 from mavlink_bridge.frames import VehicleOrigin
-from mavlink_bridge.missions import CORNER_ACCEL_FRACTION, Mission
+from mavlink_bridge.missions import Mission
 from mavlink_bridge.param_files import (
     PARAM_FILE_SUFFIX,
     ParamRow,
@@ -57,6 +57,20 @@ PARAMS_FOLDER = "params"
 NAV_WAYPOINT = 16
 
 
+#: The autopilots' horizontal acceleration limits (MPC_ACC_HOR, WPNAV_ACCEL) as a fraction of
+#: the vehicle's force authority ``max_force / mass``. The acceptance radii are sized for half
+#: of it (:data:`~mavlink_bridge.missions.CORNER_ACCEL_FRACTION`), so the firmware may brake
+#: and turn harder than the radii ask. Measured with the firmware models (mission-mode
+#: validation, `dcaswarm run`): with half the authority and the firmwares' default jerks the
+#: vehicles fell seconds behind the plan on every short leg — city_block (PX4) 2.83 m against
+#: d = 4 m, replans infeasible; with the full authority and :data:`FIRMWARE_JERK_M_S3`,
+#: city_block (PX4) passes after one replan (4.93 m) and paper_15 (ArduPilot) after one
+#: (5.24 m against d = 5 m).
+FIRMWARE_ACCEL_FRACTION = 1.0
+#: MPC_JERK_AUTO / WPNAV_JERK [m/s³] (PX4 allows 1–80, ArduPilot 1–20; defaults 4 and 1).
+FIRMWARE_JERK_M_S3 = 8.0
+
+
 def param_file_name(vehicle_id: str, autopilot: str) -> str:
     """``params/<id>.params`` (PX4) or ``params/<id>.param`` (ArduPilot), relative to OUT."""
     return (
@@ -71,7 +85,7 @@ def nav_limits(
     speeds = np.asarray(mission.commanded_speeds_m_s, dtype=float)
     vz = np.asarray(stream.velocity_m_s, dtype=float)[:, 2]
     radii = [it.param2 for it in mission.items if it.command == NAV_WAYPOINT and it.param2 > 0]
-    accel = CORNER_ACCEL_FRACTION * float(scenario.max_force_n[index] / scenario.mass_kg[index])
+    accel = FIRMWARE_ACCEL_FRACTION * float(scenario.max_force_n[index] / scenario.mass_kg[index])
     lo, hi, o = np.asarray(scenario.bounds_m.min), np.asarray(scenario.bounds_m.max), origin.offset
     corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
     return NavLimits(
@@ -130,7 +144,7 @@ def vehicle_params(
     for i, stream in enumerate(streams):
         vid = stream.vehicle_id
         limits = nav_limits(scenario, i, stream, missions[vid], origins[vid])
-        params = nav_params(fw, limits)
+        params = nav_params(fw, limits, FIRMWARE_JERK_M_S3)
         notes = tuple(out_of_range(params.params()))
         for note in notes:
             log.warning("%s: %s", vid, note)

@@ -147,6 +147,7 @@ def test_run_replans_a_d_tight_plan_until_the_missions_validate(tmp_path: Path) 
         {f"missions/{v}.plan" for v in ids}
         | {f"missions/{v}.waypoints" for v in ids}
         | {f"setpoints/{v}.csv" for v in ids}
+        | {f"params/{v}.param" for v in ids}
     )
     doc = json.loads((out / "missions" / "uav1.plan").read_text())
     check_plan_structure(doc)

@@ -32,7 +32,12 @@ from mavlink_bridge.autopilot_params import (
 from mavlink_bridge.errors import ParamFileError, ParamRefusedError
 from mavlink_bridge.export import export_missions
 from mavlink_bridge.missions import Autopilot
-from mavlink_bridge.param_export import VehicleParams, read_param_files
+from mavlink_bridge.param_export import (
+    FIRMWARE_ACCEL_FRACTION,
+    FIRMWARE_JERK_M_S3,
+    VehicleParams,
+    read_param_files,
+)
 from mavlink_bridge.param_files import parse_mission_planner_params, parse_qgc_params
 from mavlink_bridge.upload import upload_missions_sync
 from sim.mavlink_swarm import SimSwarm
@@ -183,10 +188,11 @@ def test_export_writes_each_vehicles_file_from_the_plan(tmp_path: Path, autopilo
         mission = result.missions[vid]
         top = float(np.max(mission.commanded_speeds_m_s))
         radius = min(it.param2 for it in mission.items if it.command == 16 and it.param2 > 0)
-        accel = 0.5 * 5.0 / 1.0  # CORNER_ACCEL_FRACTION · max_force / mass
+        accel = FIRMWARE_ACCEL_FRACTION * 5.0 / 1.0  # of max_force / mass
         if autopilot is Autopilot.PX4:
             rows = parse_qgc_params((tmp_path / rel).read_text())
             assert values["MPC_XY_CRUISE"] == pytest.approx(top)
+            assert values["MPC_JERK_AUTO"] == FIRMWARE_JERK_M_S3
             assert values["MPC_ACC_HOR"] == accel and values["GF_MAX_VER_DIST"] == 50.0
             assert values["NAV_ACC_RAD"] == pytest.approx(radius)
             assert values["GF_MAX_HOR_DIST"] == pytest.approx(np.hypot(50, 50))
@@ -195,6 +201,7 @@ def test_export_writes_each_vehicles_file_from_the_plan(tmp_path: Path, autopilo
             rows = parse_mission_planner_params((tmp_path / rel).read_text())
             assert values["WPNAV_SPEED"] == pytest.approx(100 * top)
             assert values["WPNAV_ACCEL"] == 100 * accel and values["FENCE_ALT_MAX"] == 50.0
+            assert values["WPNAV_JERK"] == FIRMWARE_JERK_M_S3
             assert values["WPNAV_RADIUS"] == pytest.approx(100 * radius)
         assert {r.name: r.value for r in rows} == pytest.approx(values, rel=1e-6)
     recorded = {rel: doc["sha256"] for rel, doc in manifest["files"].items()}
