@@ -54,6 +54,12 @@ class Linearisation:
     """(M,) right-hand sides: d + ``planner.margin_m`` at plan points, plus
     :data:`INTERSAMPLE_MARGIN_M` between them."""
 
+    def take(self, rows: np.ndarray | slice) -> Linearisation:
+        """The rows ``rows`` (indices, mask or slice) of every field."""
+        return Linearisation(
+            self.a_p[rows], self.a_v[rows], self.a_f[rows], self.sigma_s[rows], self.target_m[rows]
+        )
+
 
 class CutSet:
     """Which pair-steps get a collision cut, and the sparse maps that build ``Δ_r``.

@@ -224,15 +224,7 @@ class ObstacleScreen:
 
 
 def _subset(rows: ObstacleRows, mask: np.ndarray) -> ObstacleRows:
-    lin = rows.lin
-    return ObstacleRows(
-        rows.vehicle[mask],
-        rows.k[mask],
-        rows.key[mask],
-        Linearisation(
-            lin.a_p[mask], lin.a_v[mask], lin.a_f[mask], lin.sigma_s[mask], lin.target_m[mask]
-        ),
-    )
+    return ObstacleRows(rows.vehicle[mask], rows.k[mask], rows.key[mask], rows.lin.take(mask))
 
 
 def with_obstacle_rows(cuts: CutSet, rows: ObstacleRows) -> CutSet:

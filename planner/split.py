@@ -252,10 +252,6 @@ def _rows(
     )
 
 
-def _subset(lin: Linearisation, sl: slice) -> Linearisation:
-    return Linearisation(lin.a_p[sl], lin.a_v[sl], lin.a_f[sl], lin.sigma_s[sl], lin.target_m[sl])
-
-
 class SplitPairs:
     """Row manager of ``coupling: split``: lazy rows as the joint mode, group solves.
 
@@ -427,7 +423,7 @@ class SplitPairs:
         for g in groups.tolist():
             sl = slice(int(rows.bounds[g]), int(rows.bounds[g + 1]))
             members = rows.grouping.members[g]
-            lin = _subset(rows.lin, sl)
+            lin = rows.lin.take(sl)
             weight = float(tau[g])
             tasks.append(
                 GroupTask(members, rows.first[sl], rows.second[sl], rows.k[sl], lin, weight, limit)
