@@ -340,6 +340,14 @@ def sim_vehicles_command(
         float | None, typer.Option("--duration", help="Stop after this many seconds.")
     ] = None,
     signing_key_file: KeyOpt = None,
+    autopilot: Annotated[
+        Autopilot,
+        typer.Option(
+            "--autopilot",
+            help="Firmware the vehicles act as: its parameters, heartbeat and AUTO.MISSION "
+            "model.",
+        ),
+    ] = Autopilot.PX4,
 ) -> None:
     """Run N simulated PX4-like MAVLink vehicles (pybullet) until Ctrl-C."""
     from sim.mavlink_swarm import run_swarm_until_interrupted, source_offset
@@ -347,7 +355,7 @@ def sim_vehicles_command(
     check_number("--speed-factor", speed_factor, 0.0, MAX_SPEED_FACTOR)
     if duration is not None:
         check_number("--duration", duration, 0.0, MAX_SIM_DURATION_S)
-    kwargs: dict[str, Any] = {}
+    kwargs: dict[str, Any] = {"firmware": autopilot.value}
     if scenario is not None:
         layout = sim_layout(load_scenario(scenario), base_port)
         if len(layout.starts_enu) != count:

@@ -54,7 +54,7 @@ from mavlink_bridge.records import (
 from planner import PlanResult
 from planner.plan import write_bytes_atomic
 from planner.trajectory import SetpointStream
-from sim.mission_params import ArduPilotNavParams, MissionModel, NavParams, Px4NavParams
+from sim.mission_params import MissionModel, NavParams, from_firmware
 from sim.mission_replay import WaypointRoute, routes_sha256, validate_missions
 from sim.validate import ValidationReport
 
@@ -174,25 +174,10 @@ def mission_nav_params(
 def model_params(record: ap.NavParams) -> NavParams:
     """The mission model's view of one vehicle's parameter record (SI units; parameters the
     record does not hold keep the firmware's default)."""
-    if isinstance(record, ap.Px4NavParams):
-        return Px4NavParams(
-            nav_acc_rad_m=record.nav_acc_rad_m,
-            nav_mc_alt_rad_m=record.nav_mc_alt_rad_m,
-            mpc_xy_cruise_m_s=record.mpc_xy_cruise_m_s,
-            mpc_acc_hor_m_s2=record.mpc_acc_hor_m_s2,
-            mpc_jerk_auto_m_s3=record.mpc_jerk_auto_m_s3,
-            mpc_z_v_auto_up_m_s=record.mpc_z_v_auto_up_m_s,
-            mpc_z_v_auto_dn_m_s=record.mpc_z_v_auto_dn_m_s,
-        )
-    return ArduPilotNavParams(
-        wpnav_speed_m_s=record.wpnav_speed_cm_s / 100.0,
-        wpnav_radius_m=record.wpnav_radius_cm / 100.0,
-        wpnav_accel_m_s2=record.wpnav_accel_cm_s2 / 100.0,
-        wpnav_accel_c_m_s2=record.wpnav_accel_c_cm_s2 / 100.0,
-        wpnav_jerk_m_s3=record.wpnav_jerk_m_s3,
-        wpnav_speed_up_m_s=record.wpnav_speed_up_cm_s / 100.0,
-        wpnav_speed_dn_m_s=record.wpnav_speed_dn_cm_s / 100.0,
-    )
+    model = MissionModel.PX4 if isinstance(record, ap.Px4NavParams) else MissionModel.ARDUPILOT
+    params = from_firmware(model, record.to_firmware())
+    assert params is not None
+    return params
 
 
 def route_from_mission(mission: Mission) -> WaypointRoute:

@@ -132,6 +132,8 @@ class SimSwarm:
         physics_hz: physics rate [Hz].
         gains: position-loop gains (default :class:`ControllerGains`).
         rates_hz: telemetry rates by MAVLink message id overriding ``DEFAULT_RATES_HZ``.
+        firmware: "px4" or "ardupilot": every vehicle's parameters, heartbeat autopilot and
+            AUTO.MISSION model (:class:`sim.mavlink_vehicle.VehicleConfig`).
     """
 
     def __init__(
@@ -150,8 +152,12 @@ class SimSwarm:
         physics_hz: float = 240.0,
         gains: ControllerGains | None = None,
         rates_hz: dict[int, float] | None = None,
+        firmware: str = "px4",
     ) -> None:
         _check_swarm(count, base_port, speed_factor, physics_hz)
+        if firmware not in ("px4", "ardupilot"):
+            raise SwarmConfigError("firmware", f"{firmware!r} is not px4 or ardupilot")
+        self.firmware = firmware
         self.count, self.base_port = count, base_port
         self.speed_factor, self.physics_hz = float(speed_factor), float(physics_hz)
         if starts_enu is None:
@@ -210,6 +216,8 @@ class SimSwarm:
                 float(forces[i]),
                 float(speeds[i]),
                 dict(rates),
+                firmware=self.firmware,
+                step_s=1.0 / self.physics_hz,
             )
             for i in range(self.count)
         ]

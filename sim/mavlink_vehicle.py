@@ -19,14 +19,15 @@ PX4 behaviour modelled (numbers from PX4 sources/docs, see the module constants)
       (``MPC_LAND_SPEED``) to the ground (the start altitude) and disarms; AUTO.RTL flies to
       above home at the current altitude (at least 2.5 m above home), then lands.
     * Missions (type mission/fence/rally) are uploaded, downloaded and cleared with the MAVLink
-      mission protocol (:mod:`sim.mission_server`); AUTO.MISSION flies NAV_WAYPOINT /
-      NAV_TAKEOFF / NAV_LAND items in global frames; the stored fence is checked every tick
-      and a breach reported with FENCE_STATUS and STATUSTEXT (:mod:`sim.fence_monitor`,
-      ``Vehicle.fence.status``).
+      mission protocol (:mod:`sim.mission_server`); AUTO.MISSION (:mod:`sim.vehicle_mission`)
+      flies NAV_TAKEOFF, NAV_LOITER_UNLIM and NAV_LAND items itself and every run of
+      NAV_WAYPOINT / DO_CHANGE_SPEED items with the firmware's mission-mode model — the one
+      the mission-mode validation flies — and the parameters the vehicle stores at that
+      moment; the stored fence is checked every tick and a breach reported with FENCE_STATUS
+      and STATUSTEXT (:mod:`sim.fence_monitor`, ``Vehicle.fence.status``).
     * Parameters (PARAM_REQUEST_LIST/READ, PARAM_SET → PARAM_VALUE) from a store with PX4's or,
       with ``VehicleConfig.firmware = "ardupilot"``, ArduPilot's defaults (:mod:`sim.param_server`,
-      which also sets the heartbeat's autopilot); waypoints are accepted with the stored
-      NAV_ACC_RAD (param2 0) or WPNAV_RADIUS.
+      which also sets the heartbeat's autopilot).
 
 Frames
     The world is ENU [m]. Each vehicle has a local origin (its EKF origin, ``origin_enu`` in
@@ -51,13 +52,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlink_bridge.missions import MissionItem
 from sim.controller import ControllerGains, saturate
 from sim.fence_monitor import FenceMonitor
-from sim.mission_server import GLOBAL_FRAMES, RELATIVE_FRAMES, MissionServer
+from sim.mission_params import MissionModel, from_firmware
+from sim.mission_server import MissionServer
 from sim.param_server import ParamServer
 from sim.px4_modes import (
     MAIN_AUTO,
@@ -71,6 +72,7 @@ from sim.px4_modes import (
     mode_name,
 )
 from sim.telemetry import DEFAULT_RATES_HZ, send_telemetry
+from sim.vehicle_mission import FlightLimits, MissionRun, Phase, item_position
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +89,6 @@ MPC_LAND_SPEED_M_S = 0.7
 FORCE_DISARM_MAGIC = 21196
 #: Within this height [m] of the ground (and slower than 0.3 m/s) the vehicle counts as landed.
 LANDED_HEIGHT_M = 0.1
-WAYPOINT_ACCEPT_M = 0.5
 
 M = mavlink2
 PROTECTED_MSG_IDS = frozenset(
@@ -119,7 +120,10 @@ class VehicleConfig:
     max_speed_m_s: float = 5.0
     rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
     firmware: str = "px4"
-    """"px4" or "ardupilot": parameter defaults and encoding, the heartbeat's autopilot."""
+    """"px4" or "ardupilot": parameter defaults and encoding, the heartbeat's autopilot, and
+    which mission-mode model flies AUTO.MISSION (:mod:`sim.vehicle_mission`)."""
+    step_s: float = 1.0 / 240.0
+    """Physics step the vehicle is ticked and commanded at [s]."""
 
 
 @dataclass
@@ -178,8 +182,7 @@ class Vehicle:
         self.mission_server = MissionServer(self.mav, cfg.sysid, self._for_me)
         self.fence = FenceMonitor(self.mav, cfg.sysid, cfg.home, cfg.origin_enu)
         self.params = ParamServer(self.mav, cfg.sysid, self._for_me, cfg.firmware)
-        self._mission_seq = 0
-        self._mission_hold_until: float | None = None
+        self.mission_run: MissionRun | None = None
         self._next_due: dict[int, float] = {}
         self._pending: list[int] = []
         self.counters = {
@@ -336,11 +339,11 @@ class Vehicle:
             o = self.cfg.origin_enu
             self.target = np.array([o[0], o[1], max(self.pos[2], o[2] + MIS_TAKEOFF_ALT_M)])
         elif sub == SUB_AUTO_MISSION:
-            if not self.missions[0]:
+            run = self._new_mission_run()
+            if not run.flyable:
                 return M.MAV_RESULT_DENIED
-            self._mission_seq = 0
-            self._mission_hold_until = None
-            self._mission_load_target()
+            self.mission_run = run
+            run.load(now_s, self.pos)
         else:
             return M.MAV_RESULT_UNSUPPORTED
         if (main, sub) != (self.main, self.sub):
@@ -386,64 +389,40 @@ class Vehicle:
 
     # -------------------------------------------------------------- missions
     def _item_target(self, item: MissionItem) -> np.ndarray | None:
-        frame, x, y, z = item.frame, item.x, item.y, item.z
-        if frame not in GLOBAL_FRAMES:
-            return None
-        lat0, lon0, alt0 = self.cfg.home
-        lat, lon = (
-            (x, y)
-            if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_RELATIVE_ALT)
-            else (x * 1e-7, y * 1e-7)
-        )
-        alt = alt0 + z if frame in RELATIVE_FRAMES else z
-        if lat == 0 and lon == 0:
-            e, n = self.pos[0] - self.cfg.origin_enu[0], self.pos[1] - self.cfg.origin_enu[1]
-        else:
-            e, n, _ = pymap3d.geodetic2enu(lat, lon, alt, lat0, lon0, alt0)
-        return self.cfg.origin_enu + np.array([e, n, alt - alt0])
+        return item_position(item, self.cfg.home, self.cfg.origin_enu, self.pos)
 
-    def _mission_load_target(self) -> None:
-        items = self.missions[0]
-        while self._mission_seq < len(items):
-            item = items[self._mission_seq]
-            cmd = item.command
-            tgt = self._item_target(item)
-            if cmd == M.MAV_CMD_NAV_LAND:
-                base = tgt if tgt is not None else self.pos
-                self.target = np.array([base[0], base[1], self.ground_z])
-                return
-            if cmd in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF) and tgt is not None:
-                if cmd == M.MAV_CMD_NAV_TAKEOFF:
-                    tgt[:2] = self.pos[:2]
-                self.target = tgt
-                return
-            self._mission_seq += 1  # unsupported item: skipped
-        self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, 0.0)
+    def _new_mission_run(self) -> MissionRun:
+        cfg = self.cfg
+        limits = FlightLimits(cfg.mass_kg, cfg.max_force_n, cfg.max_speed_m_s, cfg.step_s)
+        return MissionRun(
+            self.missions[0],
+            self.params.firmware,
+            self._item_target,
+            lambda: from_firmware(MissionModel(self.params.firmware), self.params.values()),
+            limits,
+            self.pos,
+            self.ground_z,
+        )
+
+    def _mission_phase(self) -> Phase | None:
+        return None if self.mission_run is None else self.mission_run.phase
 
     def _service_mission(self, now_s: float) -> None:
-        items = self.missions[0]
-        if self._mission_seq >= len(items):
-            self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
+        run = self.mission_run
+        if run is None:
             return
-        item = items[self._mission_seq]
-        waypoint = item.command == M.MAV_CMD_NAV_WAYPOINT
-        if item.command == M.MAV_CMD_NAV_LAND:
+        for seq in run.update(now_s, self.pos):
+            self.mav.mission_item_reached_send(seq)
+        if run.phase == Phase.LAND:
+            self.target = run.target
             if self.landed():
                 self._disarm()
                 self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
-            return
-        accept = self.params.acceptance_radius_m(item.param2) if waypoint else WAYPOINT_ACCEPT_M
-        if np.linalg.norm(self.target - self.pos) > accept:
-            return
-        hold = item.param1 if waypoint else 0.0
-        if self._mission_hold_until is None:
-            self._mission_hold_until = now_s + max(hold, 0.0)
-        if now_s < self._mission_hold_until:
-            return
-        self.mav.mission_item_reached_send(self._mission_seq)
-        self._mission_hold_until = None
-        self._mission_seq += 1
-        self._mission_load_target()
+        elif run.phase == Phase.DONE:
+            self._set_mode(MAIN_AUTO, SUB_AUTO_LOITER, now_s)
+            self.target = run.target.copy()
+        else:
+            self.target = run.target
 
     # ------------------------------------------------------------ state/tick
     def landed(self) -> bool:
@@ -486,6 +465,10 @@ class Vehicle:
         """Thrust [N] (ENU, no gravity) for the current mode; zero when disarmed."""
         if not self.armed:
             return np.zeros(3)
+        if self.main == MAIN_AUTO and self.sub == SUB_AUTO_MISSION and self.mission_run:
+            want = self.mission_run.command(now_s, self.pos, self.vel)
+            if want is not None:
+                return saturate(want, np.array(self.cfg.max_force_n))
         g, limit = self.gains, self.cfg.max_speed_m_s
         if self.main == MAIN_OFFBOARD and self.setpoint is not None:
             sp = self.setpoint
@@ -499,7 +482,10 @@ class Vehicle:
         else:
             if self.main == MAIN_AUTO and self.sub == SUB_AUTO_TAKEOFF:
                 limit = min(limit, MPC_TKO_SPEED_M_S)
-            elif self.main == MAIN_AUTO and self.sub == SUB_AUTO_LAND:
+            elif self.main == MAIN_AUTO and (
+                self.sub == SUB_AUTO_LAND
+                or (self.sub == SUB_AUTO_MISSION and self._mission_phase() == Phase.LAND)
+            ):
                 limit = min(limit, MPC_LAND_SPEED_M_S)
             v_ref, a_ref = np.zeros(3), np.zeros(3)
             e_p = self.target - self.pos

@@ -11,6 +11,7 @@ them, filling what the files do not set with these defaults), so that ``sim`` st
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from enum import Enum
 from typing import Any
@@ -117,3 +118,47 @@ NavParams = Px4NavParams | ArduPilotNavParams
 def params_doc(params: NavParams | None) -> dict[str, Any] | None:
     """The record form of one vehicle's parameters (None for ``generic``)."""
     return None if params is None else params.to_dict()
+
+
+#: PX4 parameter → ``Px4NavParams`` field (PX4 stores these in SI units).
+PX4_NAMES = {
+    "NAV_ACC_RAD": "nav_acc_rad_m",
+    "NAV_MC_ALT_RAD": "nav_mc_alt_rad_m",
+    "MPC_XY_CRUISE": "mpc_xy_cruise_m_s",
+    "MPC_ACC_HOR": "mpc_acc_hor_m_s2",
+    "MPC_JERK_AUTO": "mpc_jerk_auto_m_s3",
+    "MPC_XY_TRAJ_P": "mpc_xy_traj_p",
+    "MPC_Z_V_AUTO_UP": "mpc_z_v_auto_up_m_s",
+    "MPC_Z_V_AUTO_DN": "mpc_z_v_auto_dn_m_s",
+    "MPC_ACC_UP_MAX": "mpc_acc_up_max_m_s2",
+    "MPC_ACC_DOWN_MAX": "mpc_acc_down_max_m_s2",
+}
+#: ArduPilot parameter → (``ArduPilotNavParams`` field, factor to SI): WPNAV_* speeds,
+#: distances and accelerations are stored in centimetres, WPNAV_JERK in m/s³.
+ARDUPILOT_NAMES = {
+    "WPNAV_SPEED": ("wpnav_speed_m_s", 0.01),
+    "WPNAV_RADIUS": ("wpnav_radius_m", 0.01),
+    "WPNAV_ACCEL": ("wpnav_accel_m_s2", 0.01),
+    "WPNAV_ACCEL_C": ("wpnav_accel_c_m_s2", 0.01),
+    "WPNAV_JERK": ("wpnav_jerk_m_s3", 1.0),
+    "WPNAV_SPEED_UP": ("wpnav_speed_up_m_s", 0.01),
+    "WPNAV_SPEED_DN": ("wpnav_speed_dn_m_s", 0.01),
+    "WPNAV_ACCEL_Z": ("wpnav_accel_z_m_s2", 0.01),
+}
+
+
+def from_firmware(model: MissionModel, values: Mapping[str, float]) -> NavParams | None:
+    """The parameters ``model`` flies with, read from firmware parameters by name in the
+    firmware's own units (a vehicle's store, or a parameter file's record); a parameter
+    ``values`` does not hold keeps the firmware's default. None for ``generic``.
+
+    Raises:
+        ReplayInputError: a value the model cannot fly with (not finite, not positive).
+    """
+    if model is MissionModel.PX4:
+        px4 = {f: float(values[n]) for n, f in PX4_NAMES.items() if n in values}
+        return Px4NavParams(**px4)
+    if model is MissionModel.ARDUPILOT:
+        ap = {f: float(values[n]) * k for n, (f, k) in ARDUPILOT_NAMES.items() if n in values}
+        return ArduPilotNavParams(**ap)
+    return None

@@ -352,7 +352,7 @@ def _fly_missions(
             best = measure_separation(world, pos, pairs, d, s, best, queries)
             cmds = [a.command(s * h, pos[i]) for i, a in enumerate(pilots)]
             v_des, a_ff = np.stack([c[0] for c in cmds]), np.stack([c[1] for c in cmds])
-            want = m[:, None] * (a_ff + gains.velocity_gain_1_s * (v_des - vel))
+            want = gains.demand(m[:, None], v_des, a_ff, vel)
             if end_step is None and all(a.done for a in pilots):
                 end_step = min(cap_steps, s + settle_steps)
             if s == (cap_steps if end_step is None else end_step):

@@ -37,6 +37,13 @@ class MissionGains:
             if not (math.isfinite(value) and 0.0 < value <= top):
                 raise ReplayInputError(f"gains.{name}", f"{value!r} must be in (0, {top:g}]")
 
+    def demand(
+        self, mass_kg: np.ndarray | float, v_want: np.ndarray, a_ff: np.ndarray, vel: np.ndarray
+    ) -> np.ndarray:
+        """The unsaturated force [N] of the velocity loop: ``m (a_ff + kv (v_want − v))``
+        (``mass_kg`` a scalar, or (N, 1) for (N, 3) vectors)."""
+        return mass_kg * (a_ff + self.velocity_gain_1_s * (v_want - vel))
+
 
 @dataclass(frozen=True)
 class WaypointRoute:

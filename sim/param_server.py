@@ -103,6 +103,10 @@ class ParamServer:
         """The stored value of ``name`` (KeyError if unknown)."""
         return self.store[name].value
 
+    def values(self) -> dict[str, float]:
+        """Every stored parameter: name → value (firmware units)."""
+        return {name: e.value for name, e in self.store.items()}
+
     def remove(self, name: str) -> None:
         """Make ``name`` unknown: requests and sets of it go unanswered."""
         self.store.pop(name, None)

@@ -232,3 +232,129 @@ def test_gate_refuses_missions_validated_with_another_firmware_model(runs, tmp_p
     manifest_path.write_text(json.dumps(manifest, indent=1) + "\n")
     with pytest.raises(RecordFieldError, match="generic mission model"):
         missions_for_upload(folder, None)
+
+
+# -- the simulated vehicles fly AUTO.MISSION with the model and their stored parameters ------
+STEP_S = 1.0 / 240.0
+#: How closely the vehicle's reach times follow the model's [s]: two physics steps (the
+#: vehicle starts its waypoints on the step its take-off item is reached).
+REACH_TOL_S = 2 * STEP_S
+
+
+def _vehicle(mission, plan, index, fw):
+    """A simulated vehicle (sim.mavlink_vehicle.Vehicle, the code SimSwarm runs) at the plan's
+    start, booted at the mission's origin and home, and the list its datagrams go to."""
+    from sim.controller import ControllerGains
+    from sim.mavlink_vehicle import Vehicle, VehicleConfig
+
+    sc, home = plan.scenario, mission.vehicle_home
+    cfg = VehicleConfig(
+        index + 1,
+        sc.starts_m[index].copy(),
+        mission.origin.offset.copy(),
+        (home.lat_deg, home.lon_deg, home.alt_m),
+        float(sc.mass_kg[index]),
+        float(sc.max_force_n[index]),
+        float(sc.max_speed_m_s[index]),
+        firmware=fw,
+        step_s=STEP_S,
+    )
+    out: list[bytes] = []
+    return Vehicle(cfg, out.append, ControllerGains()), out
+
+
+def _fly_on_vehicle(mission, plan, index, fw, params, t_max_s=60.0):
+    """The vehicle of :func:`_vehicle`, its parameters set with PARAM_SET and its exported
+    items stored, armed and switched to AUTO.MISSION; stepped with the replay's force scheme.
+    Returns the time at which each seq was reported reached (MISSION_ITEM_REACHED) [s]."""
+    from pymavlink.dialects.v20 import common as m2
+
+    vehicle, out = _vehicle(mission, plan, index, fw)
+    gcs = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+    sysid, m = vehicle.sysid, vehicle.cfg.mass_kg
+    for name, value in params.items():
+        msg = gcs.param_set_encode(sysid, 1, name.encode(), value, m2.MAV_PARAM_TYPE_REAL32)
+        vehicle.handle_datagram(msg.pack(gcs), 0.0)
+    assert all(vehicle.params.value(n) == pytest.approx(v) for n, v in params.items())
+    vehicle.mission_server.missions[0] = list(mission.items)
+    for cmd, *args in ((m2.MAV_CMD_COMPONENT_ARM_DISARM, 1), (m2.MAV_CMD_DO_SET_MODE, 1, 4, 4)):
+        msg = gcs.command_long_encode(sysid, 1, cmd, 0, *args, *[0.0] * (7 - len(args)))
+        vehicle.handle_datagram(msg.pack(gcs), 0.0)
+    assert vehicle.mission_run is not None, "AUTO.MISSION was refused"
+    parser, reached = m2.MAVLink(None), dict[int, float]()
+    pos, vb, f_prev = np.array(vehicle.pos), np.zeros(3), np.zeros(3)
+    for s in range(int(t_max_s / STEP_S)):
+        t = s * STEP_S
+        vehicle.tick(t, pos.copy(), vb + STEP_S / (2 * m) * f_prev)
+        for data in out:
+            for msg in parser.parse_buffer(data) or []:
+                if msg.get_type() == "MISSION_ITEM_REACHED":
+                    reached.setdefault(msg.seq, t)
+        out.clear()
+        f = vehicle.force(t)
+        vb = vb + 0.5 * (f + f_prev) / m * STEP_S
+        pos, f_prev = pos + vb * STEP_S, f
+    return reached
+
+
+def _model_reach_times(folder, fw, overrides):
+    """Per vehicle: its mission and the mission-mode model's waypoint reach times, flown with
+    the exported parameters changed by ``overrides`` (model fields), to the waypoints as the
+    vehicles decode them from the items (lat/lon to 1e-7°, ≤ 1.1 cm)."""
+    import dataclasses
+
+    from dcaswarm.delivery import MissionOptions, mission_nav_params, route_from_mission
+
+    plan = PlanResult.load(folder)
+    streams = validated_streams(plan, folder)
+    missions = missions_for_upload(folder, None)
+    nav = mission_nav_params(plan, streams, missions, MissionOptions(autopilot=Autopilot(fw)))
+    params = [dataclasses.replace(nav[s.vehicle_id], **overrides) for s in streams]
+    routes = []
+    for i, s in enumerate(streams):
+        mission = missions[s.vehicle_id]
+        vehicle, _ = _vehicle(mission, plan, i, fw)
+        nav_items = [it for it in mission.items if it.seq in mission.waypoint_seq]
+        decoded = [vehicle._item_target(it) for it in nav_items]
+        decoded[0] = np.array(plan.scenario.starts_m[i])  # the take-off climbs straight up
+        route = route_from_mission(mission)
+        routes.append(dataclasses.replace(route, positions_m=np.array(decoded)))
+    report = validate_missions(plan, streams, routes, model=MissionModel(fw), params=params)
+    return plan, missions, [row["waypoint_reached_s"] for row in report.per_vehicle]
+
+
+@pytest.mark.parametrize(
+    ("fw", "name", "value", "field"),
+    [
+        ("px4", None, None, None),
+        ("px4", "MPC_ACC_HOR", 0.8, "mpc_acc_hor_m_s2"),
+        ("ardupilot", None, None, None),
+        ("ardupilot", "WPNAV_JERK", 1.0, "wpnav_jerk_m_s3"),
+    ],
+)
+def test_simulated_vehicle_flies_the_mission_as_the_model_with_its_parameters(
+    runs, fw, name, value, field
+) -> None:
+    """The simulated vehicle reaches every waypoint when the mission-mode model does with the
+    parameters it stores — the exported ones, or one changed by PARAM_SET, which moves the
+    reach times by far more."""
+    folder = runs[fw]
+    manifest = json.loads((folder / "manifest.json").read_text())
+    overrides = {} if field is None else {field: value}
+    plan, missions, expected = _model_reach_times(folder, fw, overrides)
+    _, _, exported = _model_reach_times(folder, fw, {})
+    for i, vid in enumerate(plan.scenario.ids):
+        written = manifest["vehicles"][i]["params"]["values"]
+        params = {n: float(written[n]) for n in FILE_FIELDS[fw]}
+        if name is not None:
+            params[name] = value * (
+                100.0 if name.startswith("WPNAV_") and name != "WPNAV_JERK" else 1.0
+            )
+        reached = _fly_on_vehicle(missions[vid], plan, i, fw, params)
+        seqs = missions[vid].waypoint_seq
+        t0 = reached[seqs[0]]  # the take-off item: the waypoints start there
+        flown = [reached[q] - t0 for q in seqs[1:]]
+        assert flown == pytest.approx(expected[i][1:], abs=REACH_TOL_S), vid
+        if name is not None:
+            shift = np.max(np.abs(np.subtract(expected[i][1:], exported[i][1:])))
+            assert shift > 10 * REACH_TOL_S, f"{name} = {value} does not change {vid}'s flight"

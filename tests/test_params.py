@@ -41,7 +41,6 @@ from mavlink_bridge.param_export import (
 from mavlink_bridge.param_files import parse_mission_planner_params, parse_qgc_params
 from mavlink_bridge.upload import upload_missions_sync
 from sim.mavlink_swarm import SimSwarm
-from sim.param_server import ParamServer
 
 pytest.importorskip("mavsdk")
 
@@ -215,10 +214,7 @@ def test_export_writes_each_vehicles_file_from_the_plan(tmp_path: Path, autopilo
 # -- (3) setting them on the simulated vehicles ----------------------------------------------------
 def _swarm(n: int, firmware: str) -> tuple[SimSwarm, int]:
     base = free_base(n)
-    swarm = SimSwarm(n, base_port=base)
-    for v in swarm.vehicles:  # before start: the heartbeat then says which firmware
-        v.params = ParamServer(v.mav, v.sysid, v._for_me, firmware)
-    return swarm, base
+    return SimSwarm(n, base_port=base, firmware=firmware), base
 
 
 def _upload(tmp: Path, autopilot: Autopilot, swarm: SimSwarm, base: int):
@@ -295,3 +291,29 @@ def test_set_params_refused_when_it_cannot_be_done_as_asked(tmp_path: Path) -> N
     with pytest.raises(InputError, match="the parameter files are for px4"):
         params_for_upload(tmp_path, ids, Autopilot.ARDUPILOT, signed=False)
     assert len(params_for_upload(tmp_path, ids, Autopilot.PX4, signed=False)["uav2"]) == 15
+
+
+def test_cli_sim_vehicles_act_as_the_chosen_firmware() -> None:
+    """``sim-vehicles --autopilot ardupilot``: ArduPilot's heartbeat and parameters (WPNAV_SPEED
+    answers with ArduPilot's default, 1000 cm/s, sent as a C-cast float)."""
+    import subprocess
+    import sys
+
+    from pymavlink import mavutil
+
+    base = free_base(1)
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{base}", source_system=255)
+    cmd = [sys.executable, "-m", "dcaswarm", "sim-vehicles", "--count", "1"]
+    cmd += ["--base-port", str(base), "--duration", "6", "--autopilot", "ardupilot"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=20)
+        assert hb is not None and hb.autopilot == 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
+        conn.mav.param_request_read_send(1, 1, b"WPNAV_SPEED", -1)
+        value = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+        assert value is not None and value.param_id == "WPNAV_SPEED"
+        assert value.param_value == pytest.approx(1000.0)
+    finally:
+        conn.close()
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err.decode()

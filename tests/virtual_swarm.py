@@ -90,7 +90,9 @@ class VirtualSwarm:
             sock.bind(("127.0.0.1", 0))
             sock.setblocking(False)
             start_arr = np.asarray(start, dtype=float)
-            cfg = VehicleConfig(i + 1, start_arr.copy(), start_arr.copy(), HOME, 1.0, 5.0, 5.0)
+            cfg = VehicleConfig(
+                i + 1, start_arr.copy(), start_arr.copy(), HOME, 1.0, 5.0, 5.0, step_s=TICK_S
+            )
             vehicle = Vehicle(cfg, self._sender(i), ControllerGains(), signing_key)
             self.vehicles.append(VirtualVehicle(vehicle, sock, ("127.0.0.1", int(port))))
 
