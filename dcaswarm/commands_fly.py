@@ -344,8 +344,7 @@ def sim_vehicles_command(
         Autopilot,
         typer.Option(
             "--autopilot",
-            help="Firmware the vehicles act as: its parameters, heartbeat and AUTO.MISSION "
-            "model.",
+            help="Firmware the vehicles act as: its parameters, heartbeat and AUTO.MISSION model.",
         ),
     ] = Autopilot.PX4,
 ) -> None:

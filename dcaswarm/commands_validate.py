@@ -11,12 +11,14 @@ from rich.table import Table
 from dcaswarm.app import EXIT_FAILED, app, console, default_out_dir, user_errors
 from dcaswarm.commands_deliver import (
     EXPORT_OUTPUTS,
+    EndOpt,
+    EveryOpt,
     FenceObstaclesOpt,
     print_export,
     print_export_failure,
 )
 from dcaswarm.commands_plan import PLAN_FILE, print_plan_summary
-from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
+from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_first_passing
 from dcaswarm.errors import InputError
 from dcaswarm.inputs import check_number, check_out_dir
 from dcaswarm.pipeline import (
@@ -32,7 +34,7 @@ from dcaswarm.pipeline import (
 from dcaswarm.progress import IterationPrinter
 from mavlink_bridge.export import ExportFormat
 from mavlink_bridge.fence import FenceObstacles
-from mavlink_bridge.missions import Autopilot
+from mavlink_bridge.missions import DEFAULT_MAX_DEVIATION_M, Autopilot, EndAction
 from planner import PlanResult, Scenario, load_scenario
 from planner.errors import ScenarioError
 from planner.trajectory import DEFAULT_RATE_HZ, sample_times
@@ -178,6 +180,38 @@ def validate_command(
         raise typer.Exit(EXIT_FAILED)
 
 
+#: Waypoint deviation bounds ``run`` tries in turn when neither --max-deviation nor
+#: --waypoint-every is given [m]. A firmware's mission mode slows for every waypoint, so fewer
+#: of them can keep the plan's timing better: measured on paper_15 with the px4 model, the
+#: closest mission-mode approach was 4.07 m at 0.25 m, 4.57 m at 0.5 m, 3.68 m at 1 m (d = 5).
+RUN_DEVIATION_LADDER_M = (DEFAULT_MAX_DEVIATION_M, 2.0 * DEFAULT_MAX_DEVIATION_M)
+
+
+def mission_candidates(
+    autopilot: Autopilot,
+    end: EndAction,
+    waypoint_every_s: float | None,
+    max_deviation_m: float | None,
+    fence_obstacles: FenceObstacles,
+) -> list[MissionOptions]:
+    """The mission options ``run`` exports with, in the order it tries them: the user's
+    waypoint choice alone, else one per bound of :data:`RUN_DEVIATION_LADDER_M`."""
+    if waypoint_every_s is not None or max_deviation_m is not None:
+        bounds: tuple[float | None, ...] = (max_deviation_m,)
+    else:
+        bounds = RUN_DEVIATION_LADDER_M
+    return [
+        MissionOptions(
+            autopilot=autopilot,
+            end=end,
+            waypoint_every_s=waypoint_every_s,
+            max_deviation_m=bound,
+            fence_obstacles=fence_obstacles,
+        )
+        for bound in bounds
+    ]
+
+
 MissionMarginOpt = Annotated[
     str,
     typer.Option(
@@ -202,9 +236,24 @@ def run_command(
     ] = Autopilot.PX4,
     mission_margin: MissionMarginOpt = "auto",
     fence_obstacles: FenceObstaclesOpt = FenceObstacles.AUTO,
+    waypoint_every: EveryOpt = None,
+    max_deviation: Annotated[
+        float | None,
+        typer.Option(
+            "--max-deviation",
+            help="Fewest waypoints within M metres of the plan (default: 0.25, then 0.5 if "
+            "those missions fail mission-mode validation).",
+        ),
+    ] = None,
+    end: EndOpt = EndAction.HOLD,
 ) -> None:
     """Plan → sample → validate → export a scenario, stopping at the first failed stage."""
     margin = MissionMargin.parse(mission_margin)
+    if waypoint_every is not None and max_deviation is not None:
+        raise InputError("--waypoint-every", "give --waypoint-every or --max-deviation, not both")
+    for name, value in (("--waypoint-every", waypoint_every), ("--max-deviation", max_deviation)):
+        if value is not None and not value > 0.0:
+            raise InputError(name, f"{value:g}: must be > 0")
     sc = with_margin(load_scenario(scenario), margin.minimum_m)
     out_dir = out if out is not None else default_out_dir(sc.name)
     options = ValidateOptions(mode=mode, rate_hz=rate)
@@ -212,6 +261,7 @@ def run_command(
     require_home(sc, scenario, "run")
     check_out_dir(out_dir, RUN_OUTPUTS)
     check_validation_work(sc, options)
+    candidates = mission_candidates(autopilot, end, waypoint_every, max_deviation, fence_obstacles)
     for attempt in range(MAX_CLEARANCE_REPLANS + 1):
         with IterationPrinter(console) as printer:
             outcome = run_pipeline(sc, out_dir, options, progress=printer.update)
@@ -222,8 +272,7 @@ def run_command(
         if not outcome.report.passed:
             raise typer.Exit(EXIT_FAILED)
         try:
-            options_m = MissionOptions(autopilot=autopilot, fence_obstacles=fence_obstacles)
-            result, report = export_plan(out_dir, list(ExportFormat), options_m)
+            result, report = export_first_passing(out_dir, list(ExportFormat), candidates)
         except MissionValidationFailed as err:
             if not (margin.auto and err.separation_only and attempt < MAX_CLEARANCE_REPLANS):
                 print_export_failure(out_dir, err)

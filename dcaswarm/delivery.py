@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,12 +98,19 @@ class MissionValidationFailed(BridgeError):
                 f"replan with planner.margin_m ≥ {self.required_margin_m:.2f} m (as "
                 "`dcaswarm run --mission-margin auto` does)"
             )
-        if max_deviation_m is not None:
-            hints.append(f"try a tighter --max-deviation than {max_deviation_m:g} m")
-        else:  # coarse fixed spacing is the likelier cause: say so first
-            hints.insert(0, "try --max-deviation (e.g. 0.25) instead of --waypoint-every")
-        hint = "; " + ", or ".join(hints)
         model = getattr(report, "mission_model", None)
+        firmware = model in (MissionModel.PX4, MissionModel.ARDUPILOT)
+        if max_deviation_m is None:  # coarse fixed spacing is the likelier cause: say so first
+            hints.insert(0, "try --max-deviation (e.g. 0.25) instead of --waypoint-every")
+        elif firmware:  # a firmware slows down for each waypoint: more of them lag further
+            hints.append(
+                f"try a looser --max-deviation than {max_deviation_m:g} m (more waypoints "
+                "make a firmware's mission mode lag further behind the plan's timing), or "
+                "fly this plan offboard (`dcaswarm stream` / `fly`), which keeps its timing"
+            )
+        else:
+            hints.append(f"try a tighter --max-deviation than {max_deviation_m:g} m")
+        hint = "; " + ", or ".join(hints)
         by = f" with the {model.value} model" if model is not None else ""
         super().__init__(f"mission-mode validation{by} failed ({failed}){where}{hint}")
 
@@ -345,6 +353,40 @@ def export_plan(
         raise MissionValidationFailed(report, bound, result, plan.scenario.planner.margin_m)
     assert result is not None
     return result, report
+
+
+def export_first_passing(
+    out_dir: Path, formats: Iterable[ExportFormat | str], candidates: Sequence[MissionOptions]
+) -> tuple[ExportResult, ValidationReport]:
+    """:func:`export_plan` with each of ``candidates`` in turn until one passes mission-mode
+    validation; what is on disk is that export.
+
+    Raises:
+        MissionValidationFailed: every candidate failed; the one that came closest (separation
+            the only failed check first, then the largest mission-mode separation) was
+            exported last, so its record is the one written.
+    """
+    formats = list(formats)
+    failures: list[tuple[MissionValidationFailed, MissionOptions]] = []
+    for options in candidates:
+        try:
+            return export_plan(out_dir, formats, options)
+        except MissionValidationFailed as err:
+            failures.append((err, options))
+    if not failures:
+        raise ValueError("no candidate mission options")
+
+    def closeness(failure: tuple[MissionValidationFailed, MissionOptions]) -> tuple[bool, float]:
+        report = failure[0].report
+        return failure[0].separation_only, report.min_separation_m or -math.inf
+
+    best, options = max(failures, key=closeness)
+    if options is not failures[-1][1]:
+        try:
+            return export_plan(out_dir, formats, options)  # its record, not the last one's
+        except MissionValidationFailed as err:
+            best = err
+    raise best
 
 
 def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str, Mission]:

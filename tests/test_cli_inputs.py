@@ -89,6 +89,21 @@ def test_usage_errors_are_one_line(tmp_path: Path, args: list[str], needle: str)
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--waypoint-every", "1", "--max-deviation", "0.3"], "--waypoint-every"),
+        (["--max-deviation", "0"], "--max-deviation"),
+        (["--waypoint-every", "0"], "--waypoint-every"),
+    ],
+)
+def test_run_mission_options_refused_before_planning(
+    tmp_path: Path, args: list[str], needle: str
+) -> None:
+    refused(run("run", DEMO, "-o", tmp_path / "out", *args, cwd=tmp_path), needle)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_bare_command_prints_help(tmp_path: Path) -> None:
     proc = run(cwd=tmp_path)
     assert proc.returncode == EXIT_BAD_INPUT and "Usage" in proc.stdout

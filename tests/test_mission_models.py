@@ -358,3 +358,39 @@ def test_simulated_vehicle_flies_the_mission_as_the_model_with_its_parameters(
         if name is not None:
             shift = np.max(np.abs(np.subtract(expected[i][1:], exported[i][1:])))
             assert shift > 10 * REACH_TOL_S, f"{name} = {value} does not change {vid}'s flight"
+
+
+@pytest.fixture(scope="module")
+def paper_15_px4(tmp_path_factory) -> dict[str, tuple[Path, object]]:
+    """``dcaswarm run missions/paper_15.yaml --autopilot px4``, with and without margin replans."""
+    out = {}
+    for margin in ("off", "auto"):
+        folder = tmp_path_factory.mktemp(f"p15{margin}") / "out"
+        args = ["run", "missions/paper_15.yaml", "-o", str(folder), "--autopilot", "px4"]
+        out[margin] = folder, dcaswarm(*args, "--mission-margin", margin, cwd=ROOT)
+    return out
+
+
+def test_run_keeps_the_closest_missions_record_when_every_bound_fails(paper_15_px4) -> None:
+    """Without replans both bounds of the ladder fail; the record left is the closer one's."""
+    folder, proc = paper_15_px4["off"]
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    record = json.loads((folder / "mission_validation.json").read_text())
+    assert not record["passed"] and record["mission_model"] == "px4"
+    text = " ".join((proc.stdout + proc.stderr).split())
+    assert f"come within {record['min_separation_m']:.3f} m" in text
+    assert "looser --max-deviation than 0.5 m" in text  # a firmware: not "tighter"
+    assert not (folder / "missions").exists()
+
+
+def test_run_paper_15_px4_exports_missions_the_px4_model_keeps_apart(paper_15_px4) -> None:
+    """The README's paper_15 PX4 run: a looser bound and a margin replan make the missions
+    keep d in PX4's mission mode; upload rebuilds exactly what was validated."""
+    folder, proc = paper_15_px4["auto"]
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    record = json.loads((folder / "mission_validation.json").read_text())
+    assert record["passed"] and record["min_separation_m"] >= record["required_separation_m"]
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["mission_options"]["max_deviation_m"] in (0.25, 0.5)
+    missions = missions_for_upload(folder, None)
+    assert sorted(missions) == sorted(PlanResult.load(folder).scenario.ids)
