@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
 
@@ -19,8 +20,10 @@ from dcaswarm.commands_deliver import (
 )
 from dcaswarm.commands_plan import PLAN_FILE, print_plan_summary
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_first_passing
+from dcaswarm.engine import EngineOptions
 from dcaswarm.errors import InputError
 from dcaswarm.inputs import check_number, check_out_dir
+from dcaswarm.mc_report import MonteCarloProgress, print_monte_carlo
 from dcaswarm.pipeline import (
     MAX_CLEARANCE_REPLANS,
     VALIDATION_FILE,
@@ -70,6 +73,20 @@ MonteCarloOpt = Annotated[
 ]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the disturbances.")]
 GravityOpt = Annotated[bool, typer.Option("--gravity", help="Gravity on, compensated by thrust.")]
+WorkersOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--workers", help="Most Monte Carlo runs at a time (Ray CPUs) [default: all CPUs]."
+    ),
+]
+RayAddressOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ray-address",
+        help="Run the Monte Carlo runs on this Ray cluster (auto, HOST:PORT, ray://HOST:PORT) "
+        "[default: an embedded local Ray].",
+    ),
+]
 
 
 def _options(
@@ -158,11 +175,17 @@ def validate_command(
     monte_carlo: MonteCarloOpt = 0,
     seed: SeedOpt = 0,
     gravity: GravityOpt = False,
+    workers: WorkersOpt = None,
+    ray_address: RayAddressOpt = None,
 ) -> None:
-    """Replay OUT/plan.json's setpoint streams in pybullet; write OUT/validation.json."""
+    """Replay OUT/plan.json's setpoint streams in pybullet; write OUT/validation.json.
+    Monte Carlo runs execute on Ray (embedded, or the cluster at --ray-address)."""
     options = _options(
         mode, rate, physics_hz, wind, noise, latency, drop, monte_carlo, seed, gravity
     )
+    engine = EngineOptions(workers=workers, address=ray_address)
+    engine.check()
+    options = replace(options, engine=engine)
     result = PlanResult.load(out)
     folder = out if out.is_dir() else out.parent
     check_out_dir(folder, VALIDATE_OUTPUTS)
@@ -174,8 +197,13 @@ def validate_command(
             str(folder / "plan.json"),
             f"no trajectories (status {result.status.value}): nothing to validate",
         )
-    report = validate_plan(result, folder, options)
+    if options.monte_carlo_runs > 0:
+        with MonteCarloProgress(console, options.monte_carlo_runs) as bar:
+            report = validate_plan(result, folder, options, progress=bar.update)
+    else:
+        report = validate_plan(result, folder, options)
     print_report(report, folder / VALIDATION_FILE)
+    print_monte_carlo(console, report)
     if not report.passed:
         raise typer.Exit(EXIT_FAILED)
 

@@ -12,6 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from dcaswarm.engine import Engine, EngineOptions
+from dcaswarm.montecarlo import engine_mapper, reproduce_command
 from planner import IterationRecord, PlanResult, Scenario
 from planner import plan as run_plan
 from planner.digest import plan_sha256, scenario_sha256
@@ -21,13 +23,13 @@ from planner.plan import write_json_atomic
 from planner.trajectory import DEFAULT_RATE_HZ, SetpointStream, SwarmTrajectory
 from sim.disturbances import Disturbances
 from sim.errors import PhysicsBackendError, UnflyablePlanError, ValidationEngineError
+from sim.monte_carlo import RunSummary, monte_carlo
 from sim.replay import DEFAULT_PHYSICS_HZ, ReplayMode, ReplayOptions
-from sim.report import write_figures
+from sim.report import write_figures, write_monte_carlo_figure
 from sim.validate import (
     VALIDATION_FORMAT,
     ValidationReport,
     ValidationStatus,
-    monte_carlo,
     validate,
 )
 
@@ -52,6 +54,8 @@ class ValidateOptions:
     """Wind, force noise, latency, drops (seeded)."""
     monte_carlo_runs: int = 0
     """0: one replay; N ≥ 1: N seeded disturbed replays, the worst one reported."""
+    engine: EngineOptions | None = None
+    """Where Monte Carlo runs execute: on Ray with these options, or None: in this process."""
     figures: bool = True
     """Write ``OUT/figures/``."""
 
@@ -124,7 +128,42 @@ def check_validation_work(scenario: Scenario, options: ValidateOptions) -> WorkE
     )
 
 
-def validate_plan(result: PlanResult, out_dir: Path, options: ValidateOptions) -> ValidationReport:
+def _monte_carlo(
+    result: PlanResult,
+    streams: tuple[SetpointStream, ...],
+    out_dir: Path,
+    options: ValidateOptions,
+    progress: Callable[[RunSummary], None] | None,
+) -> ValidationReport:
+    """The Monte Carlo validation, on Ray when ``options.engine`` is set; its ``monte_carlo``
+    section gains the engine used and the command that replays the worst run alone."""
+    replay, seed, runs = (
+        options.replay_options(),
+        options.disturbances.seed,
+        options.monte_carlo_runs,
+    )
+    if options.engine is None:
+        report = monte_carlo(result, streams, runs, seed, replay, progress=progress)
+        engine_doc: dict[str, object] = {"backend": "serial"}
+    else:
+        with Engine(options.engine) as engine:
+            mapper = engine_mapper(engine)
+            report = monte_carlo(result, streams, runs, seed, replay, mapper, progress)
+            nodes = sorted(engine.nodes)
+        engine_doc = {"backend": "ray", **options.engine.to_dict(), "nodes": nodes}
+    assert report.monte_carlo is not None
+    worst_seed = int(report.monte_carlo["worst_seed"])
+    report.monte_carlo["engine"] = engine_doc
+    report.monte_carlo["reproduce"] = reproduce_command(out_dir, options, worst_seed)
+    return report
+
+
+def validate_plan(
+    result: PlanResult,
+    out_dir: Path,
+    options: ValidateOptions,
+    progress: Callable[[RunSummary], None] | None = None,
+) -> ValidationReport:
     """Sample, replay and check ``result``; write ``OUT/validation.json`` (and figures).
 
     Raises:
@@ -141,19 +180,15 @@ def validate_plan(result: PlanResult, out_dir: Path, options: ValidateOptions) -
     replay = options.replay_options()
     try:
         if options.monte_carlo_runs > 0:
-            report = monte_carlo(
-                result,
-                streams,
-                runs=options.monte_carlo_runs,
-                seed=options.disturbances.seed,
-                options=replay,
-            )
+            report = _monte_carlo(result, streams, out_dir, options, progress)
         else:
             report = validate(result, streams, replay)
     except engine_errors() as err:
         raise _record_engine_error(result, out_dir, options, err) from err
     if options.figures:
         write_figures(report, out_dir)  # writes OUT/figures/
+        if report.monte_carlo is not None:
+            write_monte_carlo_figure(report, out_dir)
     write_json_atomic(out_dir / VALIDATION_FILE, report.to_dict())
     return report
 

@@ -9,8 +9,9 @@ pybullet and matplotlib are imported only when a replay runs or figures are draw
 from sim.controller import ControllerGains
 from sim.disturbances import Disturbances
 from sim.errors import PhysicsBackendError, ReplayInputError, SimError
+from sim.monte_carlo import monte_carlo
 from sim.replay import ReplayMode, ReplayOptions, SimRun, replay
-from sim.validate import ValidationReport, monte_carlo, validate
+from sim.validate import ValidationReport, validate
 
 __all__ = [
     "ControllerGains",

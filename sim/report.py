@@ -150,3 +150,33 @@ def write_figures(source: ValidationReport | SimRun, out_dir: str | Path) -> lis
         written.append(_obstacle_figure(run, measure, out / "sim_obstacle_clearance.png"))
     log.info("wrote %d simulation figures to %s", len(written), out)
     return written
+
+
+def write_monte_carlo_figure(report: ValidationReport, out_dir: str | Path) -> Path:
+    """``OUT/figures/monte_carlo_separation.png``: the histogram of every run's minimum
+    separation with the d line (the worst run's pairwise distance is ``sim_pairwise_distance``).
+
+    Raises:
+        ReplayInputError: the report has no ``monte_carlo`` section.
+    """
+    from planner.figures import new_figure, save_png
+
+    mc = report.monte_carlo
+    if mc is None:
+        raise ReplayInputError("report.monte_carlo", "not a Monte Carlo validation")
+    seps = [r["min_separation_m"] for r in mc["per_run"] if r["min_separation_m"] is not None]
+    d = report.required_separation_m
+    fig = new_figure(7.0, 4.2)
+    ax = fig.add_subplot()
+    if seps:
+        ax.hist(seps, bins=min(40, max(5, len(seps) // 5)), color="tab:blue", alpha=0.8)
+    ax.axvline(d, color="red", ls="--", lw=1.2, label=f"d = {d:g} m")
+    ax.ticklabel_format(axis="x", useOffset=False)
+    failed = mc["runs"] - mc["passed_runs"]
+    ax.set_xlabel("minimum separation over the run [m]")
+    ax.set_ylabel("runs")
+    ax.set_title(f"Monte Carlo: {mc['runs']} runs, {failed} failed", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return save_png(fig, Path(out_dir) / "figures" / "monte_carlo_separation.png")

@@ -42,7 +42,8 @@ from mavlink_bridge.records import ValidationDoc
 from planner.plan import PlanStatus
 from planner.trajectory import SwarmTrajectory
 from sim.errors import PhysicsBackendError, UnflyablePlanError
-from sim.validate import monte_carlo, validate
+from sim.monte_carlo import monte_carlo
+from sim.validate import validate
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The module (``sim.validate`` the attribute is the function of the same name).

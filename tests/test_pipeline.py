@@ -140,6 +140,8 @@ def test_monte_carlo_is_reproducible(mission_plans, tmp_path) -> None:
     )
     a = validate_plan(result, tmp_path / "a", opts).to_dict()
     b = validate_plan(result, tmp_path / "b", opts).to_dict()
+    cmd_a, cmd_b = a["monte_carlo"].pop("reproduce"), b["monte_carlo"].pop("reproduce")
+    assert cmd_a == cmd_b.replace(str(tmp_path / "b"), str(tmp_path / "a"))  # only OUT differs
     assert a == b
     assert a["monte_carlo"]["runs"] == 3
     seps = [r["min_separation_m"] for r in a["monte_carlo"]["per_run"]]

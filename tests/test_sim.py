@@ -14,9 +14,10 @@ from planner.trajectory import SwarmTrajectory, stream_sha256
 from sim.controller import ControllerGains, held_samples, saturate
 from sim.disturbances import Disturbances
 from sim.errors import ReplayInputError, SimError
+from sim.monte_carlo import monte_carlo
 from sim.replay import ReplayMode, ReplayOptions, replay
 from sim.report import subsample, write_figures, write_report
-from sim.validate import monte_carlo, validate
+from sim.validate import validate
 
 
 def make_plan(
