@@ -123,9 +123,9 @@ def check_validation_work(scenario: Scenario, options: ValidateOptions) -> WorkE
         WorkLimitError: naming the option, with the estimate and the limit.
     """
     options.replay_options()
-    return estimate_work(
-        scenario, options.rate_hz, options.physics_hz, replays=max(1, options.monte_carlo_runs)
-    )
+    # Per replay: a Monte Carlo run keeps only its summary once done (the runs are bounded by
+    # --monte-carlo's own limit), so memory is one replay's, on each worker.
+    return estimate_work(scenario, options.rate_hz, options.physics_hz, replays=1)
 
 
 def _monte_carlo(

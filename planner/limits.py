@@ -106,7 +106,8 @@ MAX_EPSILON = 1e9
 #: and about three times that while sampling. The largest benchmark (100 UAVs, 52.65 s) at the
 #: highest rate, 400 Hz, is 2.1 M.
 MAX_STREAM_SAMPLES = 4_000_000
-#: Most vehicle physics steps in one validation replay, N × duration × physics_hz (× replays).
+#: Most vehicle physics steps in one validation replay, N × duration × physics_hz (the
+#: pipeline checks each Monte Carlo run alone: a run keeps only its summary once done).
 #: Measured here (``track`` mode, 240 Hz): validation runs at 45,000–83,000 vehicle-steps/s
 #: (3 vehicles × 570 s: 0.41 M in 9.1 s; 15 vehicles × 29 s: 0.10 M in 1.3 s) and holds
 #: ~260 bytes per vehicle-step, so 4 M is ~1 GB and 1–1.5 minutes per replay. The 100-UAV
