@@ -24,6 +24,11 @@ World
     as a *horizontal* speed, so on a climbing leg their 3-D speed may exceed it by 1/cos(slope)
     (and PX4's position loop may exceed it up to MPC_XY_VEL_MAX); the cap hides that — the
     missions should command horizontal speeds. Models live in :mod:`sim.mission_models`.
+    Disturbances (:mod:`sim.disturbances`): wind, gusts and force noise add to the produced
+    force; the bodies carry the true (dispersed) masses and the produced force saturates at
+    the true (dispersed) limit, while the velocity loop keeps the nominal mass, the pilots
+    brake with the nominal ``max_force/m``, and they get the noisy position estimate,
+    ``command(t, p + e)`` (the velocity is exact); latency and drops have no setpoints.
 
 ``px4`` — PX4 multicopter mission (navigator + FlightTaskAuto's ``PositionSmoothing``)
     * Acceptance: waypoint w is reached when the vehicle is within its param2 horizontally
@@ -212,7 +217,8 @@ def validate_missions(
         streams: the setpoint streams the routes were built from (hashed, and checked against
             the plan like in the other modes).
         options: ``mode`` must be ``mission``; its physics rate, settle time and disturbances
-            apply (wind and force noise; latency and drops have no setpoints to act on).
+            apply (wind, gusts, force noise, position noise, mass and thrust dispersion;
+            latency and drops have no setpoints to act on).
         gains: the position/velocity loop gains (and the ``generic`` model's braking share).
         model: which firmware's mission mode to fly (recorded as ``mission_model``).
         params: per vehicle (plan order), the parameters of ``model``'s firmware, as the
@@ -273,6 +279,10 @@ class _MissionFlight:
     """Closest approaches to the obstacles and pybullet's re-measurements (None without)."""
     reached_s: list[list[float | None]]
     """Per vehicle, the time each waypoint was reached [s] (None: never)."""
+    true_mass_kg: np.ndarray
+    """(N,) the bodies' true masses (mass dispersion) [kg]."""
+    true_max_force_n: np.ndarray
+    """(N,) the true force limits the produced force is saturated at [N]."""
 
 
 def _nav_params(
@@ -324,33 +334,30 @@ def _fly_missions(
     pilots: Sequence[Pilot],
 ) -> _MissionFlight:
     """Fly every route with its autopilot until all are done (+ settle) or the time cap."""
-    sc = plan.scenario
-    n, d, physics_hz, dist = (
-        sc.n_vehicles,
-        sc.separation_m,
-        options.physics_hz,
-        options.disturbances,
-    )
+    sc, physics_hz, dist = plan.scenario, options.physics_hz, options.disturbances
+    n, d, h = sc.n_vehicles, sc.separation_m, 1.0 / physics_hz
     m, fmax = np.asarray(sc.mass_kg, dtype=float), np.asarray(sc.max_force_n, dtype=float)
-    h = 1.0 / physics_hz
     cap_steps = int(
         math.ceil((CAP_FACTOR * sc.horizon.duration_s + CAP_EXTRA_S) * physics_hz - 1e-9)
     )
     settle_steps = int(math.ceil(options.settle_s * physics_hz - 1e-9))
-    draws, wind = draw(dist, n, 1, cap_steps), np.asarray(dist.wind_n, dtype=float)[None, :]
+    draws, wind = draw(dist, n, 1, cap_steps, h), np.asarray(dist.wind_n, dtype=float)[None, :]
+    m_true, f_true = draws.true_mass_kg(m), draws.true_max_force_n(fmax)
     positions, velocities = np.zeros((n, cap_steps + 1, 3)), np.zeros((n, cap_steps + 1, 3))
     command, demand = np.zeros((n, cap_steps, 3)), np.zeros((n, cap_steps))
     pairs, queries = pair_indices(n), list[ClosestPointQuery]()
-    best, end_step, f_prev, half = math.inf, None, np.zeros((n, 3)), (h / (2.0 * m))[:, None]
+    best, end_step, f_prev = math.inf, None, np.zeros((n, 3))
+    half = (h / (2.0 * m_true))[:, None]
     p0 = np.stack([r.positions_m[0] for r in routes])
-    world = World(m, d / 2.0, p0, np.zeros((n, 3)), physics_hz, False, sc.convex_obstacles())
+    world = World(m_true, d / 2.0, p0, np.zeros((n, 3)), physics_hz, False, sc.convex_obstacles())
     try:
         for s in range(cap_steps + 1):  # noqa: B007 (s is the last sample after the loop)
             pos, vel_b = world.state()
             vel = vel_b + half * f_prev
             positions[:, s], velocities[:, s] = pos, vel
             best = measure_separation(world, pos, pairs, d, s, best, queries)
-            cmds = [a.command(s * h, pos[i]) for i, a in enumerate(pilots)]
+            seen = draws.sensed(pos, s)  # the pilots' position estimate
+            cmds = [a.command(s * h, seen[i]) for i, a in enumerate(pilots)]
             v_des, a_ff = np.stack([c[0] for c in cmds]), np.stack([c[1] for c in cmds])
             want = gains.demand(m[:, None], v_des, a_ff, vel)
             if end_step is None and all(a.done for a in pilots):
@@ -358,10 +365,8 @@ def _fly_missions(
             if s == (cap_steps if end_step is None else end_step):
                 break
             demand[:, s] = np.linalg.norm(want, axis=1) / fmax
-            command[:, s] = saturate(want, fmax)
-            f_now = command[:, s] + wind
-            if draws.noise_n is not None:
-                f_now = f_now + draws.noise_n[:, s]
+            command[:, s] = saturate(want, f_true)
+            f_now = draws.add_forces(command[:, s] + wind, s)
             world.step(0.5 * (f_now + f_prev), pos)
             f_prev = f_now
         measure = measure_obstacles(world, positions[:, : s + 1])
@@ -376,6 +381,8 @@ def _fly_missions(
         queries=queries,
         obstacle_measure=measure,
         reached_s=[a.reached_s for a in pilots],
+        true_mass_kg=m_true,
+        true_max_force_n=f_true,
     )
 
 
@@ -418,6 +425,8 @@ def _sim_run(
         queries=flight.queries,
         plan_point_steps=None,
         obstacle_measure=flight.obstacle_measure,
+        true_mass_kg=flight.true_mass_kg,
+        true_max_force_n=flight.true_max_force_n,
     )
 
 

@@ -23,6 +23,10 @@ Exact zero-order-hold physics on bullet's integrator
     plan is reproduced to rounding error; the true velocity is read back as
     ``v_bullet + h F_prev/(2m)``. The physics itself is untouched: an euler plan, whose positions
     assume ``p_{k+1} = p_k + ΔT v_k``, drifts from the same forces by about ``ΔT² f/(2m)`` per step.
+
+Disturbances (:mod:`sim.disturbances`): wind, gusts and noise add to the produced force, saturated
+at the true (dispersed) limit (``forces``: only under thrust dispersion); m above is the body's
+true (dispersed) mass; the ``track`` controller uses the nominal mass and the noisy position.
 """
 
 from __future__ import annotations
@@ -47,7 +51,7 @@ from sim.controller import (
     references,
     saturate,
 )
-from sim.disturbances import Disturbances, draw
+from sim.disturbances import DisturbanceDraws, Disturbances, draw
 from sim.errors import ReplayInputError
 from sim.obstacle_check import ObstacleMeasure, measure_obstacles
 from sim.world import World
@@ -121,8 +125,8 @@ class SimRun:
     reference_m: np.ndarray
     """(N, S+1, 3) the plan's continuous position at the same times [m]."""
     command_n: np.ndarray
-    """(N, S, 3) force the vehicle produced on each step (thrust, saturated), without wind and
-    noise [N]."""
+    """(N, S, 3) force the vehicle produced on each step (thrust, saturated at its true limit),
+    without wind, gusts and noise [N]."""
     demand_ratio: np.ndarray
     """(N, S) unsaturated controller demand / limit (forces mode: the applied force / limit)."""
     feedforward_ratio: np.ndarray
@@ -139,6 +143,10 @@ class SimRun:
     obstacle_measure: ObstacleMeasure | None = None
     """Every vehicle's closest approach to every obstacle, and pybullet's re-measurements
     (:mod:`sim.obstacle_check`); None without obstacles."""
+    true_mass_kg: np.ndarray | None = None
+    """(N,) the bodies' true masses (mass dispersion) [kg]; None: not recorded."""
+    true_max_force_n: np.ndarray | None = None
+    """(N,) the true force limits the produced force is saturated at [N]; None: not recorded."""
 
     @property
     def speeds_m_s(self) -> np.ndarray:
@@ -277,7 +285,7 @@ class ReplayOptions:
     physics_hz: float = DEFAULT_PHYSICS_HZ
     """pybullet step rate [Hz]."""
     disturbances: Disturbances = field(default_factory=Disturbances)
-    """Wind, force noise, latency and drops (seeded)."""
+    """Seeded wind, gusts, noise, latency, drops and dispersions (:mod:`sim.disturbances`)."""
     gravity: bool = False
     """Simulate gravity (the controller then adds the hover force)."""
     gains: ControllerGains = field(default_factory=ControllerGains)
@@ -327,8 +335,8 @@ def _schedule(
     dist: Disturbances,
     gains: ControllerGains,
     hover: np.ndarray,
-) -> tuple[_Schedule, np.ndarray | None]:
-    """The replay's schedule and its disturbance draws' noise forces (or None)."""
+) -> tuple[_Schedule, DisturbanceDraws]:
+    """The replay's schedule and its disturbance draws."""
     sc = plan.scenario
     n, m, fmax = sc.n_vehicles, sc.mass_kg, sc.max_force_n
     t_samples = np.asarray(streams[0].t_s, dtype=float)
@@ -338,11 +346,13 @@ def _schedule(
     if mode is ReplayMode.FORCES:
         per = steps_per_plan_step(sc.horizon.dt_s, physics_hz)
         n_steps = (sc.horizon.steps - 1) * per
-        if dist.latency_s > 0.0 or dist.drop_probability > 0.0:
-            log.warning("forces mode flies no setpoints: latency and drops are ignored")
-        draws = draw(dist, n, len(t_samples), n_steps)
+        if dist.latency_s or dist.drop_probability or dist.position_noise_std_m:
+            log.warning("forces mode is open loop: latency, drops, position noise are ignored")
+        draws = draw(dist, n, len(t_samples), n_steps, 1.0 / physics_hz)
         command = plan.forces_n[:, np.arange(n_steps) // per] + hover[:, None, :]  # (N, S, 3)
         demand = np.linalg.norm(command, axis=-1) / fmax[:, None]
+        if draws.thrust_factor is not None:  # clipped at the true limit
+            command = saturate(command, draws.true_max_force_n(fmax)[:, None])
         sched = _Schedule(
             n_steps,
             np.arange(sc.horizon.steps) * per,
@@ -353,9 +363,9 @@ def _schedule(
             demand.copy(),
             None,
         )
-        return sched, draws.noise_n
+        return sched, draws
     n_steps = int(math.ceil((sc.horizon.duration_s + settle_s) * physics_hz - 1e-9))
-    draws = draw(dist, n, len(t_samples), n_steps)
+    draws = draw(dist, n, len(t_samples), n_steps, 1.0 / physics_hz)
     t = np.arange(n_steps) * (1.0 / physics_hz)
     index, age = held_samples(t, t_samples, draws.received, dist.latency_s)
     p_ref, v_ref, a_ref = references(sp_p, sp_v, sp_a, index, age, gains)
@@ -370,7 +380,7 @@ def _schedule(
         np.linalg.norm(ff, axis=-1) / fmax[:, None],
         (p_ref, v_ref, a_ref),
     )
-    return sched, draws.noise_n
+    return sched, draws
 
 
 def replay(
@@ -399,10 +409,10 @@ def replay(
     hover = np.zeros((sc.n_vehicles, 3))
     if gravity:
         hover[:, 2] = sc.mass_kg * GRAVITY_M_S2
-    sched, noise = _schedule(plan, streams, mode, physics_hz, settle_s, dist, gains, hover)
+    sched, draws = _schedule(plan, streams, mode, physics_hz, settle_s, dist, gains, hover)
     t = np.arange(sched.n_steps + 1) * (1.0 / physics_hz)
     positions, velocities, queries, measure = _fly(
-        sc, sched, noise, physics_hz, gravity, gains, hover, np.asarray(dist.wind_n, dtype=float)
+        sc, sched, draws, physics_hz, gravity, gains, hover, np.asarray(dist.wind_n, dtype=float)
     )
     reference, _, _ = SwarmTrajectory.from_plan(plan).state_at(t)
     return SimRun(
@@ -430,13 +440,15 @@ def replay(
         queries=queries,
         plan_point_steps=sched.plan_steps,
         obstacle_measure=measure,
+        true_mass_kg=draws.true_mass_kg(sc.mass_kg),
+        true_max_force_n=draws.true_max_force_n(sc.max_force_n),
     )
 
 
 def _fly(
     sc: Scenario,
     sched: _Schedule,
-    noise_n: np.ndarray | None,
+    draws: DisturbanceDraws,
     physics_hz: float,
     gravity: bool,
     gains: ControllerGains,
@@ -450,8 +462,9 @@ def _fly(
     """
     n, n_steps = sc.n_vehicles, sched.n_steps
     m, fmax = sc.mass_kg, sc.max_force_n
+    m_true, f_true = draws.true_mass_kg(m), draws.true_max_force_n(fmax)
     h = 1.0 / physics_hz
-    g_force = -hover  # gravity on each body [N] (bullet applies it itself)
+    g_force = -hover * (m_true / m)[:, None]  # gravity on each true body [N] (bullet applies it)
     ii, jj = pair_indices(n)
     d = sc.separation_m
     positions = np.zeros((n, n_steps + 1, 3))
@@ -459,10 +472,10 @@ def _fly(
     queries: list[ClosestPointQuery] = []
     best = math.inf
     f_prev = np.zeros((n, 3))  # physical force of the previous step (0 before t = 0)
-    half = (h / (2.0 * m))[:, None]
+    half = (h / (2.0 * m_true))[:, None]
     wind = wind_n[None, :]
     obstacles = sc.convex_obstacles()
-    world = World(m, d / 2.0, sched.p0_m, sched.v0_m_s, physics_hz, gravity, obstacles)
+    world = World(m_true, d / 2.0, sched.p0_m, sched.v0_m_s, physics_hz, gravity, obstacles)
     try:
         for s in range(n_steps + 1):
             pos, vel_b = world.state()
@@ -473,14 +486,13 @@ def _fly(
                 break
             if sched.references is not None:
                 p_ref, v_ref, a_ref = sched.references
+                p_seen = draws.sensed(pos, s)
                 want = demanded_force(
-                    m, pos, vel, p_ref[:, s], v_ref[:, s], a_ref[:, s], gains, hover
+                    m, p_seen, vel, p_ref[:, s], v_ref[:, s], a_ref[:, s], gains, hover
                 )
                 sched.demand_ratio[:, s] = np.linalg.norm(want, axis=1) / fmax
-                sched.command_n[:, s] = saturate(want, fmax)
-            f_now = sched.command_n[:, s] + wind + g_force
-            if noise_n is not None:
-                f_now = f_now + noise_n[:, s]
+                sched.command_n[:, s] = saturate(want, f_true)
+            f_now = draws.add_forces(sched.command_n[:, s] + wind + g_force, s)
             world.step(0.5 * (f_now + f_prev) - g_force, pos)
             f_prev = f_now
         measure = measure_obstacles(world, positions)
