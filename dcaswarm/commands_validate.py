@@ -20,9 +20,20 @@ from dcaswarm.commands_deliver import (
 )
 from dcaswarm.commands_plan import PLAN_FILE, print_plan_summary
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_first_passing
+from dcaswarm.disturbance_options import (
+    DropOpt,
+    GustOpt,
+    LatencyOpt,
+    MassDispersionOpt,
+    NoiseOpt,
+    PositionNoiseOpt,
+    ThrustDispersionOpt,
+    WindOpt,
+    disturbances,
+)
 from dcaswarm.engine import EngineOptions
 from dcaswarm.errors import InputError
-from dcaswarm.inputs import check_number, check_out_dir
+from dcaswarm.inputs import check_out_dir
 from dcaswarm.mc_report import MonteCarloProgress, print_monte_carlo
 from dcaswarm.pipeline import (
     MAX_CLEARANCE_REPLANS,
@@ -47,8 +58,6 @@ from sim.validate import ValidationReport
 
 #: Most seeded replays one ``--monte-carlo`` runs.
 MAX_MONTE_CARLO_RUNS = 10_000
-#: Longest ``--latency`` accepted [s]; a setpoint later than this flies nothing that was planned.
-MAX_LATENCY_S = 10.0
 #: Files ``validate`` writes in OUT (a folder in their place is refused before the replay).
 VALIDATE_OUTPUTS = (VALIDATION_FILE, "figures/")
 #: Files ``run`` writes in OUT.
@@ -61,13 +70,6 @@ RUN_OUTPUTS = (
 ModeOpt = Annotated[ReplayMode, typer.Option("--mode", help="Replay mode.")]
 RateOpt = Annotated[float, typer.Option("--rate", help="Setpoint rate [Hz], 1–400.")]
 PhysicsOpt = Annotated[float, typer.Option("--physics-hz", help="Physics rate [Hz].")]
-WindOpt = Annotated[
-    tuple[float, float, float],
-    typer.Option("--wind", help="Constant wind force X Y Z, ENU [N]."),
-]
-NoiseOpt = Annotated[float, typer.Option("--noise", help="Force noise std per axis [N].")]
-LatencyOpt = Annotated[float, typer.Option("--latency", help="Setpoint latency [s].")]
-DropOpt = Annotated[float, typer.Option("--drop", help="Probability a setpoint is lost.")]
 MonteCarloOpt = Annotated[
     int, typer.Option("--monte-carlo", help="Seeded disturbed replays; worst one reported.")
 ]
@@ -93,20 +95,12 @@ def _options(
     mode: ReplayMode,
     rate: float,
     physics_hz: float,
-    wind: tuple[float, float, float],
-    noise: float,
-    latency: float,
-    drop: float,
+    dist: Disturbances,
     monte_carlo: int,
-    seed: int,
     gravity: bool,
 ) -> ValidateOptions:
     if not 0 <= monte_carlo <= MAX_MONTE_CARLO_RUNS:
         raise InputError("--monte-carlo", f"{monte_carlo} outside 0–{MAX_MONTE_CARLO_RUNS}")
-    check_number("--latency", latency, 0.0, MAX_LATENCY_S, low_inclusive=True)
-    dist = Disturbances(
-        wind_n=wind, force_noise_std_n=noise, latency_s=latency, drop_probability=drop, seed=seed
-    )
     return ValidateOptions(
         mode=mode,
         rate_hz=rate,
@@ -172,6 +166,10 @@ def validate_command(
     noise: NoiseOpt = 0.0,
     latency: LatencyOpt = 0.0,
     drop: DropOpt = 0.0,
+    gust: GustOpt = None,
+    position_noise: PositionNoiseOpt = None,
+    mass_dispersion: MassDispersionOpt = 0.0,
+    thrust_dispersion: ThrustDispersionOpt = 0.0,
     monte_carlo: MonteCarloOpt = 0,
     seed: SeedOpt = 0,
     gravity: GravityOpt = False,
@@ -180,9 +178,18 @@ def validate_command(
 ) -> None:
     """Replay OUT/plan.json's setpoint streams in pybullet; write OUT/validation.json.
     Monte Carlo runs execute on Ray (embedded, or the cluster at --ray-address)."""
-    options = _options(
-        mode, rate, physics_hz, wind, noise, latency, drop, monte_carlo, seed, gravity
+    dist = disturbances(
+        wind,
+        noise,
+        latency,
+        drop,
+        seed,
+        gust,
+        position_noise,
+        mass_dispersion,
+        thrust_dispersion,
     )
+    options = _options(mode, rate, physics_hz, dist, monte_carlo, gravity)
     engine = EngineOptions(workers=workers, address=ray_address)
     engine.check()
     options = replace(options, engine=engine)

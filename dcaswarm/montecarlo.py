@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from dcaswarm.disturbance_options import flags
 from dcaswarm.engine import Engine
 from sim.errors import PhysicsBackendError
 from sim.monte_carlo import Mapper, RunSummary
@@ -51,19 +52,9 @@ def engine_mapper(engine: Engine) -> Mapper:
 def reproduce_command(out_dir: Path, options: ValidateOptions, seed: int) -> str:
     """``dcaswarm validate OUT ...`` replaying the run with disturbance seed ``seed`` alone
     (same mode, rate, physics rate, gravity and disturbance model; no ``--monte-carlo``)."""
-    d = options.disturbances
     args = ["dcaswarm", "validate", str(out_dir), "--mode", options.mode.value]
     args += ["--rate", f"{options.rate_hz:g}", "--physics-hz", f"{options.physics_hz:g}"]
     if options.gravity:
         args.append("--gravity")
-    if any(w != 0.0 for w in d.wind_n):
-        args += ["--wind", *(f"{w:g}" for w in d.wind_n)]
-    for flag, value in (
-        ("--noise", d.force_noise_std_n),
-        ("--latency", d.latency_s),
-        ("--drop", d.drop_probability),
-    ):
-        if value > 0.0:
-            args += [flag, f"{value:g}"]
-    args += ["--seed", str(seed)]
+    args += [*flags(options.disturbances), "--seed", str(seed)]
     return shlex.join(args)

@@ -99,6 +99,7 @@ def test_cli_prints_progress_statistics_and_the_worst_run_alone(demo: Path, tmp_
     out = tmp_path / "cli"
     shutil.copytree(demo, out)
     args = ["validate", str(out), "--noise", "0.2", "--drop", "0.1", "--seed", "11"]
+    args += ["--gust", "0.1", "2", "--position-noise", "0.02", "1", "--mass-dispersion", "0.05"]
     proc = _cli(*args, "--monte-carlo", str(RUNS), "--workers", "2")
     text = proc.stdout + proc.stderr
     assert "Traceback" not in text
@@ -118,7 +119,9 @@ def test_cli_prints_progress_statistics_and_the_worst_run_alone(demo: Path, tmp_
     assert "Traceback" not in again.stderr
     single = json.loads((alone / "validation.json").read_text())
     assert single["min_separation_m"] == doc["min_separation_m"]
+    assert single["max_tracking_error_m"] == doc["max_tracking_error_m"]
     assert single["monte_carlo"] is None
+    assert single["disturbances"] == {**doc["disturbances"], "seed": mc["worst_seed"]}
 
 
 def test_runs_land_on_both_nodes_of_a_two_node_cluster(demo: Path, tmp_path: Path) -> None:
@@ -169,7 +172,13 @@ def _nodes(address: str) -> list[dict]:
 
 @pytest.mark.parametrize(
     ("args", "needle"),
-    [(["--workers", "0"], "--workers"), (["--ray-address", " "], "--ray-address")],
+    [
+        (["--workers", "0"], "--workers"),
+        (["--ray-address", " "], "--ray-address"),
+        (["--gust", "0.1", "0"], "--gust"),
+        (["--position-noise", "-1", "1"], "--position-noise"),
+        (["--mass-dispersion", "1.5"], "--mass-dispersion"),
+    ],
 )
 def test_engine_options_refused_before_anything_runs(
     demo: Path, tmp_path: Path, args: list[str], needle: str
