@@ -14,6 +14,7 @@ from typing import Any
 import typer
 
 from dcaswarm import (  # noqa: F401  (each module registers its commands on app)
+    commands_batch,
     commands_deliver,
     commands_fly,
     commands_plan,
