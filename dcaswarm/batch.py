@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import glob
 import logging
-import socket
 import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -35,7 +34,7 @@ from dcaswarm.batch_report import (
     check_records,
 )
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_first_passing
-from dcaswarm.engine import Engine, EngineError, EngineOptions, Outcome
+from dcaswarm.engine import Engine, EngineOptions, Outcome
 from dcaswarm.errors import InputError
 from dcaswarm.pipeline import (
     MAX_CLEARANCE_REPLANS,
@@ -164,26 +163,6 @@ def load_jobs(paths: Sequence[Path], margin_m: float = 0.0) -> list[ScenarioJob]
         by_name[name.casefold()] = job
         jobs.append(job)
     return jobs
-
-
-def probe_ray_address(address: str | None, timeout_s: float = 5.0) -> None:
-    """Refuse a ``HOST:PORT`` (or ``ray://HOST:PORT``) address where nothing accepts a TCP
-    connection within ``timeout_s`` [s]; ``ray.init`` would wait for it without end.
-    ``auto`` and addresses without a port are left to Ray.
-
-    Raises:
-        EngineError: nothing listens there (a job that could not start: exit code 1).
-    """
-    if address is None:
-        return
-    host, _, port = address.split("://", 1)[-1].rpartition(":")
-    if not host or not port.isdigit():
-        return
-    try:
-        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
-    except OSError as err:
-        reason = f"nothing accepts connections at {host}:{port} ({err.strerror or err})"
-        raise EngineError(address, reason) from None
 
 
 # -- the task ----------------------------------------------------------------------------------

@@ -23,7 +23,6 @@ from dcaswarm.batch import (
     ScenarioJob,
     expand_patterns,
     load_jobs,
-    probe_ray_address,
     run_batch,
 )
 from dcaswarm.batch_report import (
@@ -46,7 +45,7 @@ from dcaswarm.commands_validate import (
     mission_candidates,
     require_home,
 )
-from dcaswarm.engine import EngineOptions
+from dcaswarm.engine import EngineOptions, probe
 from dcaswarm.errors import InputError, JobFailedError
 from dcaswarm.inputs import check_out_dir, resolve_delivery_origins
 from dcaswarm.pipeline import MissionMargin, ValidateOptions, check_validation_work
@@ -237,7 +236,7 @@ def batch_command(
     options = _options(mode, rate, export, autopilot, mission_margin, fence_obstacles)
     jobs = load_jobs(expand_patterns(scenarios), options.margin.minimum_m)
     check_inputs(jobs, options, out, junit)
-    probe_ray_address(ray_address)
+    probe(ray_address)
     where = ray_address or "an embedded Ray instance"
     cap = f", at most {workers} at a time" if workers else ""
     console.print(

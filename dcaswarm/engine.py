@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
+import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -39,6 +41,8 @@ R = TypeVar("R")
 #: Ray's switch that keeps a local node on the loopback interface (see the module docstring).
 _LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 _LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+#: How long a cluster address gets to accept a TCP connection before it is refused [s].
+PROBE_TIMEOUT_S = 5.0
 
 
 class EngineError(DcaswarmError):
@@ -112,6 +116,38 @@ def _located(fn: Callable[..., R], *args: Any) -> tuple[R, str]:
     return fn(*args), ray.get_runtime_context().get_node_id()
 
 
+def probe(address: str | None, timeout_s: float = PROBE_TIMEOUT_S) -> None:
+    """Refuse a ``HOST:PORT`` (or ``ray://HOST:PORT``) address where nothing accepts a TCP
+    connection within ``timeout_s`` [s]: ``ray.init`` would wait for it without end (and
+    ignore SIGINT). ``auto`` and addresses without a port are left to Ray.
+
+    Raises:
+        EngineError: nothing listens there (a job that could not start: exit code 1).
+    """
+    if address is None:
+        return
+    host, _, port = address.split("://", 1)[-1].rpartition(":")
+    if not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        reason = f"nothing accepts connections at {host}:{port} ({err.strerror or err})"
+        raise EngineError(address, reason) from None
+
+
+def _stay_on_loopback() -> None:
+    """Keep Ray's bootstrap address on the loopback interface (see the module docstring).
+
+    Ray reads the switch when ``ray._private.ray_constants`` is first imported; if Ray is
+    already imported in this process the constant is set as well.
+    """
+    os.environ[_LOOPBACK_ENV] = "0"
+    constants = sys.modules.get("ray._private.ray_constants")
+    if constants is not None:
+        setattr(constants, "ENABLE_RAY_CLUSTER", False)  # noqa: B010 (a module of Ray's)
+
+
 def _loopback(address: str | None) -> bool:
     if address is None:
         return False
@@ -129,11 +165,12 @@ class Engine:
         """Ray node ids the tasks ran on."""
 
     def __enter__(self) -> Engine:
+        opts = self.options
+        probe(opts.address)
+        if _loopback(opts.address):
+            _stay_on_loopback()
         import ray
 
-        opts = self.options
-        if _loopback(opts.address):
-            os.environ[_LOOPBACK_ENV] = "0"
         kwargs: dict[str, Any] = {
             "log_to_driver": False,
             "configure_logging": False,

@@ -129,7 +129,6 @@ def test_runs_land_on_both_nodes_of_a_two_node_cluster(demo: Path, tmp_path: Pat
     the runs spread over both nodes and the statistics equal the in-process ones."""
     from ray.cluster_utils import Cluster
 
-    os.environ["RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"] = "0"  # keep the nodes on 127.0.0.1
     cluster = Cluster(
         initialize_head=True,
         head_node_args={"num_cpus": 1, "node_ip_address": "127.0.0.1", "include_dashboard": False},
@@ -143,7 +142,16 @@ def test_runs_land_on_both_nodes_of_a_two_node_cluster(demo: Path, tmp_path: Pat
         out = tmp_path / "cluster"
         shutil.copytree(demo, out)
         args = ["validate", str(out), "--noise", "0.2", "--drop", "0.1", "--seed", "11"]
-        proc = _cli(*args, "--monte-carlo", str(RUNS), "--ray-address", address)
+        env = {k: v for k, v in os.environ.items() if k != "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
+        proc = subprocess.run(  # the engine itself must keep Ray on 127.0.0.1
+            [sys.executable, "-m", "dcaswarm", *args, "--monte-carlo", str(RUNS)]
+            + ["--ray-address", address],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=240,
+            env=env,
+        )
         assert "Traceback" not in proc.stderr, proc.stderr[-2000:]
     finally:
         cluster.shutdown()
