@@ -122,6 +122,12 @@ def check_validation_work(scenario: Scenario, options: ValidateOptions) -> WorkE
         ReplayInputError: a replay option is unusable (mode, physics rate).
         WorkLimitError: naming the option, with the estimate and the limit.
     """
+    if options.mode is ReplayMode.MISSION:
+        raise OptionError(
+            "--mode",
+            "mission mode flies the exported waypoint missions: it is run by `dcaswarm export` "
+            "and `run` (mission_validation.json); validate streams with track or forces",
+        )
     options.replay_options()
     # Per replay: a Monte Carlo run keeps only its summary once done (the runs are bounded by
     # --monte-carlo's own limit), so memory is one replay's, on each worker.

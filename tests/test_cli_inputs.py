@@ -95,6 +95,7 @@ def test_usage_errors_are_one_line(tmp_path: Path, args: list[str], needle: str)
         (["--waypoint-every", "1", "--max-deviation", "0.3"], "--waypoint-every"),
         (["--max-deviation", "0"], "--max-deviation"),
         (["--waypoint-every", "0"], "--waypoint-every"),
+        (["--mode", "mission"], "--mode"),
     ],
 )
 def test_run_mission_options_refused_before_planning(
