@@ -19,6 +19,7 @@ from dcaswarm import (  # noqa: F401  (each module registers its commands on app
     commands_fly,
     commands_plan,
     commands_validate,
+    commands_view,
 )
 from dcaswarm.app import (
     EXIT_BAD_INPUT,

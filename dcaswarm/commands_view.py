@@ -1,0 +1,37 @@
+"""``dcaswarm view``: OUT/view.html, a self-contained interactive 3-D viewer of an output folder."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from dcaswarm.app import app, console, user_errors
+from dcaswarm.viewer import ReplayChoice, gather, save_view
+
+ReplaysOpt = Annotated[
+    ReplayChoice,
+    typer.Option(
+        "--replays",
+        help="Fly the replays OUT records (validation.json, mission_validation.json) again "
+        "to show them: auto (when small enough), all, none.",
+    ),
+]
+
+
+@app.command("view")
+@user_errors
+def view_command(
+    out: Annotated[Path, typer.Argument(help="Output folder holding plan.json.")],
+    replays: ReplaysOpt = ReplayChoice.AUTO,
+) -> None:
+    """Write OUT/view.html: the plan (and the replays OUT records) in 3-D with a time slider,
+    the closest pair at each instant and the closest-pair distance over time. One file that
+    opens offline in any browser (plotly embedded)."""
+    data = gather(out, replays)
+    for note in data.notes:
+        console.print(f"  {note}", highlight=False, markup=False)
+    path = save_view(data, out)
+    size_mb = path.stat().st_size / 1e6
+    console.print(f"viewer {path} ({size_mb:.1f} MB)", highlight=False, markup=False)
