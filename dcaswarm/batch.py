@@ -44,10 +44,12 @@ from dcaswarm.pipeline import (
     run_pipeline,
     with_margin,
 )
+from mavlink_bridge.errors import BridgeError
 from mavlink_bridge.export import ExportFormat
 from planner import Scenario, load_scenario
-from planner.errors import ScenarioError
+from planner.errors import PlannerError, ScenarioError
 from planner.plan import write_bytes_atomic
+from sim.errors import SimError
 from sim.validate import ValidationReport
 
 log = logging.getLogger(__name__)
@@ -72,6 +74,8 @@ class BatchOptions:
     """Mission options tried in turn (``commands_validate.mission_candidates``)."""
     margin: MissionMargin = field(default_factory=MissionMargin)
     """``--mission-margin``: replan with more clearance when the missions come too close."""
+    view: bool = True
+    """Also write each scenario's ``view.html`` (``--no-view``: not)."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form (``summary.json``'s ``options``)."""
@@ -264,8 +268,22 @@ def run_scenario_task(job: ScenarioJob, options: BatchOptions) -> TaskOutput:
             result = error_result(job, reason, time.perf_counter() - start)
         else:
             result = _result(job, stages, time.perf_counter() - start)
+        if options.view:
+            _write_view(folder, job.name)
         files = collect_files(folder)
     return TaskOutput(result, files)
+
+
+def _write_view(folder: Path, name: str) -> None:
+    """The scenario's ``view.html`` (a viewer that cannot be written is logged, not fatal)."""
+    from dcaswarm.viewer import write_view
+
+    if not (folder / "plan.json").is_file():
+        return
+    try:
+        write_view(folder)
+    except (PlannerError, SimError, BridgeError, OSError, ValueError) as err:
+        log.warning("%s: viewer not written: %s", name, err)
 
 
 def error_result(job: ScenarioJob, reason: str, wall_time_s: float | None = None) -> ScenarioResult:

@@ -11,6 +11,7 @@ code 0 when every scenario passed, 1 when any failed, errored or the batch was i
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from functools import partial
 from pathlib import Path
 from typing import Annotated
@@ -45,6 +46,7 @@ from dcaswarm.commands_validate import (
     mission_candidates,
     require_home,
 )
+from dcaswarm.commands_view import NoViewOpt
 from dcaswarm.engine import EngineOptions, probe
 from dcaswarm.errors import InputError, JobFailedError
 from dcaswarm.inputs import check_out_dir, resolve_delivery_origins
@@ -227,13 +229,16 @@ def batch_command(
     autopilot: AutopilotOpt = Autopilot.PX4,
     mission_margin: MissionMarginOpt = "auto",
     fence_obstacles: FenceObstaclesOpt = FenceObstacles.AUTO,
+    no_view: NoViewOpt = False,
 ) -> None:
     """Plan and validate many scenarios in parallel on Ray (one task per scenario): OUT/<name>/
-    as `dcaswarm run` writes it, OUT/summary.md and OUT/summary.json. Exit code 0 when all
-    passed, 1 when any failed or errored, 2 for bad input (nothing written)."""
+    as `dcaswarm run` writes it (view.html included), OUT/summary.md and OUT/summary.json.
+    Exit code 0 when all passed, 1 when any failed or errored, 2 for bad input (nothing
+    written)."""
     engine_options = EngineOptions(workers=workers, address=ray_address)
     engine_options.check()
     options = _options(mode, rate, export, autopilot, mission_margin, fence_obstacles)
+    options = replace(options, view=not no_view)
     jobs = load_jobs(expand_patterns(scenarios), options.margin.minimum_m)
     check_inputs(jobs, options, out, junit)
     probe(ray_address)

@@ -15,6 +15,7 @@ from dcaswarm.app import EXIT_FAILED, app, console, default_out_dir, user_errors
 from dcaswarm.commands_deliver import FenceObstaclesOpt, load_origins_file, run_export
 from dcaswarm.commands_plan import print_plan_summary
 from dcaswarm.commands_validate import RUN_OUTPUTS, print_report, require_home
+from dcaswarm.commands_view import NoViewOpt, view_after
 from dcaswarm.delivery import MissionOptions, validated_streams
 from dcaswarm.errors import InputError
 from dcaswarm.flight import SIM_BASE_PORT, fly_plan, sim_layout
@@ -32,7 +33,7 @@ from mavlink_bridge.export import ExportFormat
 from mavlink_bridge.fence import FenceObstacles
 from mavlink_bridge.flight_log import FLIGHT_FILE, FlightReport
 from mavlink_bridge.missions import Autopilot, EndAction
-from planner import PlanResult, load_scenario
+from planner import PlanResult, Scenario, load_scenario
 from planner.trajectory import SetpointStream
 
 #: Largest ``--identity-tolerance`` [m]; the match stays unambiguous only below d/2 anyway.
@@ -264,8 +265,10 @@ def fly_command(
     ] = SIM_BASE_PORT,
     identity_tolerance: IdentityOpt = None,
     fence_obstacles: FenceObstaclesOpt = FenceObstacles.AUTO,
+    no_view: NoViewOpt = False,
 ) -> None:
-    """Plan → validate → export → stream, stopping at the first failed stage."""
+    """Plan → validate → export → stream, stopping at the first failed stage; OUT/view.html
+    last (--no-view to skip)."""
     from mavlink_bridge.endpoints import parse_vehicle_endpoints
 
     if sim == bool(vehicle):
@@ -291,6 +294,38 @@ def fly_command(
     check_vehicle_ids("--vehicle", endpoints, sc.ids)
     resolve_delivery_origins(sc, origin_cfg)
     check_validation_work(sc, ValidateOptions())
+    try:
+        _fly_stages(
+            sc,
+            out_dir,
+            endpoints,
+            key,
+            autopilot,
+            end,
+            origin_cfg,
+            fence_obstacles,
+            sim,
+            sim_base_port,
+            identity_tolerance,
+        )
+    finally:  # whatever the outcome once planning ran: the viewer of what OUT holds
+        view_after(out_dir, not no_view)
+
+
+def _fly_stages(
+    sc: Scenario,
+    out_dir: Path,
+    endpoints: Mapping[str, str | VehicleEndpoint],
+    key: bytes | None,
+    autopilot: Autopilot,
+    end: EndAction,
+    origin_cfg: Mapping[str, Any] | None,
+    fence_obstacles: FenceObstacles,
+    sim: bool,
+    sim_base_port: int,
+    identity_tolerance: float | None,
+) -> None:
+    """``fly``'s stages after the input checks: plan → validate → export → stream."""
     with IterationPrinter(console) as printer:
         outcome = run_pipeline(sc, out_dir, ValidateOptions(), progress=printer.update)
     print_plan_summary(outcome.plan, outcome.plan_path)

@@ -19,6 +19,7 @@ from dcaswarm.commands_deliver import (
     print_export_failure,
 )
 from dcaswarm.commands_plan import PLAN_FILE, print_plan_summary
+from dcaswarm.commands_view import NoViewOpt, view_after
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_first_passing
 from dcaswarm.disturbance_options import (
     DropOpt,
@@ -281,8 +282,10 @@ def run_command(
         ),
     ] = None,
     end: EndOpt = EndAction.HOLD,
+    no_view: NoViewOpt = False,
 ) -> None:
-    """Plan → sample → validate → export a scenario, stopping at the first failed stage."""
+    """Plan → sample → validate → export a scenario, stopping at the first failed stage;
+    OUT/view.html last (--no-view to skip)."""
     margin = MissionMargin.parse(mission_margin)
     if waypoint_every is not None and max_deviation is not None:
         raise InputError("--waypoint-every", "give --waypoint-every or --max-deviation, not both")
@@ -297,6 +300,21 @@ def run_command(
     check_out_dir(out_dir, RUN_OUTPUTS)
     check_validation_work(sc, options)
     candidates = mission_candidates(autopilot, end, waypoint_every, max_deviation, fence_obstacles)
+    try:
+        _run_stages(sc, out_dir, options, candidates, margin)
+    finally:  # whatever the outcome once planning ran: the viewer of what OUT holds
+        view_after(out_dir, not no_view)
+
+
+def _run_stages(
+    sc: Scenario,
+    out_dir: Path,
+    options: ValidateOptions,
+    candidates: list[MissionOptions],
+    margin: MissionMargin,
+) -> None:
+    """``run``'s stages: plan → validate → export, replanning for missions (typer.Exit(1) at
+    the first failed stage)."""
     for attempt in range(MAX_CLEARANCE_REPLANS + 1):
         with IterationPrinter(console) as printer:
             outcome = run_pipeline(sc, out_dir, options, progress=printer.update)
@@ -323,5 +341,5 @@ def run_command(
         break
     console.print(
         f"outputs in {out_dir}/: plan.json, validation.json, mission_validation.json, figures/, "
-        "missions/, setpoints/, manifest.json"
+        "missions/, setpoints/, manifest.json, view.html"
     )

@@ -8,7 +8,10 @@ from typing import Annotated
 import typer
 
 from dcaswarm.app import app, console, user_errors
-from dcaswarm.viewer import ReplayChoice, gather, save_view
+from dcaswarm.viewer import ReplayChoice, gather, save_view, write_view
+from mavlink_bridge.errors import BridgeError
+from planner.errors import PlannerError
+from sim.errors import SimError
 
 ReplaysOpt = Annotated[
     ReplayChoice,
@@ -35,3 +38,22 @@ def view_command(
     path = save_view(data, out)
     size_mb = path.stat().st_size / 1e6
     console.print(f"viewer {path} ({size_mb:.1f} MB)", highlight=False, markup=False)
+
+
+NoViewOpt = Annotated[
+    bool, typer.Option("--no-view", help="Do not write OUT/view.html (the 3-D viewer).")
+]
+
+
+def view_after(out_dir: Path, enabled: bool = True) -> Path | None:
+    """What ``run``, ``fly`` and ``batch`` do last: write ``OUT/view.html`` for what OUT holds
+    and print its path. A viewer that cannot be written is a warning, never the job's result."""
+    if not enabled or not (Path(out_dir) / "plan.json").is_file():
+        return None
+    try:
+        path = write_view(out_dir)
+    except (PlannerError, SimError, BridgeError, OSError, ValueError) as err:
+        console.print(f"[yellow]viewer not written: {err}[/]", highlight=False)
+        return None
+    console.print(f"viewer {path}", highlight=False, markup=False)
+    return path

@@ -238,6 +238,9 @@ def test_cli_fly_demo_on_simulated_vehicles(flights, outs) -> None:
     doc = json.loads((out / "flight.json").read_text())
     assert doc["completed"] and not doc["aborted"]
     assert (out / "manifest.json").exists() and (out / "missions" / "uav1.plan").exists()
+    # fly writes the viewer last (after the flight) and prints its path
+    assert (out / "view.html").stat().st_size > 1_000_000
+    assert f"viewer {out / 'view.html'}" in proc.stdout
 
 
 def test_killed_vehicle_aborts_all_to_hold(flights, outs) -> None:

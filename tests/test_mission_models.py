@@ -174,10 +174,14 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     out = {}
     for fw in ("px4", "ardupilot"):
         folder = tmp_path_factory.mktemp(fw) / "demo"
+        view = [] if fw == "px4" else ["--no-view"]
         proc = dcaswarm(
-            "run", "missions/demo_3.yaml", "-o", str(folder), "--autopilot", fw, cwd=ROOT
+            "run", "missions/demo_3.yaml", "-o", str(folder), "--autopilot", fw, *view, cwd=ROOT
         )
         assert proc.returncode == 0, proc.stdout + proc.stderr
+        # run writes the viewer last and prints its path, unless --no-view
+        assert (folder / "view.html").exists() == (fw == "px4")
+        assert (f"viewer {folder / 'view.html'}" in proc.stdout) == (fw == "px4")
         out[fw] = folder
     return out
 
