@@ -46,6 +46,7 @@ from mavlink_bridge.missions import (
 from mavlink_bridge.param_export import vehicle_params
 from mavlink_bridge.records import (
     MISSION_VALIDATION_FILE,
+    MissionOptionsDoc,
     ValidationDoc,
     ValidationHeader,
     parse_record,
@@ -146,6 +147,21 @@ class MissionOptions:
     """Per-vehicle local NED origins (delivery config, see ``mavlink_bridge.frames``)."""
     fence_obstacles: FenceObstacles = FenceObstacles.AUTO
     """Which obstacles the geofence (``.plan`` and upload) excludes (``mavlink_bridge.fence``)."""
+
+    @classmethod
+    def from_record(
+        cls, record: MissionOptionsDoc, autopilot: Autopilot | None = None
+    ) -> MissionOptions:
+        """The options a manifest's ``mission_options`` record holds (``autopilot`` overrides
+        the recorded firmware when given), so the exported missions are rebuilt exactly."""
+        return cls(
+            autopilot=autopilot or record.autopilot,
+            end=record.end,
+            waypoint_every_s=record.waypoint_every_s,
+            max_deviation_m=record.max_deviation_m,
+            origins=record.origins,
+            fence_obstacles=record.fence_obstacles,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON form recorded in the manifest, so upload rebuilds exactly the same missions."""
@@ -410,14 +426,7 @@ def missions_for_upload(out_dir: Path, autopilot: Autopilot | None) -> dict[str,
     mopts, recorded = manifest.mission_options, manifest.mission_validation
     plan = PlanResult.load(out_dir)
     streams = validated_streams(plan, out_dir)
-    options = MissionOptions(
-        autopilot=autopilot or mopts.autopilot,
-        end=mopts.end,
-        waypoint_every_s=mopts.waypoint_every_s,
-        max_deviation_m=mopts.max_deviation_m,
-        origins=mopts.origins,
-        fence_obstacles=mopts.fence_obstacles,
-    )
+    options = MissionOptions.from_record(mopts, autopilot)
     missions = build_missions(plan, streams, options)
     routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
     rebuilt = routes_sha256(routes)

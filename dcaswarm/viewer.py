@@ -209,6 +209,9 @@ def gather(out_dir: Path, replays: ReplayChoice = ReplayChoice.AUTO) -> ViewData
     series = [] if docs["validation.json"] is None else _replays(plan, folder, docs, replays, notes)
     fdoc = docs["flight.json"]
     flight = None if fdoc is None else _flight_approach(plan, fdoc, notes)
+    if fdoc is not None and flight is not None:
+        track = _flight_track(plan, fdoc, flight, notes)
+        series += [] if track is None else [track]
     end = max([traj.duration_s, *(float(s.t_s[-1]) for s in series)])
     specials = [a.t_s for a in (plan_approach, *(s.approach for s in series)) if a is not None]
     times = frame_times(end, specials)
@@ -420,14 +423,7 @@ def _missions(
     mopts = read_manifest(folder)[0].mission_options
     if mopts is None:
         raise ValueError("manifest.json records no mission options")
-    options = MissionOptions(
-        autopilot=mopts.autopilot,
-        end=mopts.end,
-        waypoint_every_s=mopts.waypoint_every_s,
-        max_deviation_m=mopts.max_deviation_m,
-        origins=mopts.origins,
-        fence_obstacles=mopts.fence_obstacles,
-    )
+    options = MissionOptions.from_record(mopts)
     streams = SwarmTrajectory.from_plan(plan).sample(float(vdoc["rate_hz"]))
     missions = build_missions(plan, streams, options)
     routes = [route_from_mission(missions[s.vehicle_id]) for s in streams]
@@ -457,7 +453,6 @@ def _flight_approach(plan: PlanResult, doc: dict[str, Any], notes: list[str]) ->
     if not streams or doc.get("stream_sha256") != stream_sha256(streams):
         notes.append("flight.json flew other setpoint streams than this plan's: not shown")
         return None
-    notes.append("flight.json records no telemetry track: only its closest approach is shown")
     rec = doc.get("min_separation") or {}
     pair, m = rec.get("pair"), _finite(rec.get("m"))
     t, start = _finite(rec.get("t_s")), _finite(doc.get("stream_start_t_s"))
@@ -465,6 +460,31 @@ def _flight_approach(plan: PlanResult, doc: dict[str, Any], notes: list[str]) ->
         return None
     t_plan = t - start if t is not None and start is not None else 0.0
     return Approach(str(pair[0]), str(pair[1]), m, t_plan)
+
+
+def _flight_track(
+    plan: PlanResult, doc: dict[str, Any], approach: Approach, notes: list[str]
+) -> _Series | None:
+    """flight.json's telemetry track as a layer: every vehicle's kept positions interpolated
+    onto one grid at the track's period (plan time); None (and a note) without a track for
+    every vehicle."""
+    rows = ((doc.get("telemetry_track") or {}).get("vehicles")) or {}
+    ids = plan.scenario.ids
+    tracks = [np.asarray(rows.get(vid) or [], dtype=float).reshape(-1, 4) for vid in ids]
+    if any(len(t) < 2 for t in tracks):
+        notes.append("flight.json holds no telemetry track for every vehicle: not drawn")
+        return None
+    period = float((doc.get("telemetry_track") or {}).get("period_s") or 0.1)
+    start = max(float(t[0, 0]) for t in tracks)
+    end = min(float(t[-1, 0]) for t in tracks)
+    grid = np.arange(start, end + 1e-9, period) if end > start else np.array([start, end])
+    pos = np.stack(
+        [
+            np.stack([np.interp(grid, t[:, 0], t[:, 1 + a]) for a in range(3)], axis=1)
+            for t in tracks
+        ]
+    )
+    return _Series("flight", "flight (telemetry)", grid, pos, approach)
 
 
 def _finite(x: Any) -> float | None:

@@ -37,6 +37,9 @@ from planner.plan import write_text_atomic
 
 FLIGHT_FORMAT = "dcaswarm-flight/1"
 FLIGHT_FILE = "flight.json"
+#: Shortest interval between two kept telemetry positions of a vehicle's track [s] (10 Hz:
+#: 200 vehicles × 60 s is 120,000 rows, ~5 MB of flight.json).
+TRACK_PERIOD_S = 0.1
 
 
 class StreamPhase(str, Enum):
@@ -191,6 +194,10 @@ class FlightReport:
     """Start-position tolerance of the identity check [m]."""
     signals_received: list[str] = field(default_factory=list)
     """Stop signals received during the flight, in order (e.g. ``["SIGTERM"]``)."""
+    track: dict[str, list[tuple[float, float, float, float]]] = field(default_factory=dict)
+    """Per vehicle, its telemetry position while streaming, at most every
+    :data:`TRACK_PERIOD_S`: (plan time [s] = stream clock − ``stream_start_t_s``, ENU x, y, z
+    in the plan frame [m])."""
 
     def to_dict(self) -> dict[str, Any]:
         lost = sum(v.seq_lost for v in self.vehicles.values())
@@ -227,7 +234,23 @@ class FlightReport:
                 "method": "gaps in the MAVLink seq of received telemetry",
             },
             "vehicles": {vid: v.to_dict() for vid, v in self.vehicles.items()},
+            "telemetry_track": {
+                "period_s": TRACK_PERIOD_S,
+                "time": "plan time [s]: stream clock - stream_start_t_s",
+                "frame": "plan ENU [m]",
+                "vehicles": {vid: [list(row) for row in rows] for vid, rows in self.track.items()},
+            },
         }
+
+
+def record_track(report: FlightReport, vid: str, t_plan_s: float, enu_m: np.ndarray) -> None:
+    """Keep ``vid``'s telemetry position ``enu_m`` (plan frame) at plan time ``t_plan_s`` in
+    the report's track, when :data:`TRACK_PERIOD_S` has passed since its last kept one."""
+    rows = report.track.setdefault(vid, [])
+    if rows and t_plan_s - rows[-1][0] < TRACK_PERIOD_S - 1e-9:
+        return
+    x, y, z = (round(float(v), 4) for v in enu_m)
+    rows.append((round(float(t_plan_s), 4), x, y, z))
 
 
 def update_separation(

@@ -65,6 +65,7 @@ from mavlink_bridge.flight_log import (
     StreamPhase,
     VehicleLog,
     finish_report,
+    record_track,
     update_separation,
     write_flight_json,
 )
@@ -310,6 +311,8 @@ class _Swarm:
             )
         q = self.index[ln.vid]
         self.enu[q] = from_local_ned(ln.tel_pos, ln.origin)
+        if self.report.stream_start_t_s is not None:
+            record_track(self.report, ln.vid, t - self.report.stream_start_t_s, self.enu[q])
         if len(self.links) < 2 or np.isnan(self.enu).any():
             return
         # Only pairs with the vehicle that just reported changed: O(N) per message, not O(N²).

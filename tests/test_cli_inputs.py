@@ -184,8 +184,9 @@ def test_sim_vehicles_numbers_refused(tmp_path: Path, args: list[str], needle: s
     [
         (["--latency", "1e9"], "--latency"),
         (["--monte-carlo", "100000000"], "--monte-carlo"),
-        (["--monte-carlo", "10000"], "physics"),
-        (["--physics-hz", "10000", "--monte-carlo", "500"], "physics"),
+        (["--monte-carlo", "10001"], "--monte-carlo"),
+        (["--drop", "1"], "--drop"),
+        (["--thrust-dispersion", "-0.1"], "--thrust-dispersion"),
     ],
 )
 def test_validate_numbers_refused(

@@ -20,6 +20,7 @@ from dcaswarm.flight import fly_plan, sim_layout
 from dcaswarm.pipeline import ValidateOptions, validate_plan
 from mavlink_bridge.errors import BridgeError, WrongStartPositionError, WrongSystemIdError
 from planner import PlanResult, load_scenario, plan
+from planner.trajectory import SwarmTrajectory
 from sim.faults import Faults, VehicleFaults
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -238,8 +239,18 @@ def test_cli_fly_demo_on_simulated_vehicles(flights, outs) -> None:
     doc = json.loads((out / "flight.json").read_text())
     assert doc["completed"] and not doc["aborted"]
     assert (out / "manifest.json").exists() and (out / "missions" / "uav1.plan").exists()
-    # fly writes the viewer last (after the flight) and prints its path
-    assert (out / "view.html").stat().st_size > 1_000_000
+    # flight.json keeps each vehicle's telemetry track (plan frame, plan time, ≤ 10 Hz) ...
+    track = doc["telemetry_track"]
+    plan = PlanResult.load(out)
+    truth = SwarmTrajectory.from_plan(plan)
+    for i, vid in enumerate(plan.scenario.ids):
+        rows = np.asarray(track["vehicles"][vid])
+        assert len(rows) > 10 and np.all(np.diff(rows[:, 0]) >= track["period_s"] - 1e-6)
+        ref = truth.state_at(rows[:, 0])[0][i]
+        assert np.max(np.linalg.norm(rows[:, 1:] - ref, axis=1)) < plan.scenario.separation_m / 4
+    # ... and fly writes the viewer last (after the flight), with the flown layer
+    html = (out / "view.html").read_text()
+    assert len(html) > 1_000_000 and '"key": "flight"' in html.replace('":"', '": "')
     assert f"viewer {out / 'view.html'}" in proc.stdout
 
 

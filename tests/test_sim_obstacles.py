@@ -28,10 +28,11 @@ from planner.plan import PlanResult, write_json_atomic
 from planner.scenario import Scenario, scenario_from_dict
 from planner.trajectory import SwarmTrajectory
 from sim.mission_replay import WaypointRoute, validate_missions
+from sim.monte_carlo import monte_carlo
 from sim.obstacle_bodies import ObstacleBody
 from sim.obstacle_check import OBSTACLE_CROSSCHECK_TOL_M, measure_obstacles
 from sim.report import write_figures
-from sim.validate import ValidationReport, monte_carlo, validate
+from sim.validate import ValidationReport, validate
 from sim.world import World
 
 RATE_HZ = 20.0

@@ -309,8 +309,11 @@ def test_garbage_flood_does_not_deny_service():
     lost = sum(v.seq_lost for v in report.vehicles.values())
     got = sum(v.seq_received for v in report.vehicles.values())
     assert lost / (lost + got) < 0.01, (lost, got)
-    for v in report.vehicles.values():  # garbage before the pin; after it, a foreign source
-        assert v.garbage_datagrams > 0 and v.garbage_datagrams + v.foreign_datagrams > 200, (
+    # Every flood datagram that arrived was rejected: as garbage before the vehicle's source is
+    # pinned, as a foreign source after it (how many fall before the pin depends on when the
+    # first heartbeat arrives, which a loaded machine shifts: only the sum is asserted).
+    for v in report.vehicles.values():
+        assert v.garbage_datagrams + v.foreign_datagrams > 200, (
             v.garbage_datagrams,
             v.foreign_datagrams,
             flood.sent,
