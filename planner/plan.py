@@ -365,12 +365,27 @@ def write_text_atomic(path: Path, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
 
 
+def _file_mode() -> int:
+    """The mode a plain ``open()`` would give a new file: 0o666 less the process umask (read
+    by setting and restoring it, so call it where no other thread creates files meanwhile)."""
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+#: Mode of every file written atomically: the temp file ``mkstemp`` makes is 0600, which would
+#: keep the outputs from other users (QGroundControl on another account, a web server).
+FILE_MODE = _file_mode()
+
+
 def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` via a temp file in the same folder, fsync, then rename over ``path``."""
+    """Write ``data`` via a temp file in the same folder, fsync, then rename over ``path``;
+    the file gets :data:`FILE_MODE` (what the umask grants), not ``mkstemp``'s 0600."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()

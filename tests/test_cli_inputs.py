@@ -321,3 +321,34 @@ def test_duplicate_key_refused(tmp_path: Path) -> None:
         "duplicate key 'separation_m'",
     )
     assert not (tmp_path / "out").exists()
+
+
+def test_version_prints_the_installed_version(tmp_path: Path) -> None:
+    from importlib.metadata import version
+
+    proc = run("--version", cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"dcaswarm {version('dcaswarm')}"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_outputs_respect_the_umask(tmp_path: Path, umask: int) -> None:
+    """Files are written through 0600 temp files and renamed: they must still get the mode the
+    umask grants (0644 under 022: another user's QGroundControl or a web server reads them)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "dcaswarm", "run", str(DEMO), "-o", str(out), "--no-view"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        preexec_fn=lambda: os.umask(umask),
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    files = [p for p in out.rglob("*") if p.is_file()]
+    assert len(files) > 10
+    modes = {p.relative_to(out).as_posix(): p.stat().st_mode & 0o777 for p in files}
+    assert set(modes.values()) == {0o666 & ~umask}, modes
