@@ -32,6 +32,7 @@ from sim.validate import (
     ValidationStatus,
     validate,
 )
+from sim.world import load_pybullet
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +78,7 @@ def plan_streams(result: PlanResult, rate_hz: float) -> tuple[SetpointStream, ..
 def engine_errors() -> tuple[type[BaseException], ...]:
     """The exceptions that mean the physics engine itself failed."""
     try:
-        import pybullet
+        pybullet = load_pybullet()
     except ImportError:  # pragma: no cover (pybullet is a dependency)
         return (PhysicsBackendError,)
     return (PhysicsBackendError, pybullet.error)

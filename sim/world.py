@@ -8,7 +8,10 @@ world (:mod:`sim.obstacle_bodies`), also without collision response.
 
 from __future__ import annotations
 
+import os
+import sys
 from collections.abc import Sequence
+from types import ModuleType
 
 import numpy as np
 
@@ -16,6 +19,24 @@ from planner.obstacle_geometry import ConvexObstacle
 from sim.controller import GRAVITY_M_S2
 from sim.errors import PhysicsBackendError
 from sim.obstacle_bodies import ObstacleBody, add_obstacles, centre_distance
+
+
+def load_pybullet() -> ModuleType:
+    """``pybullet``, imported with its build-time banner (which its C module writes straight
+    to file descriptor 2 on import) kept off the user's terminal; later calls return the
+    imported module. Everything pybullet writes afterwards still reaches stderr."""
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            import pybullet
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+    return pybullet
 
 
 class World:
@@ -31,12 +52,10 @@ class World:
         gravity: bool,
         obstacles: Sequence[ConvexObstacle] = (),
     ) -> None:
-        import pybullet
-
+        pybullet = load_pybullet()
         self.pb = pybullet
         self.radius = radius
         try:
-            # (connect writes pybullet's build-time banner to stderr, never to stdout)
             self.cid = pybullet.connect(pybullet.DIRECT)
         except pybullet.error as err:  # pragma: no cover - backend failure
             raise PhysicsBackendError("connect", str(err)) from err

@@ -352,3 +352,12 @@ def test_outputs_respect_the_umask(tmp_path: Path, umask: int) -> None:
     assert len(files) > 10
     modes = {p.relative_to(out).as_posix(): p.stat().st_mode & 0o777 for p in files}
     assert set(modes.values()) == {0o666 & ~umask}, modes
+
+
+def test_no_pybullet_banner(tmp_path: Path, planned: Path) -> None:
+    """pybullet's C module writes its build time to stderr on import: not on ours."""
+    out = tmp_path / "out"
+    shutil.copytree(planned, out)
+    proc = run("validate", out, cwd=tmp_path)
+    assert proc.returncode in (0, 1) and (out / "validation.json").exists()
+    assert "pybullet build time" not in proc.stderr + proc.stdout
