@@ -49,6 +49,9 @@ app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    # Help text is plain: units such as "[s]" would otherwise be read as rich markup
+    # (strike-through) and vanish from --help.
+    rich_markup_mode=None,
     help="Plan, validate and deliver collision-free multi-UAV missions (penalty DCA).",
 )
 console = Console()

@@ -35,6 +35,24 @@ from dcaswarm.app import (
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_OK", "app", "main", "usage_line"]
 
+#: The commands in the order a user meets them (``--help`` lists them so).
+WORKFLOW_ORDER = (
+    "plan",
+    "validate",
+    "run",
+    "export",
+    "upload",
+    "stream",
+    "fly",
+    "sim-vehicles",
+    "batch",
+    "view",
+    "plot",
+)
+app.registered_commands.sort(
+    key=lambda c: WORKFLOW_ORDER.index(c.name) if c.name in WORKFLOW_ORDER else len(WORKFLOW_ORDER)
+)
+
 
 def usage_line(err: Any) -> str:
     """A click usage error as one line: which command, what is wrong, where to look."""

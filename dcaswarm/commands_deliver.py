@@ -10,7 +10,7 @@ import typer
 from dcaswarm.app import EXIT_FAILED, app, console, err_console, user_errors
 from dcaswarm.delivery import MissionOptions, MissionValidationFailed, export_plan
 from dcaswarm.errors import InputError
-from dcaswarm.inputs import check_number, check_out_dir
+from dcaswarm.inputs import check_number, check_out_dir, check_output_folder_arg
 from mavlink_bridge.autopilot_params import FirmwareParam
 from mavlink_bridge.export import ExportFormat, ExportResult
 from mavlink_bridge.fence import FenceObstacles, GeoFence
@@ -145,6 +145,7 @@ def export_command(
 ) -> None:
     """Write QGC .plan, WPL 110 .waypoints, NED setpoint CSV and autopilot parameter files
     (QGC .params for PX4, Mission Planner .param for ArduPilot) for a validated plan."""
+    check_output_folder_arg(out, "export")
     check_out_dir(out, EXPORT_OUTPUTS)
     options = MissionOptions(
         autopilot=autopilot,
@@ -209,6 +210,7 @@ def upload_command(
 ) -> None:
     """Upload each vehicle's exported mission and the plan's geofence, and verify both by
     downloading them back; with --set-params first set and read back its parameters."""
+    check_output_folder_arg(out, "upload")
     check_number("--timeout", timeout, 0.0, MAX_UPLOAD_TIMEOUT_S)
     check_out_dir(out, [UPLOAD_FILE])
     key = None if signing_key_file is None else load_signing_key_file(signing_key_file)

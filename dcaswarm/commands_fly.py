@@ -22,6 +22,8 @@ from dcaswarm.flight import SIM_BASE_PORT, fly_plan, sim_layout
 from dcaswarm.inputs import (
     check_number,
     check_out_dir,
+    check_output_folder_arg,
+    check_scenario_arg,
     check_udp_ports_free,
     check_vehicle_ids,
     resolve_delivery_origins,
@@ -223,6 +225,7 @@ def stream_command(
     if not vehicle:
         raise typer.BadParameter("give at least one --vehicle ID=URL", param_hint="--vehicle")
     endpoints = parse_vehicle_endpoints(vehicle)
+    check_output_folder_arg(out, "stream")
     check_out_dir(out, [FLIGHT_FILE])
     _check_tolerance(identity_tolerance)
     if rate is not None:
@@ -273,6 +276,7 @@ def fly_command(
 
     if sim == bool(vehicle):
         raise typer.BadParameter("give either --sim or --vehicle ID=URL", param_hint="--vehicle")
+    check_scenario_arg(scenario, "fly")
     sc = load_scenario(scenario)
     out_dir = out if out is not None else default_out_dir(sc.name)
     require_home(sc, scenario, "fly")

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from dcaswarm.app import EXIT_FAILED, app, console, default_out_dir, user_errors
-from dcaswarm.inputs import check_number, check_out_dir
+from dcaswarm.inputs import check_number, check_out_dir, check_output_folder_arg, check_scenario_arg
 from dcaswarm.progress import IterationPrinter
 from planner import Method, PlanResult, limits, load_scenario
 from planner import plan as run_plan
@@ -62,6 +62,7 @@ def plan_command(
     ] = 2,
 ) -> None:
     """Plan a scenario and write OUT/plan.json."""
+    check_scenario_arg(scenario, "plan")
     sc = load_scenario(scenario)
     out_dir = out if out is not None else default_out_dir(sc.name)
     check_out_dir(out_dir, [PLAN_FILE])
@@ -85,6 +86,7 @@ def plot_command(
     """Draw the paper's figures (distances, convergence, trajectories) for OUT/plan.json."""
     from planner.figures import plot_plan
 
+    check_output_folder_arg(out, "plot")
     result = PlanResult.load(out)
     folder = Path(out) if Path(out).is_dir() else Path(out).parent
     check_out_dir(folder, ["figures/"])

@@ -34,7 +34,7 @@ from dcaswarm.disturbance_options import (
 )
 from dcaswarm.engine import EngineOptions
 from dcaswarm.errors import InputError
-from dcaswarm.inputs import check_out_dir
+from dcaswarm.inputs import check_out_dir, check_output_folder_arg, check_scenario_arg
 from dcaswarm.mc_report import MonteCarloProgress, print_monte_carlo
 from dcaswarm.pipeline import (
     MAX_CLEARANCE_REPLANS,
@@ -194,6 +194,7 @@ def validate_command(
     engine = EngineOptions(workers=workers, address=ray_address)
     engine.check()
     options = replace(options, engine=engine)
+    check_output_folder_arg(out, "validate")
     result = PlanResult.load(out)
     folder = out if out.is_dir() else out.parent
     check_out_dir(folder, VALIDATE_OUTPUTS)
@@ -292,6 +293,7 @@ def run_command(
     for name, value in (("--waypoint-every", waypoint_every), ("--max-deviation", max_deviation)):
         if value is not None and not value > 0.0:
             raise InputError(name, f"{value:g}: must be > 0")
+    check_scenario_arg(scenario, "run")
     sc = with_margin(load_scenario(scenario), margin.minimum_m)
     out_dir = out if out is not None else default_out_dir(sc.name)
     options = ValidateOptions(mode=mode, rate_hz=rate)

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from dcaswarm.app import app, console, user_errors
+from dcaswarm.inputs import check_output_folder_arg
 from dcaswarm.viewer import ReplayChoice, gather, save_view, write_view
 from mavlink_bridge.errors import BridgeError
 from planner.errors import PlannerError
@@ -32,6 +33,7 @@ def view_command(
     """Write OUT/view.html: the plan (and the replays OUT records) in 3-D with a time slider,
     the closest pair at each instant and the closest-pair distance over time. One file that
     opens offline in any browser (plotly embedded)."""
+    check_output_folder_arg(out, "view")
     data = gather(out, replays)
     for note in data.notes:
         console.print(f"  {note}", highlight=False, markup=False)

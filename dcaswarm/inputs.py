@@ -135,3 +135,29 @@ def resolve_delivery_origins(
     for vid, start in zip(scenario.ids, scenario.starts_m, strict=True):
         check_takeoff_altitude(vid, float(start[2] - origins[vid].offset[2]))
     return origins
+
+
+def check_output_folder_arg(path: Path, command: str) -> None:
+    """``path`` given to a command that reads an output folder: a scenario file there is a
+    misdirected argument, named as such (InputError) instead of failing to parse as plan.json."""
+    if Path(path).is_file() and Path(path).suffix.lower() in (".yaml", ".yml"):
+        raise InputError(
+            str(path),
+            f"a scenario file: `dcaswarm {command}` expects the output folder of "
+            f"`dcaswarm plan` (e.g. out/<name>); plan it first with `dcaswarm run {path}`",
+        )
+
+
+def check_scenario_arg(path: Path, command: str) -> None:
+    """``path`` given to a command that reads a scenario: a folder there is a misdirected
+    argument (typically an output folder), named as such (InputError)."""
+    if Path(path).is_dir():
+        hint = (
+            " (an output folder: use `dcaswarm validate` / `view` on it)"
+            if (Path(path) / "plan.json").is_file()
+            else ""
+        )
+        raise InputError(
+            str(path),
+            f"a folder{hint}: `dcaswarm {command}` expects a scenario file (YAML or JSON)",
+        )

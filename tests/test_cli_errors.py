@@ -170,7 +170,7 @@ def test_directory_refused(tmp_path: Path) -> None:
     folder = tmp_path / "a-folder.yaml"
     folder.mkdir()
     out = tmp_path / "out"
-    _assert_refused(_run("plan", folder, "-o", out, cwd=tmp_path), out, str(folder), "cannot read")
+    _assert_refused(_run("plan", folder, "-o", out, cwd=tmp_path), out, str(folder), "a folder")
 
 
 def test_default_out_dir_not_created(tmp_path: Path) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -361,3 +362,30 @@ def test_no_pybullet_banner(tmp_path: Path, planned: Path) -> None:
     proc = run("validate", out, cwd=tmp_path)
     assert proc.returncode in (0, 1) and (out / "validation.json").exists()
     assert "pybullet build time" not in proc.stderr + proc.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["validate", str(DEMO)], "expects the output folder of `dcaswarm plan`"),
+        (["export", str(DEMO)], "expects the output folder of `dcaswarm plan`"),
+        (["view", str(DEMO)], "expects the output folder of `dcaswarm plan`"),
+        (["plan", "PLANNED"], "an output folder: use `dcaswarm validate`"),
+        (["run", "PLANNED"], "expects a scenario file"),
+    ],
+)
+def test_misdirected_arguments_say_what_the_command_expects(
+    tmp_path: Path, planned: Path, args: list[str], needle: str
+) -> None:
+    args = [str(planned) if a == "PLANNED" else a for a in args]
+    before = snapshot(planned)
+    refused(run(*args, cwd=tmp_path), needle)
+    assert snapshot(planned) == before and list(tmp_path.iterdir()) == []
+
+
+def test_help_shows_units_and_commands_in_workflow_order(tmp_path: Path) -> None:
+    proc = run("validate", "--help", cwd=tmp_path)
+    assert "Setpoint latency [s]" in proc.stdout  # "[s]" is not read as markup
+    top = run("--help", cwd=tmp_path).stdout
+    listed = re.findall(r"^  ([a-z][a-z-]*)  ", top, re.M)
+    assert listed[:5] == ["plan", "validate", "run", "export", "upload"], listed
