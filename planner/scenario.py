@@ -37,6 +37,7 @@ from planner.fields import (
     Weight,
     Workers,
 )
+from planner.key_suggestions import model_keys, suggest
 from planner.obstacle_geometry import ConvexObstacle
 from planner.obstacles import ObstacleClearance, ObstacleList, check_obstacles, to_convex
 
@@ -375,15 +376,29 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
 
 
 def _from_pydantic(err: ValidationError) -> ScenarioError:
-    return ScenarioError(*describe_validation_error(err))
+    return ScenarioError(*describe_validation_error(err, model_keys(Scenario)))
 
 
-def describe_validation_error(err: ValidationError) -> tuple[str, str]:
-    """``(field path, reason)`` of a pydantic error's first problem, in one line each.
+def describe_validation_error(
+    err: ValidationError, known_keys: frozenset[str] = frozenset()
+) -> tuple[str, str]:
+    """``(field path, reason)`` of a pydantic error's first problem, in one line each; an
+    unknown key gets "did you mean …?" from ``known_keys`` and the keys missing beside it. A
+    missing key reported first gives way to a misspelling of it found beside it.
 
     Shared by every document schema (scenarios, ``plan.json``), so all name fields alike.
     """
-    first = err.errors()[0]
+    errors = err.errors()
+    first = errors[0]
+    missing = {tuple(e["loc"]) for e in errors if e["type"] == "missing"}
+    if first["type"] == "missing":
+        loc0 = tuple(first["loc"])
+        for e in errors:
+            loc = tuple(e["loc"])
+            typo = e["type"] == "extra_forbidden" and loc[:-1] == loc0[:-1]
+            if typo and suggest(loc[-1], [str(loc0[-1])]):
+                first = e
+                break
     loc = tuple(first["loc"])
     kind = first["type"]
     if kind == "extra_forbidden":
@@ -394,7 +409,9 @@ def describe_validation_error(err: ValidationError) -> tuple[str, str]:
             field = f"{parent}.{key}" if parent else key
         else:
             field = f"{parent}[{key!r}]"
-        return field, "unknown key"
+        beside = [str(m[-1]) for m in missing if m[:-1] == loc[:-1]]
+        near = suggest(key, [*beside]) or suggest(key, known_keys)
+        return field, "unknown key" + (f" (did you mean {near}?)" if near else "")
     if kind == "missing":
         return _format_loc(loc), "required field missing"
     msg = first["msg"]

@@ -732,3 +732,51 @@ def test_any_number_anywhere(path: Path_, value: Any) -> None:
     doc = base_doc()
     _parent(doc, path)[path[-1]] = value
     _assert_scenario_or_clean_error(doc)
+
+
+@pytest.mark.parametrize(
+    ("change", "field", "suggestion"),
+    [
+        ({"seperation_m": 5.0}, "seperation_m", "separation_m"),  # the real one goes missing
+        ({"planner": {"epsilom": 1e-3}}, "planner.epsilom", "epsilon"),
+        (
+            {"vehicle_defaults": {"max_sped_m_s": 3.0}},
+            "vehicle_defaults.max_sped_m_s",
+            "max_speed_m_s",
+        ),
+    ],
+)
+def test_unknown_keys_suggest_the_nearest_known_one(change, field, suggestion) -> None:
+    from planner.errors import ScenarioError
+    from planner.scenario import scenario_from_dict
+
+    doc = {
+        "name": "typo",
+        "separation_m": 5.0,
+        "horizon": {"steps": 10, "dt_s": 1.0},
+        "bounds_m": {"min": [0, 0, 0], "max": [20, 20, 20]},
+        "vehicles": [{"id": "a", "start_m": [1, 1, 1], "goal_m": [9, 9, 9]}],
+    }
+    if "seperation_m" in change:
+        del doc["separation_m"]
+    doc.update(change)
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(doc)
+    assert str(info.value).endswith(f"{field}: unknown key (did you mean {suggestion}?)")
+
+
+def test_a_far_unknown_key_gets_no_suggestion() -> None:
+    from planner.errors import ScenarioError
+    from planner.scenario import scenario_from_dict
+
+    doc = {
+        "name": "typo",
+        "separation_m": 5.0,
+        "horizon": {"steps": 10, "dt_s": 1.0},
+        "bounds_m": {"min": [0, 0, 0], "max": [20, 20, 20]},
+        "vehicles": [{"id": "a", "start_m": [1, 1, 1], "goal_m": [9, 9, 9]}],
+        "colour": "red",
+    }
+    with pytest.raises(ScenarioError) as info:
+        scenario_from_dict(doc)
+    assert str(info.value).endswith("colour: unknown key")
