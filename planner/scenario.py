@@ -420,6 +420,16 @@ def describe_validation_error(
     return _format_loc(loc), msg[0].lower() + msg[1:]
 
 
+def _outside(p: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float) -> str:
+    """ "outside bounds_m: y = 12 > max 10" for the first axis of ``p`` out of [lo, hi]."""
+    for axis, name in enumerate("xyz"):
+        if p[axis] < lo[axis] - tol:
+            return f"outside bounds_m: {name} = {p[axis]:g} < min {lo[axis]:g}"
+        if p[axis] > hi[axis] + tol:
+            return f"outside bounds_m: {name} = {p[axis]:g} > max {hi[axis]:g}"
+    return "outside bounds_m"
+
+
 def _check_physics(sc: Scenario) -> None:
     """Semantic checks a schema cannot express. Raises ScenarioError on the first failure."""
     # Huge (finite) inputs overflow to inf, which compares correctly; numpy's RuntimeWarning
@@ -454,7 +464,7 @@ def _check_physics_unguarded(sc: Scenario) -> None:
         for name in ("start_m", "goal_m"):
             p = np.array(getattr(v, name))
             if np.any(p < lo - tol) or np.any(p > hi + tol):
-                raise ScenarioError(f"{path}.{name}", "outside bounds_m")
+                raise ScenarioError(f"{path}.{name}", _outside(p, lo, hi, tol))
         for name in ("start_velocity_m_s", "goal_velocity_m_s"):
             speed = float(np.linalg.norm(getattr(v, name)))
             if speed > vmax[i] * (1 + _GEOMETRY_RTOL):

@@ -577,8 +577,9 @@ def test_file_error_names_file_and_field(tmp_path: Path, doc: dict[str, Any]) ->
     for path in (tmp_path / "bad.yaml", tmp_path / "bad.json"):
         path.write_text(yaml.safe_dump(doc) if path.suffix == ".yaml" else json.dumps(doc))
         err = _file_error(path)
-        assert (err.field, err.reason) == ("vehicles[2].goal_m", "outside bounds_m")
-        assert str(err) == f"{path}: vehicles[2].goal_m: outside bounds_m"
+        assert err.field == "vehicles[2].goal_m"
+        assert err.reason.startswith("outside bounds_m: y = 25 > max ")  # the value and bound
+        assert str(err) == f"{path}: vehicles[2].goal_m: {err.reason}"
 
 
 # --------------------------------------------------------------------------------------------
