@@ -60,6 +60,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
 
+from dcaswarm.engine import Backend
+
 #: ``format`` of ``summary.json``.
 BATCH_FORMAT = "dcaswarm-batch/1"
 SUMMARY_JSON = "summary.json"
@@ -194,7 +196,7 @@ class EngineRecord:
     """``--ray-address`` (None: an embedded local instance)."""
     nodes: tuple[str, ...] = ()
     """Ray node ids the finished tasks ran on."""
-    backend: str = "ray"
+    backend: str = Backend.RAY.value
     """Always ``ray``."""
 
     def to_dict(self) -> dict[str, Any]:

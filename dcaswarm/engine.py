@@ -236,12 +236,3 @@ class Engine:
             return Outcome(index, None, f"worker died: {type(err).__name__}")
         self.nodes.add(node)
         return Outcome(index, value, None, node)
-
-
-def serial_map(fn: Callable[..., R], items: Sequence[T], *shared: Any) -> Iterator[Outcome[R]]:
-    """:meth:`Engine.map` in this process, in order (no Ray; exceptions become outcomes)."""
-    for index, item in enumerate(items):
-        try:
-            yield Outcome(index, fn(item, *shared))
-        except Exception as err:  # noqa: BLE001 - a failed job is an outcome, like on Ray
-            yield Outcome(index, None, f"{type(err).__name__}: {err}")

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dcaswarm.engine import Engine, EngineOptions
+from dcaswarm.engine import Backend, Engine, EngineOptions
 from dcaswarm.montecarlo import engine_mapper, reproduce_command
 from planner import IterationRecord, PlanResult, Scenario
 from planner import plan as run_plan
@@ -151,13 +151,13 @@ def _monte_carlo(
     )
     if options.engine is None:
         report = monte_carlo(result, streams, runs, seed, replay, progress=progress)
-        engine_doc: dict[str, object] = {"backend": "serial"}
+        engine_doc: dict[str, object] = {"backend": Backend.SERIAL.value}
     else:
         with Engine(options.engine) as engine:
             mapper = engine_mapper(engine)
             report = monte_carlo(result, streams, runs, seed, replay, mapper, progress)
             nodes = sorted(engine.nodes)
-        engine_doc = {"backend": "ray", **options.engine.to_dict(), "nodes": nodes}
+        engine_doc = {"backend": Backend.RAY.value, **options.engine.to_dict(), "nodes": nodes}
     assert report.monte_carlo is not None
     worst_seed = int(report.monte_carlo["worst_seed"])
     report.monte_carlo["engine"] = engine_doc

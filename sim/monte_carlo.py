@@ -181,14 +181,6 @@ class MonteCarloStats:
             worst_seed=worst.seed,
         )
 
-    @property
-    def verdict_line(self) -> str:
-        """E.g. ``0 of 1000 failed: p_fail ≤ 0.30 % at 95 %``."""
-        return (
-            f"{self.failed_runs} of {self.runs} failed: p_fail ≤ {100 * self.p_fail_upper:.2f} % "
-            f"at {100 * self.confidence:.0f} %"
-        )
-
     def to_dict(self) -> dict[str, Any]:
         """The statistics part of ``validation.json``'s ``monte_carlo`` section."""
         return {

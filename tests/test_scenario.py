@@ -735,6 +735,17 @@ def test_any_number_anywhere(path: Path_, value: Any) -> None:
     _assert_scenario_or_clean_error(doc)
 
 
+def _small_doc() -> dict[str, Any]:
+    """A one-vehicle scenario document that loads."""
+    return {
+        "name": "typo",
+        "separation_m": 5.0,
+        "horizon": {"steps": 10, "dt_s": 1.0},
+        "bounds_m": {"min": [0, 0, 0], "max": [20, 20, 20]},
+        "vehicles": [{"id": "a", "start_m": [1, 1, 1], "goal_m": [9, 9, 9]}],
+    }
+
+
 @pytest.mark.parametrize(
     ("change", "field", "suggestion"),
     [
@@ -751,13 +762,7 @@ def test_unknown_keys_suggest_the_nearest_known_one(change, field, suggestion) -
     from planner.errors import ScenarioError
     from planner.scenario import scenario_from_dict
 
-    doc = {
-        "name": "typo",
-        "separation_m": 5.0,
-        "horizon": {"steps": 10, "dt_s": 1.0},
-        "bounds_m": {"min": [0, 0, 0], "max": [20, 20, 20]},
-        "vehicles": [{"id": "a", "start_m": [1, 1, 1], "goal_m": [9, 9, 9]}],
-    }
+    doc = _small_doc()
     if "seperation_m" in change:
         del doc["separation_m"]
     doc.update(change)
@@ -770,14 +775,7 @@ def test_a_far_unknown_key_gets_no_suggestion() -> None:
     from planner.errors import ScenarioError
     from planner.scenario import scenario_from_dict
 
-    doc = {
-        "name": "typo",
-        "separation_m": 5.0,
-        "horizon": {"steps": 10, "dt_s": 1.0},
-        "bounds_m": {"min": [0, 0, 0], "max": [20, 20, 20]},
-        "vehicles": [{"id": "a", "start_m": [1, 1, 1], "goal_m": [9, 9, 9]}],
-        "colour": "red",
-    }
+    doc = {**_small_doc(), "colour": "red"}
     with pytest.raises(ScenarioError) as info:
         scenario_from_dict(doc)
     assert str(info.value).endswith("colour: unknown key")
